@@ -1,0 +1,87 @@
+//! The whole pipeline: prepare features, filter, reconstruct.
+
+use crate::error::Result;
+use crate::exec::Exec;
+use crate::kernel::Kernel;
+use crate::params::{FilterParams, Mode};
+use crate::prepare::{prepare_average, prepare_frames};
+use crate::reconstruct::{mean_hdr, mean_tonemapped};
+use crate::stack::StackView;
+
+/// What the filter produced. Images are interleaved RGB, row-major.
+#[derive(Debug, Clone)]
+pub struct Denoised {
+    /// The filtered HDR frames F_k, (K, H, W, 3); `None` in mode `NoShift`.
+    pub frames: Option<Vec<f32>>,
+    /// Linear HDR result (H, W, 3).
+    pub hdr: Vec<f32>,
+    /// Tone-mapped, sRGB-encoded result in [0, 1] (H, W, 3).
+    pub ldr: Vec<f32>,
+    /// Colour samples (frame, pixel) with a NaN or infinite channel, replaced by black.
+    pub nonfinite: usize,
+    /// Non-finite albedo or normal values, replaced by 0.
+    pub nonfinite_aux: usize,
+    /// The largest finite depth of the stack, which depths were normalised by.
+    pub depth_scale: f32,
+}
+
+/// Denoises a stack with the paper's filter in the given mode.
+pub fn denoise(
+    stack: &StackView,
+    mode: Mode,
+    params: &FilterParams,
+    exec: Exec,
+) -> Result<Denoised> {
+    params.validate()?;
+    let w = stack.width;
+    match mode {
+        Mode::Shift => {
+            let prep = prepare_frames(stack, params);
+            let frames = Kernel::new(stack.frames, stack.offsets, params).run(&prep, exec)?;
+            let ldr = mean_tonemapped(&frames, stack.frames, w, &params.tonemap, exec)?;
+            let hdr = mean_hdr(&frames, stack.frames, w, exec)?;
+            Ok(Denoised {
+                frames: Some(frames),
+                hdr,
+                ldr,
+                nonfinite: prep.nonfinite,
+                nonfinite_aux: prep.nonfinite_aux,
+                depth_scale: prep.depth_scale,
+            })
+        }
+        Mode::NoShift => {
+            let prep = prepare_average(stack, params);
+            let hdr = Kernel::new(1, &[[0.0, 0.0]], params).run(&prep, exec)?;
+            let ldr = mean_tonemapped(&hdr, 1, w, &params.tonemap, exec)?;
+            Ok(Denoised {
+                frames: None,
+                hdr,
+                ldr,
+                nonfinite: prep.nonfinite,
+                nonfinite_aux: prep.nonfinite_aux,
+                depth_scale: prep.depth_scale,
+            })
+        }
+    }
+}
+
+/// The plain HDR average of the frames of `stack` (non-finite samples as black), and how
+/// many samples were non-finite: the brute-force image the filter is compared with.
+pub fn average(stack: &StackView) -> (Vec<f32>, usize) {
+    let n = stack.frame_pixels();
+    let mut sum = vec![0.0_f64; n * 3];
+    let mut bad = 0;
+    for frame in stack.color.chunks_exact(n * 3) {
+        for (acc, c) in sum.chunks_exact_mut(3).zip(frame.chunks_exact(3)) {
+            if c.iter().all(|v| v.is_finite()) {
+                for ch in 0..3 {
+                    acc[ch] += f64::from(c[ch]);
+                }
+            } else {
+                bad += 1;
+            }
+        }
+    }
+    let inv = 1.0 / stack.frames as f64;
+    (sum.into_iter().map(|v| (v * inv) as f32).collect(), bad)
+}

@@ -1,0 +1,28 @@
+//! shiftstack-core: a Monte Carlo denoiser that filters a stack of K independently
+//! rendered, sub-pixel-shifted frames with a cross-bilateral filter whose window spans all
+//! frames (Nikerova, Frolov, Voloboy, "Filtering of the results of Monte Carlo ray tracing
+//! using multiple images"), then tone-maps and averages them.
+//!
+//! The crate has no Python in it; `shiftstack-py` binds it. Entry point: [`denoise`].
+
+pub mod denoise;
+pub mod error;
+pub mod exec;
+pub mod kernel;
+pub mod offsets;
+pub mod params;
+pub mod prepare;
+pub mod reconstruct;
+pub mod stack;
+pub mod tonemap;
+
+pub use denoise::{average, denoise, Denoised};
+pub use error::{Error, Result};
+pub use exec::Exec;
+pub use kernel::WEIGHT_MIN;
+pub use params::{ColorSpace, FilterParams, Mode};
+pub use stack::StackView;
+pub use tonemap::{Operator, Tonemap};
+
+#[cfg(test)]
+mod tests;

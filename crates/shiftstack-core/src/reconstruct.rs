@@ -1,0 +1,45 @@
+//! Reconstruction (METHOD.md section 3): tone-map every filtered frame, then average
+//! (LDR); or average in HDR.
+
+use crate::error::Result;
+use crate::exec::Exec;
+use crate::tonemap::Tonemap;
+
+/// Mean over the K frames of `frames` (K, H*W*3) after `map`, one output row at a time.
+fn mean_of_frames(
+    frames: &[f32],
+    k: usize,
+    row_len: usize,
+    exec: Exec,
+    map: impl Fn(f32) -> f32 + Sync + Send,
+) -> Result<Vec<f32>> {
+    let n = frames.len() / k;
+    let mut out = vec![0.0_f32; n];
+    exec.for_each_row(&mut out, row_len, |row, dst| {
+        let start = row * row_len;
+        for (i, v) in dst.iter_mut().enumerate() {
+            let mut sum = 0.0_f64;
+            for f in 0..k {
+                sum += f64::from(map(frames[f * n + start + i]));
+            }
+            *v = (sum / k as f64) as f32;
+        }
+    })?;
+    Ok(out)
+}
+
+/// `(1/K) sum_k T(F_k)`: the paper's LDR output.
+pub fn mean_tonemapped(
+    frames: &[f32],
+    k: usize,
+    width: usize,
+    tonemap: &Tonemap,
+    exec: Exec,
+) -> Result<Vec<f32>> {
+    mean_of_frames(frames, k, width * 3, exec, |c| tonemap.channel(c))
+}
+
+/// `(1/K) sum_k F_k`: the HDR output.
+pub fn mean_hdr(frames: &[f32], k: usize, width: usize, exec: Exec) -> Result<Vec<f32>> {
+    mean_of_frames(frames, k, width * 3, exec, |c| c)
+}

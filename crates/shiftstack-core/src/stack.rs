@@ -1,0 +1,125 @@
+//! A borrowed, validated description of a stack of K frames.
+
+use crate::error::{Error, Result};
+use crate::offsets::MAX_FRAMES;
+
+/// Largest width or height accepted; it keeps `K * H * W * 3` far from overflowing `usize`.
+pub const MAX_SIDE: usize = 1 << 16;
+
+/// K frames of H x W pixels, all buffers frame-major and row-major, channels interleaved:
+/// `color`, `albedo`, `normal` are (K, H, W, 3), `depth` is (K, H, W), `offsets` (K) of (x, y).
+#[derive(Debug, Clone, Copy)]
+pub struct StackView<'a> {
+    pub frames: usize,
+    pub height: usize,
+    pub width: usize,
+    pub color: &'a [f32],
+    pub albedo: &'a [f32],
+    pub normal: &'a [f32],
+    pub depth: &'a [f32],
+    pub offsets: &'a [[f32; 2]],
+}
+
+fn check_len(buffer: &'static str, actual: usize, expected: usize, shape: String) -> Result<()> {
+    if actual == expected {
+        Ok(())
+    } else {
+        Err(Error::BufferSize {
+            buffer,
+            actual,
+            expected,
+            shape,
+        })
+    }
+}
+
+impl<'a> StackView<'a> {
+    /// Describes and validates a stack: sizes agree, dimensions are in range, offsets finite.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        frames: usize,
+        height: usize,
+        width: usize,
+        color: &'a [f32],
+        albedo: &'a [f32],
+        normal: &'a [f32],
+        depth: &'a [f32],
+        offsets: &'a [[f32; 2]],
+    ) -> Result<Self> {
+        if frames == 0 {
+            return Err(Error::Dimension("a stack needs at least one frame (K = 0)".into()));
+        }
+        if frames > MAX_FRAMES {
+            return Err(Error::Dimension(format!(
+                "K = {frames} frames is more than the supported {MAX_FRAMES}"
+            )));
+        }
+        if height == 0 || width == 0 {
+            return Err(Error::Dimension(format!(
+                "frames of {width}x{height} pixels are empty"
+            )));
+        }
+        if height > MAX_SIDE || width > MAX_SIDE {
+            return Err(Error::Dimension(format!(
+                "frames of {width}x{height} pixels exceed the largest supported side of {MAX_SIDE}"
+            )));
+        }
+        let pixels = frames * height * width;
+        let rgb = format!("K={frames}, H={height}, W={width}, 3");
+        check_len("color", color.len(), pixels * 3, rgb.clone())?;
+        check_len("albedo", albedo.len(), pixels * 3, rgb.clone())?;
+        check_len("normal", normal.len(), pixels * 3, rgb)?;
+        check_len(
+            "depth",
+            depth.len(),
+            pixels,
+            format!("K={frames}, H={height}, W={width}"),
+        )?;
+        check_len("offsets", offsets.len(), frames, format!("K={frames}, 2"))?;
+        for (frame, o) in offsets.iter().enumerate() {
+            if !(o[0].is_finite() && o[1].is_finite()) {
+                return Err(Error::Offset {
+                    frame,
+                    x: o[0],
+                    y: o[1],
+                });
+            }
+        }
+        Ok(Self {
+            frames,
+            height,
+            width,
+            color,
+            albedo,
+            normal,
+            depth,
+            offsets,
+        })
+    }
+
+    /// Pixels in one frame.
+    pub fn frame_pixels(&self) -> usize {
+        self.height * self.width
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejects_mismatched_buffers() {
+        let c = vec![0.0; 2 * 3 * 4 * 3];
+        let d = vec![0.0; 2 * 3 * 4];
+        let o = [[0.0; 2]; 2];
+        assert!(StackView::new(2, 3, 4, &c, &c, &c, &d, &o).is_ok());
+        let err = StackView::new(2, 3, 4, &c[1..], &c, &c, &d, &o).unwrap_err();
+        assert!(err.to_string().starts_with("color has 71 values, expected 72"), "{err}");
+        assert!(StackView::new(2, 3, 4, &c, &c, &c, &d[1..], &o).is_err());
+        assert!(StackView::new(2, 3, 4, &c, &c, &c, &d, &o[..1]).is_err());
+        assert!(StackView::new(0, 3, 4, &[], &[], &[], &[], &[]).is_err());
+        let bad = [[0.0, f32::NAN], [0.0, 0.0]];
+        let err = StackView::new(2, 3, 4, &c, &c, &c, &d, &bad).unwrap_err();
+        assert!(matches!(err, Error::Offset { frame: 0, .. }));
+    }
+}

@@ -1,0 +1,246 @@
+//! Properties of the whole pipeline on small synthetic stacks.
+
+use crate::*;
+
+/// A tiny deterministic generator, so tests need no extra crate.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> f32 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 40) as f32 / (1u64 << 24) as f32
+    }
+}
+
+struct Owned {
+    k: usize,
+    h: usize,
+    w: usize,
+    color: Vec<f32>,
+    albedo: Vec<f32>,
+    normal: Vec<f32>,
+    depth: Vec<f32>,
+    offsets: Vec<[f32; 2]>,
+}
+
+impl Owned {
+    fn view(&self) -> StackView<'_> {
+        StackView::new(
+            self.k, self.h, self.w, &self.color, &self.albedo, &self.normal, &self.depth,
+            &self.offsets,
+        )
+        .unwrap()
+    }
+}
+
+/// A noisy stack with an albedo edge, a depth step, a few misses and a firefly.
+fn synthetic(k: usize, h: usize, w: usize, seed: u64) -> Owned {
+    let mut rng = Rng(seed);
+    let n = k * h * w;
+    let mut s = Owned {
+        k,
+        h,
+        w,
+        color: vec![0.0; n * 3],
+        albedo: vec![0.0; n * 3],
+        normal: vec![0.0; n * 3],
+        depth: vec![0.0; n],
+        offsets: offsets::hammersley(k)
+            .unwrap()
+            .iter()
+            .map(|o| [o[0] as f32, o[1] as f32])
+            .collect(),
+    };
+    for j in 0..k {
+        for y in 0..h {
+            for x in 0..w {
+                let i = (j * h + y) * w + x;
+                let left = x < w / 2;
+                let a = if left { 0.8 } else { 0.2 };
+                for c in 0..3 {
+                    s.color[3 * i + c] = a * (0.5 + rng.next());
+                    s.albedo[3 * i + c] = a + 0.0005 * rng.next();
+                }
+                s.normal[3 * i + 2] = 1.0;
+                s.depth[i] = if y < h / 2 { 2.0 } else { 3.0 };
+                if x == w - 1 && y == 0 {
+                    s.depth[i] = f32::INFINITY;
+                }
+            }
+        }
+    }
+    s.color[3 * ((h / 2) * w + 1)] = 500.0;
+    s
+}
+
+fn params_wide() -> FilterParams {
+    FilterParams {
+        k_col: 5.0,
+        k_tex: 0.05,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn constant_stack_stays_constant() {
+    let mut s = synthetic(4, 6, 7, 1);
+    s.color.iter_mut().for_each(|v| *v = 0.37);
+    for mode in [Mode::Shift, Mode::NoShift] {
+        let r = denoise(&s.view(), mode, &params_wide(), Exec::SERIAL).unwrap();
+        for v in &r.hdr {
+            assert!((v - 0.37).abs() < 1e-6, "{mode:?}: {v}");
+        }
+        if let Some(f) = &r.frames {
+            assert!(f.iter().all(|v| (v - 0.37).abs() < 1e-6));
+        }
+    }
+}
+
+#[test]
+fn one_frame_with_wide_range_kernels_is_a_gaussian_blur() {
+    let mut s = synthetic(1, 9, 11, 2);
+    s.offsets = vec![[0.0, 0.0]];
+    // A miss sits at depth 1 + z_max and would be cut off; this test is about hits only.
+    s.depth.iter_mut().for_each(|d| *d = 2.0);
+    let p = FilterParams {
+        radius: 2,
+        k_tex: 1e6,
+        k_col: 1e6,
+        z_max: 1e6,
+        n_max: 1e6,
+        ..Default::default()
+    };
+    let r = denoise(&s.view(), Mode::Shift, &p, Exec::SERIAL).unwrap();
+    let sigma = p.sigma() as f64;
+    let (h, w) = (s.h as i64, s.w as i64);
+    for y in 0..h {
+        for x in 0..w {
+            for c in 0..3 {
+                let (mut num, mut den) = (0.0_f64, 0.0_f64);
+                for qy in (y - 2).max(0)..=(y + 2).min(h - 1) {
+                    for qx in (x - 2).max(0)..=(x + 2).min(w - 1) {
+                        let d2 = ((qx - x).pow(2) + (qy - y).pow(2)) as f64;
+                        let wt = (-d2 / (2.0 * sigma * sigma)).exp();
+                        num += wt * s.color[((qy * w + qx) * 3 + c) as usize] as f64;
+                        den += wt;
+                    }
+                }
+                let got = r.hdr[((y * w + x) * 3 + c) as usize] as f64;
+                let want = num / den;
+                assert!((got - want).abs() <= 1e-5 * want.abs().max(1.0), "{got} {want}");
+            }
+        }
+    }
+}
+
+#[test]
+fn permuting_frames_permutes_the_filtered_frames() {
+    let s = synthetic(4, 5, 6, 3);
+    let perm = [2, 0, 3, 1];
+    let npix = s.h * s.w;
+    let mut t = synthetic(4, 5, 6, 3);
+    for (dst, &src) in perm.iter().enumerate() {
+        let (a, b) = (dst * npix, src * npix);
+        t.color[a * 3..(a + npix) * 3].copy_from_slice(&s.color[b * 3..(b + npix) * 3]);
+        t.albedo[a * 3..(a + npix) * 3].copy_from_slice(&s.albedo[b * 3..(b + npix) * 3]);
+        t.normal[a * 3..(a + npix) * 3].copy_from_slice(&s.normal[b * 3..(b + npix) * 3]);
+        t.depth[a..a + npix].copy_from_slice(&s.depth[b..b + npix]);
+        t.offsets[dst] = s.offsets[src];
+    }
+    let p = params_wide();
+    let fs = denoise(&s.view(), Mode::Shift, &p, Exec::SERIAL).unwrap().frames.unwrap();
+    let ft = denoise(&t.view(), Mode::Shift, &p, Exec::SERIAL).unwrap().frames.unwrap();
+    for (dst, &src) in perm.iter().enumerate() {
+        let a = &ft[dst * npix * 3..(dst + 1) * npix * 3];
+        let b = &fs[src * npix * 3..(src + 1) * npix * 3];
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() <= 1e-6 * y.abs().max(1.0));
+        }
+    }
+}
+
+#[test]
+fn bitwise_identical_for_any_thread_count() {
+    let s = synthetic(4, 13, 17, 4);
+    for mode in [Mode::Shift, Mode::NoShift] {
+        let base = denoise(&s.view(), mode, &params_wide(), Exec::SERIAL).unwrap();
+        for threads in [0, 2, 3] {
+            let r = denoise(&s.view(), mode, &params_wide(), Exec { threads }).unwrap();
+            assert_eq!(r.hdr, base.hdr);
+            assert_eq!(r.ldr, base.ldr);
+            assert_eq!(r.frames, base.frames);
+        }
+    }
+}
+
+#[test]
+fn a_sample_unlike_all_neighbours_keeps_its_value() {
+    let mut s = synthetic(2, 5, 5, 5);
+    let centre = 2 * 5 + 2;
+    s.normal[centre * 3..centre * 3 + 3].copy_from_slice(&[1.0, 0.0, 0.0]);
+    s.color[centre * 3] = 42.0;
+    let r = denoise(&s.view(), Mode::Shift, &FilterParams::default(), Exec::SERIAL).unwrap();
+    assert_eq!(r.frames.unwrap()[centre * 3], 42.0);
+}
+
+#[test]
+fn noshift_pixel_with_all_weights_zero_is_the_plain_average() {
+    let mut s = synthetic(3, 4, 4, 6);
+    s.offsets = vec![[0.0; 2]; 3];
+    let p = FilterParams {
+        k_s: 1e-4,
+        ..params_wide()
+    };
+    let r = denoise(&s.view(), Mode::NoShift, &p, Exec::SERIAL).unwrap();
+    let (avg, _) = average(&s.view());
+    // Every pixel's frames disagree by far more than k_s, so every weight underflows.
+    for (a, b) in r.hdr.iter().zip(&avg) {
+        assert!((a - b).abs() <= 1e-6 * b.abs().max(1.0), "{a} {b}");
+    }
+}
+
+#[test]
+fn nonfinite_samples_are_replaced_and_counted() {
+    let mut s = synthetic(2, 4, 4, 7);
+    s.color[0] = f32::NAN;
+    s.color[4] = f32::INFINITY;
+    s.color[5] = f32::NEG_INFINITY;
+    s.albedo[7] = f32::NAN;
+    for mode in [Mode::Shift, Mode::NoShift] {
+        let r = denoise(&s.view(), mode, &params_wide(), Exec::SERIAL).unwrap();
+        assert_eq!(r.nonfinite, 2, "{mode:?}");
+        assert_eq!(r.nonfinite_aux, 1);
+        assert!(r.hdr.iter().chain(&r.ldr).all(|v| v.is_finite()));
+    }
+    let (_, bad) = average(&s.view());
+    assert_eq!(bad, 2);
+}
+
+#[test]
+fn ldr_is_the_mean_of_tonemapped_frames() {
+    let s = synthetic(4, 5, 5, 8);
+    let r = denoise(&s.view(), Mode::Shift, &params_wide(), Exec::SERIAL).unwrap();
+    let f = r.frames.unwrap();
+    let n = 25 * 3;
+    let t = Tonemap::default();
+    for i in 0..n {
+        let want: f32 = (0..4).map(|k| t.channel(f[k * n + i])).sum::<f32>() / 4.0;
+        assert!((r.ldr[i] - want).abs() < 1e-6);
+        let hdr: f32 = (0..4).map(|k| f[k * n + i]).sum::<f32>() / 4.0;
+        assert!((r.hdr[i] - hdr).abs() <= 1e-6 * hdr.abs().max(1.0));
+        assert!((0.0..=1.0).contains(&r.ldr[i]));
+    }
+}
+
+#[test]
+fn bad_parameters_are_errors_not_panics() {
+    let s = synthetic(2, 3, 3, 9);
+    let p = FilterParams {
+        k_col: 0.0,
+        ..Default::default()
+    };
+    let e = denoise(&s.view(), Mode::Shift, &p, Exec::SERIAL).unwrap_err();
+    assert!(e.to_string().contains("k_col"), "{e}");
+}

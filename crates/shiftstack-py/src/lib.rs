@@ -1,0 +1,198 @@
+//! Python bindings of shiftstack-core, imported as `shiftstack._core`.
+//!
+//! Each function converts its arguments, runs the core with the GIL released, and converts
+//! the result; validation messages come from the core's typed errors as `ValueError`.
+//! The public, documented API is the pure-Python package `shiftstack`.
+
+use numpy::{
+    IntoPyArray, PyArray1, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3, PyReadonlyArray4,
+    PyUntypedArrayMethods,
+};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use shiftstack_core as core;
+
+fn value_error(e: core::Error) -> PyErr {
+    PyValueError::new_err(e.to_string())
+}
+
+fn slice<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
+    name: &str,
+    a: &'a numpy::PyReadonlyArray<'_, T, D>,
+) -> PyResult<&'a [T]> {
+    a.as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous array")))
+}
+
+fn offsets_2d<'py>(
+    py: Python<'py>,
+    offsets: Vec<[f64; 2]>,
+) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
+    let k = offsets.len();
+    let flat: Vec<f64> = offsets.into_iter().flatten().collect();
+    PyArray1::from_vec(py, flat).reshape([k, 2])
+}
+
+/// hammersley(k) -> float64 array (k, 2): centred Hammersley offsets in pixels, (x, y).
+#[pyfunction]
+fn hammersley(py: Python<'_>, k: usize) -> PyResult<Bound<'_, numpy::PyArray2<f64>>> {
+    offsets_2d(py, core::offsets::hammersley(k).map_err(value_error)?)
+}
+
+/// none_offsets(k) -> float64 array (k, 2) of zeros.
+#[pyfunction]
+fn none_offsets(py: Python<'_>, k: usize) -> PyResult<Bound<'_, numpy::PyArray2<f64>>> {
+    offsets_2d(py, core::offsets::none(k).map_err(value_error)?)
+}
+
+fn tonemap_of(name: &str, exposure: f32) -> PyResult<core::Tonemap> {
+    let op = core::Operator::parse(name).map_err(value_error)?;
+    core::Tonemap::new(op, exposure).map_err(value_error)
+}
+
+/// tonemap(image (H, W, 3) float32, operator, exposure) -> float32 (H, W, 3) in [0, 1].
+#[pyfunction]
+#[pyo3(signature = (image, operator = "srgb", exposure = 1.0))]
+fn tonemap<'py>(
+    py: Python<'py>,
+    image: PyReadonlyArray3<'py, f32>,
+    operator: &str,
+    exposure: f32,
+) -> PyResult<Bound<'py, numpy::PyArray3<f32>>> {
+    let t = tonemap_of(operator, exposure)?;
+    let shape = image.shape().to_vec();
+    let data = slice("image", &image)?;
+    let out = py.detach(|| t.image(data));
+    PyArray1::from_vec(py, out).reshape([shape[0], shape[1], shape[2]])
+}
+
+struct Dims {
+    k: usize,
+    h: usize,
+    w: usize,
+}
+
+fn dims_of(color: &PyReadonlyArray4<'_, f32>) -> PyResult<Dims> {
+    let s = color.shape();
+    if s[3] != 3 {
+        return Err(PyValueError::new_err(format!(
+            "color must have shape (K, H, W, 3), got {s:?}"
+        )));
+    }
+    Ok(Dims {
+        k: s[0],
+        h: s[1],
+        w: s[2],
+    })
+}
+
+fn offsets_f32(offsets: &PyReadonlyArray2<'_, f64>, k: usize) -> PyResult<Vec<[f32; 2]>> {
+    let s = offsets.shape();
+    if s != [k, 2] {
+        return Err(PyValueError::new_err(format!(
+            "offsets must have shape (K, 2) = ({k}, 2), got {s:?}"
+        )));
+    }
+    let a = offsets.as_array();
+    Ok((0..k).map(|i| [a[[i, 0]] as f32, a[[i, 1]] as f32]).collect())
+}
+
+/// average(color (K, H, W, 3) float32) -> (float32 (H, W, 3), nonfinite count).
+#[pyfunction]
+fn average<'py>(
+    py: Python<'py>,
+    color: PyReadonlyArray4<'py, f32>,
+) -> PyResult<(Bound<'py, numpy::PyArray3<f32>>, usize)> {
+    let d = dims_of(&color)?;
+    let c = slice("color", &color)?;
+    let depth = vec![0.0_f32; d.k * d.h * d.w];
+    let offsets = vec![[0.0_f32; 2]; d.k];
+    let (img, bad) = py.detach(|| {
+        let stack = core::StackView::new(d.k, d.h, d.w, c, c, c, &depth, &offsets)?;
+        Ok::<_, core::Error>(core::average(&stack))
+    })
+    .map_err(value_error)?;
+    Ok((PyArray1::from_vec(py, img).reshape([d.h, d.w, 3])?, bad))
+}
+
+/// denoise(color, albedo, normal, depth, offsets, **params) -> dict.
+///
+/// Arrays must be C-contiguous float32, (K, H, W, 3) and (K, H, W), offsets float64 (K, 2).
+/// The dict has `frames` (or None), `hdr`, `ldr`, `nonfinite`, `nonfinite_aux`, `depth_scale`.
+#[pyfunction]
+#[pyo3(signature = (color, albedo, normal, depth, offsets, *, mode = "shift", radius = 3,
+    sigma = None, k_tex = 0.002, k_col = 0.1, z_max = 0.1, n_max = 0.1, k_s = 0.1,
+    tonemap = "srgb", exposure = 1.0, color_space = "hdr", threads = 0))]
+#[allow(clippy::too_many_arguments)]
+fn denoise<'py>(
+    py: Python<'py>,
+    color: PyReadonlyArray4<'py, f32>,
+    albedo: PyReadonlyArray4<'py, f32>,
+    normal: PyReadonlyArray4<'py, f32>,
+    depth: PyReadonlyArray3<'py, f32>,
+    offsets: PyReadonlyArray2<'py, f64>,
+    mode: &str,
+    radius: usize,
+    sigma: Option<f32>,
+    k_tex: f32,
+    k_col: f32,
+    z_max: f32,
+    n_max: f32,
+    k_s: f32,
+    tonemap: &str,
+    exposure: f32,
+    color_space: &str,
+    threads: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let mode = core::Mode::parse(mode).map_err(value_error)?;
+    let params = core::FilterParams {
+        radius,
+        sigma,
+        k_tex,
+        k_col,
+        z_max,
+        n_max,
+        k_s,
+        color_space: core::ColorSpace::parse(color_space).map_err(value_error)?,
+        tonemap: tonemap_of(tonemap, exposure)?,
+    };
+    let d = dims_of(&color)?;
+    let offs = offsets_f32(&offsets, d.k)?;
+    let (c, a, n, z) = (
+        slice("color", &color)?,
+        slice("albedo", &albedo)?,
+        slice("normal", &normal)?,
+        slice("depth", &depth)?,
+    );
+    let result = py
+        .detach(|| {
+            let stack = core::StackView::new(d.k, d.h, d.w, c, a, n, z, &offs)?;
+            core::denoise(&stack, mode, &params, core::Exec { threads })
+        })
+        .map_err(value_error)?;
+    let out = PyDict::new(py);
+    let frames = match result.frames {
+        Some(f) => Some(PyArray1::from_vec(py, f).reshape([d.k, d.h, d.w, 3])?),
+        None => None,
+    };
+    out.set_item("frames", frames)?;
+    out.set_item("hdr", result.hdr.into_pyarray(py).reshape([d.h, d.w, 3])?)?;
+    out.set_item("ldr", result.ldr.into_pyarray(py).reshape([d.h, d.w, 3])?)?;
+    out.set_item("nonfinite", result.nonfinite)?;
+    out.set_item("nonfinite_aux", result.nonfinite_aux)?;
+    out.set_item("depth_scale", result.depth_scale)?;
+    Ok(out)
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(hammersley, m)?)?;
+    m.add_function(wrap_pyfunction!(none_offsets, m)?)?;
+    m.add_function(wrap_pyfunction!(tonemap, m)?)?;
+    m.add_function(wrap_pyfunction!(average, m)?)?;
+    m.add_function(wrap_pyfunction!(denoise, m)?)?;
+    m.add("WEIGHT_MIN", core::WEIGHT_MIN)?;
+    m.add("MAX_RADIUS", core::params::MAX_RADIUS)?;
+    Ok(())
+}

@@ -1,0 +1,36 @@
+"""Type stubs of the compiled core (crates/shiftstack-py). Use the `shiftstack` API instead."""
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+WEIGHT_MIN: float
+MAX_RADIUS: int
+
+def hammersley(k: int) -> npt.NDArray[np.float64]: ...
+def none_offsets(k: int) -> npt.NDArray[np.float64]: ...
+def tonemap(
+    image: npt.NDArray[np.float32], operator: str = "srgb", exposure: float = 1.0
+) -> npt.NDArray[np.float32]: ...
+def average(color: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.float32], int]: ...
+def denoise(
+    color: npt.NDArray[np.float32],
+    albedo: npt.NDArray[np.float32],
+    normal: npt.NDArray[np.float32],
+    depth: npt.NDArray[np.float32],
+    offsets: npt.NDArray[np.float64],
+    *,
+    mode: str = "shift",
+    radius: int = 3,
+    sigma: float | None = None,
+    k_tex: float = 0.002,
+    k_col: float = 0.1,
+    z_max: float = 0.1,
+    n_max: float = 0.1,
+    k_s: float = 0.1,
+    tonemap: str = "srgb",
+    exposure: float = 1.0,
+    color_space: str = "hdr",
+    threads: int = 0,
+) -> dict[str, Any]: ...

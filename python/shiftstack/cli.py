@@ -1,0 +1,297 @@
+"""The `shiftstack` command line: render, denoise, info.
+
+Exit status: 0 on success, 2 on bad usage or bad input (one line on stderr), 1 on an
+internal error. A failed command leaves earlier outputs intact (every write is atomic and
+happens only after all the work succeeded).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["main", "build_parser"]
+
+EXIT_OK, EXIT_INTERNAL, EXIT_USAGE = 0, 1, 2
+
+
+class UsageError(Exception):
+    """Bad command-line input found after argument parsing."""
+
+
+def _int_at_least(lo: int):
+    """An argparse type: an integer >= lo."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {v}")
+        return v
+
+    return parse
+
+
+_positive_int = _int_at_least(1)
+_nonneg_int = _int_at_least(0)
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    return v
+
+
+def _add_filter_args(p: argparse.ArgumentParser) -> None:
+    from .denoise import COLOR_SPACES, DEFAULTS, MODES, TONEMAPS
+
+    g = p.add_argument_group("filter parameters (defaults: the paper's)")
+    g.add_argument("--mode", choices=MODES, default=DEFAULTS["mode"],
+                   help="shift: 3D window over the shifted frames; noshift: 2D filter of the "
+                        "frame average with the spread weight (default: %(default)s)")
+    g.add_argument("--radius", type=_nonneg_int, default=DEFAULTS["radius"],
+                   help="window radius r in pixels (default: %(default)s)")
+    g.add_argument("--sigma", type=_positive_float, default=None,
+                   help="spatial standard deviation in pixels (default: (2r + 1) / 4)")
+    for name in ("k_tex", "k_col", "z_max", "n_max", "k_s"):
+        g.add_argument(f"--{name.replace('_', '-')}", dest=name, type=_positive_float,
+                       default=DEFAULTS[name], help="(default: %(default)s)")
+    g.add_argument("--tonemap", choices=TONEMAPS, default=DEFAULTS["tonemap"],
+                   help="tone-mapping operator (default: %(default)s)")
+    g.add_argument("--exposure", type=_positive_float, default=DEFAULTS["exposure"],
+                   help="linear exposure multiplier before tone mapping (default: %(default)s)")
+    g.add_argument("--color-space", dest="color_space", choices=COLOR_SPACES,
+                   default=DEFAULTS["color_space"],
+                   help="values the colour distance is measured on (default: %(default)s)")
+    g.add_argument("--threads", type=_nonneg_int, default=0,
+                   help="worker threads, 0 = all cores (default: %(default)s)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .mitsuba.scenes import BUILTIN_SCENES
+    from .mitsuba.variant import VARIANTS
+    from .stack import OFFSET_SEQUENCES
+
+    parser = argparse.ArgumentParser(
+        prog="shiftstack",
+        description="Render and denoise stacks of sub-pixel-shifted Monte Carlo frames.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("render", help="render a shifted stack with Mitsuba 3",
+                       description="Render K sub-pixel-shifted frames (with depth, normal and "
+                                   "albedo) into a stack directory. Finished frames are kept "
+                                   "if the render is killed; the same command resumes.")
+    r.add_argument("scene", help=f"Mitsuba XML file or built-in scene ({', '.join(BUILTIN_SCENES)})")
+    r.add_argument("--frames", "-k", type=_positive_int, default=16,
+                   help="frames K (default: %(default)s)")
+    r.add_argument("--spp", type=_positive_int, default=4,
+                   help="samples per pixel of each frame (default: %(default)s)")
+    r.add_argument("--offsets", choices=OFFSET_SEQUENCES, default="hammersley",
+                   help="sub-pixel offset sequence (default: %(default)s)")
+    r.add_argument("--width", type=_positive_int, default=None,
+                   help="image width (default: the scene's); alone, keeps the aspect ratio")
+    r.add_argument("--height", type=_positive_int, default=None, help="image height")
+    r.add_argument("--out", "-o", required=True, help="stack directory to write")
+    r.add_argument("--seed", type=_nonneg_int, default=0, help="base seed (default: 0)")
+    r.add_argument("--variant", choices=VARIANTS, default="auto",
+                   help="Mitsuba variant; auto picks llvm_ad_rgb where LLVM 19+ is found "
+                        "(default: %(default)s)")
+    r.add_argument("--reference-spp", type=_positive_int, default=None,
+                   help="also render reference.exr with this many samples in total, spread "
+                        "over the same offsets")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    d = sub.add_parser("denoise", help="denoise a stack directory",
+                       description="Filter a stack with the paper's method and write the "
+                                   "HDR result as EXR (and optionally PNG).")
+    d.add_argument("stack", help="stack directory (or its stack.json)")
+    d.add_argument("--out", "-o", required=True, help="output EXR (linear HDR, R G B)")
+    d.add_argument("--png", default=None, help="also write the tone-mapped result as PNG")
+    d.add_argument("--noisy-png", default=None,
+                   help="also write the plain average of the frames (tone-mapped) as PNG")
+    d.add_argument("--frames-out", default=None,
+                   help="also write the filtered frames F_k as EXRs into this folder")
+    d.add_argument("--ref", default="auto",
+                   help="reference EXR to report PSNR and relMSE against; 'auto' uses "
+                        "reference.exr of the stack where present, 'none' skips "
+                        "(default: %(default)s)")
+    _add_filter_args(d)
+
+    i = sub.add_parser("info", help="describe a stack directory")
+    i.add_argument("stack", help="stack directory (or its stack.json)")
+    i.add_argument("--json", action="store_true", help="machine-readable output")
+    return parser
+
+
+def _check_writable(path: str | None) -> None:
+    if path is None:
+        return
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise UsageError(f"{path}: output folder {parent} does not exist")
+    if Path(path).is_dir():
+        raise UsageError(f"{path}: is a folder, expected a file name")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"{path}: cannot write into {parent}")
+
+
+def cmd_render(a: argparse.Namespace) -> int:
+    from .render import render_stack
+
+    s = render_stack(a.scene, a.out, frames=a.frames, spp=a.spp, offsets=a.offsets,
+                     width=a.width, height=a.height, seed=a.seed, variant=a.variant,
+                     reference_spp=a.reference_spp, progress=not a.no_progress)
+    print(f"{s.out}: {len(s.rendered)} frames rendered, {len(s.skipped)} skipped, "
+          f"reference {s.reference}, {s.seconds:.1f} s ({s.variant})")
+    return EXIT_OK
+
+
+def cmd_denoise(a: argparse.Namespace) -> int:
+    from .denoise import denoise
+    from .exr import write_rgb
+    from .images import tonemap, write_png
+    from .stackdir import frame_file_name, load_stack
+
+    for p in (a.out, a.png, a.noisy_png):
+        _check_writable(p)
+    if a.frames_out and Path(a.frames_out).exists() and not Path(a.frames_out).is_dir():
+        raise UsageError(f"{a.frames_out}: exists and is not a folder")
+    t0 = time.perf_counter()
+    stack = load_stack(a.stack)
+    t_load = time.perf_counter() - t0
+    reference = _load_reference(a.ref, a.stack, stack.width, stack.height)
+    params = {k: getattr(a, k) for k in ("mode", "radius", "sigma", "k_tex", "k_col", "z_max",
+                                          "n_max", "k_s", "tonemap", "exposure", "color_space")}
+    res = denoise(stack, threads=a.threads, **params)
+    average = stack.average()
+    noisy = tonemap(average, a.tonemap, a.exposure)
+    write_rgb(a.out, res.hdr)
+    if a.png:
+        write_png(a.png, res.ldr)
+    if a.noisy_png:
+        write_png(a.noisy_png, noisy)
+    if a.frames_out and res.frames is not None:
+        Path(a.frames_out).mkdir(parents=True, exist_ok=True)
+        for k in range(res.frames.shape[0]):
+            write_rgb(Path(a.frames_out) / frame_file_name(k), res.frames[k])
+    msg = (f"{a.out}: {stack.width}x{stack.height}, K={stack.frames}, mode {a.mode}, "
+           f"r={a.radius}: loaded in {t_load:.2f} s, filtered in {res.seconds:.2f} s")
+    if res.nonfinite or res.nonfinite_aux:
+        msg += (f"; replaced {res.nonfinite} non-finite colour samples and "
+                f"{res.nonfinite_aux} non-finite albedo/normal values")
+    print(msg)
+    if reference is not None:
+        _report(reference, average, noisy, res, a)
+    return EXIT_OK
+
+
+def _load_reference(ref: str, stack_path: str, width: int, height: int) -> Any:
+    from .errors import StackFormatError
+    from .exr import read_channels
+    from .stackdir import _stack_dir
+
+    if ref == "none":
+        return None
+    path = _stack_dir(stack_path) / "reference.exr" if ref == "auto" else Path(ref)
+    if ref == "auto" and not path.is_file():
+        return None
+    ch = read_channels(path)
+    missing = [c for c in "RGB" if c not in ch]
+    if missing:
+        raise StackFormatError(f"{path}: reference lacks channel(s) {', '.join(missing)}")
+    import numpy as np
+
+    img = np.stack([ch["R"], ch["G"], ch["B"]], axis=-1)
+    if img.shape[:2] != (height, width):
+        raise StackFormatError(f"{path}: reference is {img.shape[1]}x{img.shape[0]}, the stack "
+                               f"is {width}x{height}")
+    return img
+
+
+def _report(reference: Any, average: Any, noisy: Any, res: Any, a: argparse.Namespace) -> None:
+    from .images import tonemap
+    from .metrics import psnr, relmse
+
+    ref_ldr = tonemap(reference, a.tonemap, a.exposure)
+    print("                 PSNR (dB, LDR)   relMSE (HDR)")
+    print(f"  average      {psnr(noisy, ref_ldr):14.2f}   {relmse(average, reference):12.5f}")
+    print(f"  denoised     {psnr(res.ldr, ref_ldr):14.2f}   {relmse(res.hdr, reference):12.5f}")
+
+
+def cmd_info(a: argparse.Namespace) -> int:
+    from .stackdir import read_manifest, load_frame, _stack_dir
+
+    d = _stack_dir(a.stack)
+    m = read_manifest(d)
+    for f in m.frames:
+        load_frame(d / f.file, m.width, m.height)
+    info: dict[str, Any] = {
+        "path": str(d),
+        "width": m.width,
+        "height": m.height,
+        "frames": len(m.frames),
+        "frames_planned": m.extra.get("frames_planned", len(m.frames)),
+        "offsets": [list(f.offset) for f in m.frames],
+        "spp": [f.extra.get("spp") for f in m.frames],
+        "renderer": m.extra.get("renderer"),
+        "scene": m.extra.get("scene"),
+        "reference": m.extra.get("reference"),
+    }
+    if a.json:
+        print(json.dumps(info, indent=2))
+        return EXIT_OK
+    spp = [s for s in info["spp"] if s is not None]
+    print(f"{d}: {m.width}x{m.height}, {len(m.frames)} of {info['frames_planned']} frames"
+          + (f", {sum(spp)} spp in total" if spp else ""))
+    if info["renderer"]:
+        r = info["renderer"]
+        print(f"  renderer: {r.get('name')} {r.get('version', '')} {r.get('variant', '')}")
+    if info["scene"]:
+        print(f"  scene: {info['scene'].get('name')}")
+    if info["reference"]:
+        print(f"  reference: {info['reference'].get('file')} "
+              f"({info['reference'].get('spp')} spp)")
+    for f in m.frames:
+        print(f"  {f.file}  offset ({f.offset[0]:+.4f}, {f.offset[1]:+.4f})"
+              + (f"  {f.extra['spp']} spp" if "spp" in f.extra else ""))
+    return EXIT_OK
+
+
+COMMANDS = {"render": cmd_render, "denoise": cmd_denoise, "info": cmd_info}
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .errors import ShiftstackError
+
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    try:
+        return COMMANDS[a.command](a)
+    except (UsageError, ShiftstackError, ValueError, OSError) as e:
+        print(f"shiftstack {a.command}: error: {' '.join(str(e).split())}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"shiftstack {a.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # a bug: say so in one line, traceback on request
+        if os.environ.get("SHIFTSTACK_DEBUG"):
+            raise
+        print(f"shiftstack {a.command}: internal error: {type(e).__name__}: {e} "
+              "(set SHIFTSTACK_DEBUG=1 for a traceback)", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,132 @@
+"""`denoise`: the paper's filter on a stack, through the Rust core."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import _core
+from .stack import Stack
+
+__all__ = ["Result", "denoise", "MODES", "TONEMAPS", "COLOR_SPACES", "DEFAULTS"]
+
+MODES = ("shift", "noshift")
+TONEMAPS = ("srgb", "reinhard", "aces")
+COLOR_SPACES = ("hdr", "tonemapped")
+#: The paper's parameters (METHOD.md section 2); `sigma=None` means (2 * radius + 1) / 4.
+DEFAULTS: dict[str, Any] = {
+    "mode": "shift",
+    "radius": 3,
+    "sigma": None,
+    "k_tex": 0.002,
+    "k_col": 0.1,
+    "z_max": 0.1,
+    "n_max": 0.1,
+    "k_s": 0.1,
+    "tonemap": "srgb",
+    "exposure": 1.0,
+    "color_space": "hdr",
+}
+
+
+@dataclass
+class Result:
+    """What `denoise` returns.
+
+    ldr: (H, W, 3) float32, sRGB-encoded, in [0, 1]; hdr: (H, W, 3) float32, linear;
+    frames: (K, H, W, 3) float32 filtered HDR frames F_k (mode "shift"; None for "noshift");
+    nonfinite: colour samples (frame, pixel) with a NaN/Inf channel, replaced by black;
+    nonfinite_aux: non-finite albedo/normal values, replaced by 0.
+    """
+
+    ldr: np.ndarray
+    hdr: np.ndarray
+    frames: np.ndarray | None
+    nonfinite: int
+    nonfinite_aux: int = 0
+    depth_scale: float = 1.0
+    params: dict[str, Any] = field(default_factory=dict)
+    seconds: float = 0.0
+
+
+def _choice(name: str, value: Any, options: tuple[str, ...]) -> str:
+    if value not in options:
+        raise ValueError(f"{name} must be one of {', '.join(map(repr, options))}, got {value!r}")
+    return str(value)
+
+
+def _positive(name: str, value: Any) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return v
+
+
+def _nonneg_int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if value < 0:
+        raise ValueError(f"{name} must be >= 0, got {value}")
+    return int(value)
+
+
+def denoise(
+    stack: Stack,
+    *,
+    mode: str = "shift",
+    radius: int = 3,
+    sigma: float | None = None,
+    k_tex: float = 0.002,
+    k_col: float = 0.1,
+    z_max: float = 0.1,
+    n_max: float = 0.1,
+    k_s: float = 0.1,
+    tonemap: str = "srgb",
+    exposure: float = 1.0,
+    color_space: str = "hdr",
+    threads: int = 0,
+) -> Result:
+    """Filters `stack` with the method of Nikerova, Frolov and Voloboy.
+
+    mode "shift": every frame through the 3D-window cross-bilateral filter, then
+    LDR = mean_k T(F_k) and HDR = mean_k F_k. Mode "noshift": the 2D filter of the frame
+    average with the spread weight (the offsets are not used). `threads`: 0 = all cores,
+    1 = serial; the result is bitwise the same for any value. Raises ValueError on bad input.
+    """
+    if not isinstance(stack, Stack):
+        raise ValueError(f"stack must be a shiftstack.Stack, got {type(stack).__name__}")
+    params = {
+        "mode": _choice("mode", mode, MODES),
+        "radius": _nonneg_int("radius", radius),
+        "sigma": None if sigma is None else _positive("sigma", sigma),
+        "k_tex": _positive("k_tex", k_tex),
+        "k_col": _positive("k_col", k_col),
+        "z_max": _positive("z_max", z_max),
+        "n_max": _positive("n_max", n_max),
+        "k_s": _positive("k_s", k_s),
+        "tonemap": _choice("tonemap", tonemap, TONEMAPS),
+        "exposure": _positive("exposure", exposure),
+        "color_space": _choice("color_space", color_space, COLOR_SPACES),
+    }
+    threads = _nonneg_int("threads", threads)
+    t0 = time.perf_counter()
+    out = _core.denoise(
+        stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets,
+        threads=threads, **params,
+    )
+    return Result(
+        ldr=out["ldr"],
+        hdr=out["hdr"],
+        frames=out["frames"],
+        nonfinite=int(out["nonfinite"]),
+        nonfinite_aux=int(out["nonfinite_aux"]),
+        depth_scale=float(out["depth_scale"]),
+        params=params,
+        seconds=time.perf_counter() - t0,
+    )

@@ -1,0 +1,21 @@
+"""One exception hierarchy for everything shiftstack refuses to do."""
+
+from __future__ import annotations
+
+__all__ = ["ShiftstackError", "StackFormatError", "RenderError", "DependencyError"]
+
+
+class ShiftstackError(Exception):
+    """Root of shiftstack's own errors: bad input or an unmet requirement, never a bug."""
+
+
+class StackFormatError(ShiftstackError, ValueError):
+    """A stack directory, manifest or frame file is missing, malformed or inconsistent."""
+
+
+class RenderError(ShiftstackError):
+    """The renderer could not load a scene or render a frame."""
+
+
+class DependencyError(ShiftstackError, ImportError):
+    """An optional dependency (Mitsuba 3, an LLVM library) is missing."""

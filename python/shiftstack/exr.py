@@ -1,0 +1,74 @@
+"""OpenEXR reading and writing of named float channels (through the `OpenEXR` package)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import write_atomic
+from .errors import StackFormatError
+
+__all__ = ["read_channels", "write_channels", "write_rgb"]
+
+
+def read_channels(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
+    """Every channel of the first part of an EXR file, as float32 (H, W) arrays.
+
+    Half and float channels are accepted (half is widened); a file that cannot be read
+    raises `StackFormatError` naming it.
+    """
+    import OpenEXR
+
+    path = Path(path)
+    if not path.is_file():
+        raise StackFormatError(f"{path}: file not found")
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as f:
+            channels = {name: ch.pixels for name, ch in f.channels().items()}
+    except Exception as e:  # the bindings raise RuntimeError or ValueError for bad files
+        raise StackFormatError(f"{path}: not a readable OpenEXR file ({_one_line(e)})") from None
+    out = {}
+    for name, pixels in channels.items():
+        if pixels is None or pixels.ndim != 2:
+            raise StackFormatError(f"{path}: channel {name!r} has no 2D pixel data")
+        if pixels.dtype.kind != "f":
+            raise StackFormatError(
+                f"{path}: channel {name!r} is {pixels.dtype} (expected half or float)"
+            )
+        out[name] = np.ascontiguousarray(pixels, dtype=np.float32)
+    return out
+
+
+def _one_line(e: BaseException) -> str:
+    return " ".join(str(e).split()) or type(e).__name__
+
+
+def write_channels(
+    path: str | os.PathLike[str],
+    channels: dict[str, np.ndarray],
+    attributes: dict[str, object] | None = None,
+) -> None:
+    """Writes float32 (H, W) channels to a ZIP-compressed scanline EXR, atomically."""
+    import OpenEXR
+
+    data = {name: np.ascontiguousarray(a, dtype=np.float32) for name, a in channels.items()}
+    header: dict[str, object] = {
+        "compression": OpenEXR.ZIP_COMPRESSION,
+        "type": OpenEXR.scanlineimage,
+    }
+    if attributes:
+        header.update(attributes)
+
+    def _write(tmp: Path) -> None:
+        with OpenEXR.File(header, data) as f:
+            f.write(str(tmp))
+
+    write_atomic(path, _write)
+
+
+def write_rgb(path: str | os.PathLike[str], rgb: np.ndarray) -> None:
+    """Writes an (H, W, 3) linear image as channels R, G, B."""
+    rgb = np.asarray(rgb, dtype=np.float32)
+    write_channels(path, {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]})

@@ -1,0 +1,107 @@
+"""The command line: outputs, exit codes, one-line errors, earlier outputs kept on failure."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import synthetic_stack
+from PIL import Image
+
+import shiftstack
+from shiftstack.cli import main
+from shiftstack.exr import read_channels
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "shiftstack", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture
+def stack_dir(tmp_path):
+    s = synthetic_stack(k=3, h=8, w=9, seed=30)
+    s.save(tmp_path / "stack")
+    return s, tmp_path / "stack"
+
+
+def test_denoise_writes_exr_and_pngs_equal_to_the_api(tmp_path, stack_dir):
+    s, d = stack_dir
+    out = tmp_path / "den.exr"
+    r = run("denoise", d, "--out", out, "--png", tmp_path / "den.png",
+            "--noisy-png", tmp_path / "noisy.png", "--radius", "2", "--k-col", "0.5")
+    assert r.returncode == 0, r.stderr
+    want = shiftstack.denoise(s, radius=2, k_col=0.5)
+    ch = read_channels(out)
+    np.testing.assert_array_equal(np.stack([ch["R"], ch["G"], ch["B"]], -1), want.hdr)
+    png = np.asarray(Image.open(tmp_path / "den.png"))
+    assert png.shape == (8, 9, 3)
+    np.testing.assert_array_equal(png, shiftstack.images.to_uint8(want.ldr))
+    noisy = np.asarray(Image.open(tmp_path / "noisy.png"))
+    np.testing.assert_array_equal(noisy, shiftstack.images.to_uint8(shiftstack.tonemap(s.average())))
+
+
+def test_denoise_noshift_and_frames_out(tmp_path, stack_dir):
+    _, d = stack_dir
+    assert main(["denoise", str(d), "--out", str(tmp_path / "a.exr"), "--mode", "noshift"]) == 0
+    assert main(["denoise", str(d), "--out", str(tmp_path / "b.exr"),
+                 "--frames-out", str(tmp_path / "frames")]) == 0
+    assert len(list((tmp_path / "frames").glob("*.exr"))) == 3
+
+
+def test_info(stack_dir):
+    _, d = stack_dir
+    r = run("info", d)
+    assert r.returncode == 0 and "9x8, 3 of 3 frames" in r.stdout
+    r = run("info", d, "--json")
+    assert json.loads(r.stdout)["frames"] == 3
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--radius", "-1"], "expected an integer >= 0"),
+        (["--k-col", "0"], "expected a finite number > 0"),
+        (["--mode", "fast"], "invalid choice"),
+    ],
+)
+def test_bad_parameters_exit_2(tmp_path, stack_dir, args, message):
+    _, d = stack_dir
+    r = run("denoise", d, "--out", tmp_path / "x.exr", *args)
+    assert r.returncode == 2 and message in r.stderr
+    assert not (tmp_path / "x.exr").exists()
+
+
+def test_bad_stack_exits_2_with_one_line_and_keeps_outputs(tmp_path, stack_dir):
+    _, d = stack_dir
+    out = tmp_path / "den.exr"
+    assert main(["denoise", str(d), "--out", str(out)]) == 0
+    before = out.read_bytes()
+    (d / "frame_0001.exr").write_bytes(b"garbage")
+    r = run("denoise", d, "--out", out, "--png", tmp_path / "den.png")
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "frame_0001.exr" in lines[0] and "Traceback" not in r.stderr
+    assert out.read_bytes() == before
+    assert not (tmp_path / "den.png").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["den.exr", "stack"]
+
+
+def test_missing_output_folder_is_refused_before_work(tmp_path, stack_dir):
+    _, d = stack_dir
+    r = run("denoise", d, "--out", tmp_path / "no" / "x.exr")
+    assert r.returncode == 2 and "does not exist" in r.stderr
+
+
+def test_info_on_a_non_stack(tmp_path):
+    r = run("info", tmp_path)
+    assert r.returncode == 2 and "no stack.json" in r.stderr
+
+
+def test_usage_errors_exit_2():
+    assert run().returncode == 2
+    assert run("denoise").returncode == 2
+    assert run("render", "cornell").returncode == 2  # --out missing

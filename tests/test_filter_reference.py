@@ -1,0 +1,66 @@
+"""The Rust filter against the plain numpy reference of METHOD.md (tests/reference.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import synthetic_stack
+from reference import reference_denoise
+
+import shiftstack
+
+PARAM_SETS = [
+    {},  # the paper's defaults
+    {"radius": 2, "k_col": 1.0, "k_tex": 0.05},
+    {"radius": 1, "sigma": 3.0, "k_col": 4.0, "z_max": 0.5, "n_max": 0.5},
+    {"radius": 3, "k_col": 0.3, "color_space": "tonemapped", "tonemap": "reinhard"},
+    {"radius": 2, "k_col": 2.0, "tonemap": "aces", "exposure": 0.5, "k_s": 0.5},
+    {"radius": 0},
+]
+
+
+def _compare(stack, params, mode):
+    got = shiftstack.denoise(stack, mode=mode, **params)
+    ref_params = dict(params)
+    if "tonemap" in ref_params:
+        ref_params["tonemap_op"] = ref_params.pop("tonemap")
+    want = reference_denoise(stack.color, stack.albedo, stack.normal, stack.depth,
+                             stack.offsets, mode=mode, **ref_params)
+    np.testing.assert_allclose(got.hdr, want["hdr"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got.ldr, want["ldr"], rtol=1e-5, atol=1e-6)
+    if mode == "shift":
+        np.testing.assert_allclose(got.frames, want["frames"], rtol=1e-5, atol=1e-6)
+    else:
+        assert got.frames is None
+    assert got.nonfinite == want["nonfinite"]
+    assert got.nonfinite_aux == want["nonfinite_aux"]
+
+
+@pytest.mark.parametrize("params", PARAM_SETS, ids=lambda p: ",".join(f"{k}={v}" for k, v in p.items()) or "defaults")
+@pytest.mark.parametrize("mode", ["shift", "noshift"])
+def test_matches_reference(params, mode):
+    stack = synthetic_stack(k=4, h=11, w=13, seed=1, offsets="hammersley" if mode == "shift" else "none")
+    _compare(stack, params, mode)
+
+
+def test_matches_reference_with_more_frames_and_nonfinite_samples():
+    stack = synthetic_stack(k=6, h=9, w=10, seed=2)
+    stack.color[1, 2, 3, 0] = np.nan
+    stack.color[4, 5, 6] = np.inf
+    stack.albedo[0, 0, 0, 1] = np.nan
+    _compare(stack, {"k_col": 0.8, "radius": 2}, "shift")
+    _compare(stack, {"k_col": 0.8, "radius": 2}, "noshift")
+
+
+def test_matches_reference_on_a_non_square_single_frame():
+    stack = synthetic_stack(k=1, h=5, w=17, seed=3)
+    _compare(stack, {"k_col": 0.5}, "shift")
+
+
+def test_the_window_spans_all_frames():
+    """A 3D window: frame 0's output mixes in the other frames' samples."""
+    stack = synthetic_stack(k=4, features="flat", seed=4)
+    stack.color[:] = 0.0
+    stack.color[1:] = 1.0
+    res = shiftstack.denoise(stack, radius=1, k_col=100.0)
+    assert 0.5 < res.frames[0].mean() < 1.0

@@ -1,0 +1,44 @@
+"""Variant selection (no Mitsuba needed)."""
+
+from __future__ import annotations
+
+import pytest
+
+from shiftstack.errors import DependencyError
+from shiftstack.mitsuba import variant
+
+
+def test_scalar_when_requested(monkeypatch):
+    assert variant.choose_variant("scalar_rgb").variant == "scalar_rgb"
+
+
+def test_auto_falls_back_to_scalar_without_llvm(monkeypatch):
+    monkeypatch.delenv("DRJIT_LIBLLVM_PATH", raising=False)
+    monkeypatch.setattr(variant, "find_llvm", lambda: None)
+    c = variant.choose_variant("auto")
+    assert c.variant == "scalar_rgb" and "no LLVM" in c.reason
+    with pytest.raises(DependencyError, match="libllvm19"):
+        variant.choose_variant("llvm_ad_rgb")
+
+
+def test_auto_uses_llvm_where_found(monkeypatch, tmp_path):
+    lib = tmp_path / "libLLVM.so.19.1"
+    lib.write_bytes(b"")
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", str(lib))
+    c = variant.choose_variant("auto")
+    assert c.variant == "llvm_ad_rgb" and c.llvm_path == str(lib)
+
+
+def test_old_llvm_versions_are_not_picked(monkeypatch, tmp_path):
+    for name in ("libLLVM-15.so.1", "libLLVM.so.16.0", "libLLVM-19.so.1", "libLLVM.so.20.1"):
+        (tmp_path / name).write_bytes(b"")
+    monkeypatch.setattr(variant, "_LLVM_GLOBS", (str(tmp_path / "libLLVM*"),))
+    assert variant.find_llvm().endswith("libLLVM.so.20.1")
+    (tmp_path / "libLLVM-19.so.1").unlink()
+    (tmp_path / "libLLVM.so.20.1").unlink()
+    assert variant.find_llvm() is None
+
+
+def test_unknown_variant():
+    with pytest.raises(ValueError, match="unknown variant"):
+        variant.choose_variant("cuda_ad_rgb")
