@@ -110,3 +110,17 @@ def test_tonemap_operators_match_their_formulas():
         for exposure in (0.5, 1.0, 2.0):
             got = shiftstack.tonemap(x, op, exposure)
             np.testing.assert_allclose(got, ref_tonemap(x, op, exposure), rtol=1e-5, atol=1e-6)
+
+
+def test_progress_bar_path_gives_the_same_result(capsys):
+    s = synthetic_stack(k=3, h=9, w=8, seed=12)
+    quiet = shiftstack.denoise(s, k_col=0.5)
+    shown = shiftstack.denoise(s, k_col=0.5, progress=True)
+    assert quiet.frames.tobytes() == shown.frames.tobytes()
+    assert "27/27" in capsys.readouterr().err
+
+
+def test_progress_bar_path_raises_the_cores_errors():
+    s = synthetic_stack(k=2, h=4, w=4)
+    with pytest.raises(ValueError, match="radius"):
+        shiftstack.denoise(s, radius=1000, progress=True)

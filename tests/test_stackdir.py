@@ -74,6 +74,8 @@ def test_minimal_foreign_stack_with_half_floats_loads(tmp_path):
         (lambda m: m.update(height=-4), "'height' must be a positive integer"),
         (lambda m: m.update(width="7"), "'width' must be a positive integer"),
         (lambda m: m.update(width=8), "frame is 7x6 pixels, the manifest says 8x6"),
+        (lambda m: m.update(width=60000, height=60000), "the manifest says 60000x60000"),
+        (lambda m: m.update(width=7.5), "'width' must be a positive integer"),
         (lambda m: m.update(frames=[]), "'frames' must be a non-empty list"),
         (lambda m: m["frames"][1].pop("offset"), r"frames\[1\] needs 'file' and 'offset'"),
         (lambda m: m["frames"][1].update(offset=[0.1]), r"frames\[1\]: 'offset' must be two"),
@@ -91,6 +93,14 @@ def test_bad_manifest(tmp_path, edit, message):
     _write_manifest(d, m)
     with pytest.raises(shiftstack.StackFormatError, match=message):
         shiftstack.load_stack(d)
+
+
+def test_integral_float_sizes_are_accepted(tmp_path):
+    _, d = _save(tmp_path)
+    m = _manifest(d)
+    m.update(width=7.0, height=6.0)
+    _write_manifest(d, m)
+    assert shiftstack.load_stack(d).width == 7
 
 
 def test_not_json(tmp_path):

@@ -8,6 +8,13 @@ import numpy.typing as npt
 WEIGHT_MIN: float
 MAX_RADIUS: int
 
+class Progress:
+    def __init__(self) -> None: ...
+    @property
+    def done(self) -> int: ...
+    @property
+    def total(self) -> int: ...
+
 def hammersley(k: int) -> npt.NDArray[np.float64]: ...
 def none_offsets(k: int) -> npt.NDArray[np.float64]: ...
 def tonemap(
@@ -33,4 +40,5 @@ def denoise(
     exposure: float = 1.0,
     color_space: str = "hdr",
     threads: int = 0,
+    progress: Progress | None = None,
 ) -> dict[str, Any]: ...

@@ -123,6 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the plain average of the frames (tone-mapped) as PNG")
     d.add_argument("--frames-out", default=None,
                    help="also write the filtered frames F_k as EXRs into this folder")
+    d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.add_argument("--ref", default="auto",
                    help="reference EXR to report PSNR and relMSE against; 'auto' uses "
                         "reference.exr of the stack where present, 'none' skips "
@@ -174,7 +175,7 @@ def cmd_denoise(a: argparse.Namespace) -> int:
     reference = _load_reference(a.ref, a.stack, stack.width, stack.height)
     params = {k: getattr(a, k) for k in ("mode", "radius", "sigma", "k_tex", "k_col", "z_max",
                                           "n_max", "k_s", "tonemap", "exposure", "color_space")}
-    res = denoise(stack, threads=a.threads, **params)
+    res = denoise(stack, threads=a.threads, progress=not a.no_progress, **params)
     average = stack.average()
     noisy = tonemap(average, a.tonemap, a.exposure)
     write_rgb(a.out, res.hdr)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -91,13 +93,15 @@ def denoise(
     exposure: float = 1.0,
     color_space: str = "hdr",
     threads: int = 0,
+    progress: bool = False,
 ) -> Result:
     """Filters `stack` with the method of Nikerova, Frolov and Voloboy.
 
     mode "shift": every frame through the 3D-window cross-bilateral filter, then
     LDR = mean_k T(F_k) and HDR = mean_k F_k. Mode "noshift": the 2D filter of the frame
     average with the spread weight (the offsets are not used). `threads`: 0 = all cores,
-    1 = serial; the result is bitwise the same for any value. Raises ValueError on bad input.
+    1 = serial; the result is bitwise the same for any value. `progress`: show a progress
+    bar on stderr. Raises ValueError on bad input.
     """
     if not isinstance(stack, Stack):
         raise ValueError(f"stack must be a shiftstack.Stack, got {type(stack).__name__}")
@@ -116,10 +120,11 @@ def denoise(
     }
     threads = _nonneg_int("threads", threads)
     t0 = time.perf_counter()
-    out = _core.denoise(
-        stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets,
-        threads=threads, **params,
-    )
+    args = (stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets)
+    if progress:
+        out = _with_progress_bar(args, threads=threads, **params)
+    else:
+        out = _core.denoise(*args, threads=threads, **params)
     return Result(
         ldr=out["ldr"],
         hdr=out["hdr"],
@@ -130,3 +135,31 @@ def denoise(
         params=params,
         seconds=time.perf_counter() - t0,
     )
+
+
+def _with_progress_bar(args: tuple[Any, ...], **kwargs: Any) -> dict[str, Any]:
+    """Runs the core in a worker thread (it releases the GIL) and follows its row counter."""
+    from tqdm import tqdm
+
+    counter = _core.Progress()
+    box: dict[str, Any] = {}
+
+    def work() -> None:
+        try:
+            box["out"] = _core.denoise(*args, progress=counter, **kwargs)
+        except BaseException as e:  # re-raised in the caller's thread
+            box["error"] = e
+
+    worker = threading.Thread(target=work, name="shiftstack-denoise", daemon=True)
+    worker.start()
+    with tqdm(total=None, unit="row", desc="denoise", file=sys.stderr,
+              dynamic_ncols=True) as bar:
+        while worker.is_alive():
+            worker.join(0.2)
+            if counter.total:
+                bar.total = counter.total
+                bar.n = counter.done
+                bar.refresh()
+    if "error" in box:
+        raise box["error"]
+    return box["out"]

@@ -89,6 +89,9 @@ def _positive_int(data: dict[str, Any], key: str, where: str) -> int:
     if key not in data:
         raise StackFormatError(f"{where}: missing required key {key!r}")
     v = data[key]
+    # Integral floats (256.0) are accepted: some JSON writers have no integer type.
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
     if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
         raise StackFormatError(f"{where}: {key!r} must be a positive integer, got {v!r}")
     if v > 1 << 16:
@@ -195,12 +198,15 @@ def load_stack(path: str | os.PathLike[str]) -> Stack:
     d = _stack_dir(path)
     m = read_manifest(d)
     k, h, w = len(m.frames), m.height, m.width
+    # The first frame is read before the stack is allocated, so that a manifest claiming a
+    # huge size fails on the frame's real size instead of allocating for the claim.
+    first = load_frame(d / m.frames[0].file, w, h)
     color = np.empty((k, h, w, 3), np.float32)
     albedo = np.empty_like(color)
     normal = np.empty_like(color)
     depth = np.empty((k, h, w), np.float32)
     for i, f in enumerate(m.frames):
-        fr = load_frame(d / f.file, w, h)
+        fr = first if i == 0 else load_frame(d / f.file, w, h)
         color[i], albedo[i], normal[i], depth[i] = (
             fr["color"], fr["albedo"], fr["normal"], fr["depth"]
         )

@@ -30,7 +30,7 @@ pub fn denoise(
     stack: &StackView,
     mode: Mode,
     params: &FilterParams,
-    exec: Exec,
+    exec: &Exec,
 ) -> Result<Denoised> {
     params.validate()?;
     let w = stack.width;

@@ -4,15 +4,68 @@
 
 use crate::error::{Error, Result};
 use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
 
-/// Thread count for heavy work: 0 = rayon's default (all cores), 1 = serial, n = n threads.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// Work done so far, readable from another thread while a filter runs (for progress bars).
+#[derive(Debug, Default)]
+pub struct Progress {
+    done: AtomicUsize,
+    total: AtomicUsize,
+}
+
+impl Progress {
+    pub fn done(&self) -> usize {
+        self.done.load(Ordering::Relaxed)
+    }
+
+    /// Units of work of the running job (0 before it starts).
+    pub fn total(&self) -> usize {
+        self.total.load(Ordering::Relaxed)
+    }
+
+    pub(crate) fn start(&self, total: usize) {
+        self.done.store(0, Ordering::Relaxed);
+        self.total.store(total, Ordering::Relaxed);
+    }
+
+    pub(crate) fn step(&self) {
+        self.done.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// How heavy work runs. `threads`: 0 = rayon's default (all cores), 1 = serial,
+/// n = n threads. `progress`, where given, counts finished rows of the filter.
+#[derive(Debug, Clone, Default)]
 pub struct Exec {
     pub threads: usize,
+    pub progress: Option<Arc<Progress>>,
 }
 
 impl Exec {
-    pub const SERIAL: Exec = Exec { threads: 1 };
+    pub const SERIAL: Exec = Exec {
+        threads: 1,
+        progress: None,
+    };
+
+    pub fn with_threads(threads: usize) -> Self {
+        Self {
+            threads,
+            progress: None,
+        }
+    }
+
+    pub(crate) fn start(&self, total: usize) {
+        if let Some(p) = &self.progress {
+            p.start(total);
+        }
+    }
+
+    pub(crate) fn step(&self) {
+        if let Some(p) = &self.progress {
+            p.step();
+        }
+    }
 
     /// Calls `f(row_index, row)` for every `row_len`-sized chunk of `out`.
     pub fn for_each_row<F>(&self, out: &mut [f32], row_len: usize, f: F) -> Result<()>

@@ -135,14 +135,16 @@ impl Kernel {
     }
 
     /// Filters every frame: returns (K, H, W, 3) interleaved.
-    pub fn run(&self, prep: &Prepared, exec: Exec) -> Result<Vec<f32>> {
+    pub fn run(&self, prep: &Prepared, exec: &Exec) -> Result<Vec<f32>> {
         let (k, h, w) = (prep.frames, prep.height, prep.width);
         let mut out = vec![0.0_f32; k * h * w * 3];
+        exec.start(k * h);
         exec.for_each_row(&mut out, w * 3, |row, dst| {
             let (frame, y) = (row / h, row % h);
             for (x, px) in dst.chunks_exact_mut(3).enumerate() {
                 px.copy_from_slice(&self.pixel(prep, frame, x, y));
             }
+            exec.step();
         })?;
         Ok(out)
     }

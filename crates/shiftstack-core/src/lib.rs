@@ -18,7 +18,7 @@ pub mod tonemap;
 
 pub use denoise::{average, denoise, Denoised};
 pub use error::{Error, Result};
-pub use exec::Exec;
+pub use exec::{Exec, Progress};
 pub use kernel::WEIGHT_MIN;
 pub use params::{ColorSpace, FilterParams, Mode};
 pub use stack::StackView;

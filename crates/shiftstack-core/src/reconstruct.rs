@@ -10,7 +10,7 @@ fn mean_of_frames(
     frames: &[f32],
     k: usize,
     row_len: usize,
-    exec: Exec,
+    exec: &Exec,
     map: impl Fn(f32) -> f32 + Sync + Send,
 ) -> Result<Vec<f32>> {
     let n = frames.len() / k;
@@ -34,12 +34,12 @@ pub fn mean_tonemapped(
     k: usize,
     width: usize,
     tonemap: &Tonemap,
-    exec: Exec,
+    exec: &Exec,
 ) -> Result<Vec<f32>> {
     mean_of_frames(frames, k, width * 3, exec, |c| tonemap.channel(c))
 }
 
 /// `(1/K) sum_k F_k`: the HDR output.
-pub fn mean_hdr(frames: &[f32], k: usize, width: usize, exec: Exec) -> Result<Vec<f32>> {
+pub fn mean_hdr(frames: &[f32], k: usize, width: usize, exec: &Exec) -> Result<Vec<f32>> {
     mean_of_frames(frames, k, width * 3, exec, |c| c)
 }

@@ -88,7 +88,7 @@ fn constant_stack_stays_constant() {
     let mut s = synthetic(4, 6, 7, 1);
     s.color.iter_mut().for_each(|v| *v = 0.37);
     for mode in [Mode::Shift, Mode::NoShift] {
-        let r = denoise(&s.view(), mode, &params_wide(), Exec::SERIAL).unwrap();
+        let r = denoise(&s.view(), mode, &params_wide(), &Exec::SERIAL).unwrap();
         for v in &r.hdr {
             assert!((v - 0.37).abs() < 1e-6, "{mode:?}: {v}");
         }
@@ -112,7 +112,7 @@ fn one_frame_with_wide_range_kernels_is_a_gaussian_blur() {
         n_max: 1e6,
         ..Default::default()
     };
-    let r = denoise(&s.view(), Mode::Shift, &p, Exec::SERIAL).unwrap();
+    let r = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap();
     let sigma = p.sigma() as f64;
     let (h, w) = (s.h as i64, s.w as i64);
     for y in 0..h {
@@ -150,8 +150,8 @@ fn permuting_frames_permutes_the_filtered_frames() {
         t.offsets[dst] = s.offsets[src];
     }
     let p = params_wide();
-    let fs = denoise(&s.view(), Mode::Shift, &p, Exec::SERIAL).unwrap().frames.unwrap();
-    let ft = denoise(&t.view(), Mode::Shift, &p, Exec::SERIAL).unwrap().frames.unwrap();
+    let fs = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap().frames.unwrap();
+    let ft = denoise(&t.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap().frames.unwrap();
     for (dst, &src) in perm.iter().enumerate() {
         let a = &ft[dst * npix * 3..(dst + 1) * npix * 3];
         let b = &fs[src * npix * 3..(src + 1) * npix * 3];
@@ -165,9 +165,9 @@ fn permuting_frames_permutes_the_filtered_frames() {
 fn bitwise_identical_for_any_thread_count() {
     let s = synthetic(4, 13, 17, 4);
     for mode in [Mode::Shift, Mode::NoShift] {
-        let base = denoise(&s.view(), mode, &params_wide(), Exec::SERIAL).unwrap();
+        let base = denoise(&s.view(), mode, &params_wide(), &Exec::SERIAL).unwrap();
         for threads in [0, 2, 3] {
-            let r = denoise(&s.view(), mode, &params_wide(), Exec { threads }).unwrap();
+            let r = denoise(&s.view(), mode, &params_wide(), &Exec::with_threads(threads)).unwrap();
             assert_eq!(r.hdr, base.hdr);
             assert_eq!(r.ldr, base.ldr);
             assert_eq!(r.frames, base.frames);
@@ -181,7 +181,7 @@ fn a_sample_unlike_all_neighbours_keeps_its_value() {
     let centre = 2 * 5 + 2;
     s.normal[centre * 3..centre * 3 + 3].copy_from_slice(&[1.0, 0.0, 0.0]);
     s.color[centre * 3] = 42.0;
-    let r = denoise(&s.view(), Mode::Shift, &FilterParams::default(), Exec::SERIAL).unwrap();
+    let r = denoise(&s.view(), Mode::Shift, &FilterParams::default(), &Exec::SERIAL).unwrap();
     assert_eq!(r.frames.unwrap()[centre * 3], 42.0);
 }
 
@@ -193,7 +193,7 @@ fn noshift_pixel_with_all_weights_zero_is_the_plain_average() {
         k_s: 1e-4,
         ..params_wide()
     };
-    let r = denoise(&s.view(), Mode::NoShift, &p, Exec::SERIAL).unwrap();
+    let r = denoise(&s.view(), Mode::NoShift, &p, &Exec::SERIAL).unwrap();
     let (avg, _) = average(&s.view());
     // Every pixel's frames disagree by far more than k_s, so every weight underflows.
     for (a, b) in r.hdr.iter().zip(&avg) {
@@ -209,7 +209,7 @@ fn nonfinite_samples_are_replaced_and_counted() {
     s.color[5] = f32::NEG_INFINITY;
     s.albedo[7] = f32::NAN;
     for mode in [Mode::Shift, Mode::NoShift] {
-        let r = denoise(&s.view(), mode, &params_wide(), Exec::SERIAL).unwrap();
+        let r = denoise(&s.view(), mode, &params_wide(), &Exec::SERIAL).unwrap();
         assert_eq!(r.nonfinite, 2, "{mode:?}");
         assert_eq!(r.nonfinite_aux, 1);
         assert!(r.hdr.iter().chain(&r.ldr).all(|v| v.is_finite()));
@@ -221,7 +221,7 @@ fn nonfinite_samples_are_replaced_and_counted() {
 #[test]
 fn ldr_is_the_mean_of_tonemapped_frames() {
     let s = synthetic(4, 5, 5, 8);
-    let r = denoise(&s.view(), Mode::Shift, &params_wide(), Exec::SERIAL).unwrap();
+    let r = denoise(&s.view(), Mode::Shift, &params_wide(), &Exec::SERIAL).unwrap();
     let f = r.frames.unwrap();
     let n = 25 * 3;
     let t = Tonemap::default();
@@ -235,12 +235,26 @@ fn ldr_is_the_mean_of_tonemapped_frames() {
 }
 
 #[test]
+fn progress_counts_every_row() {
+    let s = synthetic(3, 7, 5, 10);
+    let progress = std::sync::Arc::new(Progress::default());
+    let exec = Exec {
+        threads: 2,
+        progress: Some(progress.clone()),
+    };
+    denoise(&s.view(), Mode::Shift, &params_wide(), &exec).unwrap();
+    assert_eq!((progress.done(), progress.total()), (21, 21));
+    denoise(&s.view(), Mode::NoShift, &params_wide(), &exec).unwrap();
+    assert_eq!((progress.done(), progress.total()), (7, 7));
+}
+
+#[test]
 fn bad_parameters_are_errors_not_panics() {
     let s = synthetic(2, 3, 3, 9);
     let p = FilterParams {
         k_col: 0.0,
         ..Default::default()
     };
-    let e = denoise(&s.view(), Mode::Shift, &p, Exec::SERIAL).unwrap_err();
+    let e = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap_err();
     assert!(e.to_string().contains("k_col"), "{e}");
 }

@@ -12,6 +12,32 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use shiftstack_core as core;
+use std::sync::Arc;
+
+/// Progress() -> a counter of filtered rows that another thread can read while
+/// `denoise(..., progress=p)` runs with the GIL released.
+#[pyclass(frozen)]
+struct Progress(Arc<core::Progress>);
+
+#[pymethods]
+impl Progress {
+    #[new]
+    fn new() -> Self {
+        Self(Arc::new(core::Progress::default()))
+    }
+
+    /// Rows filtered so far.
+    #[getter]
+    fn done(&self) -> usize {
+        self.0.done()
+    }
+
+    /// Rows of the running job (0 before it starts).
+    #[getter]
+    fn total(&self) -> usize {
+        self.0.total()
+    }
+}
 
 fn value_error(e: core::Error) -> PyErr {
     PyValueError::new_err(e.to_string())
@@ -123,7 +149,7 @@ fn average<'py>(
 #[pyfunction]
 #[pyo3(signature = (color, albedo, normal, depth, offsets, *, mode = "shift", radius = 3,
     sigma = None, k_tex = 0.002, k_col = 0.1, z_max = 0.1, n_max = 0.1, k_s = 0.1,
-    tonemap = "srgb", exposure = 1.0, color_space = "hdr", threads = 0))]
+    tonemap = "srgb", exposure = 1.0, color_space = "hdr", threads = 0, progress = None))]
 #[allow(clippy::too_many_arguments)]
 fn denoise<'py>(
     py: Python<'py>,
@@ -144,6 +170,7 @@ fn denoise<'py>(
     exposure: f32,
     color_space: &str,
     threads: usize,
+    progress: Option<PyRef<'py, Progress>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let mode = core::Mode::parse(mode).map_err(value_error)?;
     let params = core::FilterParams {
@@ -165,10 +192,14 @@ fn denoise<'py>(
         slice("normal", &normal)?,
         slice("depth", &depth)?,
     );
+    let exec = core::Exec {
+        threads,
+        progress: progress.map(|p| p.0.clone()),
+    };
     let result = py
         .detach(|| {
             let stack = core::StackView::new(d.k, d.h, d.w, c, a, n, z, &offs)?;
-            core::denoise(&stack, mode, &params, core::Exec { threads })
+            core::denoise(&stack, mode, &params, &exec)
         })
         .map_err(value_error)?;
     let out = PyDict::new(py);
@@ -187,6 +218,7 @@ fn denoise<'py>(
 
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<Progress>()?;
     m.add_function(wrap_pyfunction!(hammersley, m)?)?;
     m.add_function(wrap_pyfunction!(none_offsets, m)?)?;
     m.add_function(wrap_pyfunction!(tonemap, m)?)?;
