@@ -64,3 +64,27 @@ def test_the_window_spans_all_frames():
     stack.color[1:] = 1.0
     res = shiftstack.denoise(stack, radius=1, k_col=100.0)
     assert 0.5 < res.frames[0].mean() < 1.0
+
+
+@pytest.mark.parametrize("kernel", shiftstack.kernels()[0])
+def test_every_kernel_matches_the_numpy_reference(kernel):
+    stack = synthetic_stack(k=16, h=10, w=12, seed=5)
+    params = {"radius": 2, "k_col": 0.6}
+    got = shiftstack.denoise(stack, kernel=kernel, **params)
+    assert got.kernel == kernel
+    want = reference_denoise(stack.color, stack.albedo, stack.normal, stack.depth,
+                             stack.offsets, **params)
+    np.testing.assert_allclose(got.frames, want["frames"], rtol=1e-5, atol=1e-6)
+
+
+def test_instruction_sets_give_identical_bits():
+    names = [k for k in shiftstack.kernels()[0] if k != "reference"]
+    stack = synthetic_stack(k=4, h=20, w=17, seed=6)
+    results = [shiftstack.denoise(stack, kernel=k, k_col=0.5).frames.tobytes() for k in names]
+    assert all(r == results[0] for r in results)
+
+
+def test_auto_is_the_best_kernel():
+    names, best = shiftstack.kernels()
+    assert best in names and names[0] == "reference"
+    assert shiftstack.denoise(synthetic_stack(k=2, h=4, w=4)).kernel == best

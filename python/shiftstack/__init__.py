@@ -13,7 +13,7 @@ tone-map and average (Nikerova, Frolov, Voloboy).
 from __future__ import annotations
 
 from ._core import WEIGHT_MIN
-from .denoise import DEFAULTS, Result, denoise
+from .denoise import DEFAULTS, Result, denoise, kernels
 from .errors import DependencyError, RenderError, ShiftstackError, StackFormatError
 from .images import tonemap, write_png
 from .stack import Stack, hammersley, make_offsets, none_offsets
@@ -32,6 +32,7 @@ __all__ = [
     "StackFormatError",
     "denoise",
     "hammersley",
+    "kernels",
     "load_stack",
     "make_offsets",
     "none_offsets",

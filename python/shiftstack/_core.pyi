@@ -41,4 +41,6 @@ def denoise(
     color_space: str = "hdr",
     threads: int = 0,
     progress: Progress | None = None,
+    kernel: str = "auto",
 ) -> dict[str, Any]: ...
+def kernels() -> tuple[list[str], str]: ...

@@ -13,7 +13,7 @@ import numpy as np
 from . import _core
 from .stack import Stack
 
-__all__ = ["Result", "denoise", "MODES", "TONEMAPS", "COLOR_SPACES", "DEFAULTS"]
+__all__ = ["Result", "denoise", "kernels", "MODES", "TONEMAPS", "COLOR_SPACES", "DEFAULTS"]
 
 MODES = ("shift", "noshift")
 TONEMAPS = ("srgb", "reinhard", "aces")
@@ -52,6 +52,14 @@ class Result:
     depth_scale: float = 1.0
     params: dict[str, Any] = field(default_factory=dict)
     seconds: float = 0.0
+    #: The weight loop that ran ("reference", "baseline", "avx2", "avx512").
+    kernel: str = ""
+
+
+def kernels() -> tuple[list[str], str]:
+    """The weight-loop implementations this CPU runs (slowest first) and the one "auto" picks."""
+    names, best = _core.kernels()
+    return list(names), str(best)
 
 
 def _choice(name: str, value: Any, options: tuple[str, ...]) -> str:
@@ -94,6 +102,7 @@ def denoise(
     color_space: str = "hdr",
     threads: int = 0,
     progress: bool = False,
+    kernel: str = "auto",
 ) -> Result:
     """Filters `stack` with the method of Nikerova, Frolov and Voloboy.
 
@@ -101,7 +110,9 @@ def denoise(
     LDR = mean_k T(F_k) and HDR = mean_k F_k. Mode "noshift": the 2D filter of the frame
     average with the spread weight (the offsets are not used). `threads`: 0 = all cores,
     1 = serial; the result is bitwise the same for any value. `progress`: show a progress
-    bar on stderr. Raises ValueError on bad input.
+    bar on stderr. `kernel`: the weight loop's implementation, "auto" (the fastest this CPU
+    runs), "reference" (the plain loop), or an instruction set ("baseline", "avx2",
+    "avx512"; see `kernels()`). Raises ValueError on bad input.
     """
     if not isinstance(stack, Stack):
         raise ValueError(f"stack must be a shiftstack.Stack, got {type(stack).__name__}")
@@ -119,12 +130,14 @@ def denoise(
         "color_space": _choice("color_space", color_space, COLOR_SPACES),
     }
     threads = _nonneg_int("threads", threads)
+    available, _ = _core.kernels()
+    kernel = _choice("kernel", kernel, ("auto", *available))
     t0 = time.perf_counter()
     args = (stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets)
     if progress:
-        out = _with_progress_bar(args, threads=threads, **params)
+        out = _with_progress_bar(args, threads=threads, kernel=kernel, **params)
     else:
-        out = _core.denoise(*args, threads=threads, **params)
+        out = _core.denoise(*args, threads=threads, kernel=kernel, **params)
     return Result(
         ldr=out["ldr"],
         hdr=out["hdr"],
@@ -134,6 +147,7 @@ def denoise(
         depth_scale=float(out["depth_scale"]),
         params=params,
         seconds=time.perf_counter() - t0,
+        kernel=str(out["kernel"]),
     )
 
 

@@ -2,9 +2,8 @@
 
 use crate::error::Result;
 use crate::exec::Exec;
-use crate::kernel::Kernel;
+use crate::filter::filter;
 use crate::params::{FilterParams, Mode};
-use crate::prepare::{prepare_average, prepare_frames};
 use crate::reconstruct::{mean_hdr, mean_tonemapped};
 use crate::stack::StackView;
 
@@ -32,37 +31,24 @@ pub fn denoise(
     params: &FilterParams,
     exec: &Exec,
 ) -> Result<Denoised> {
-    params.validate()?;
+    let f = filter(stack, mode, params, exec)?;
     let w = stack.width;
-    match mode {
+    let ldr = mean_tonemapped(&f.data, f.frames, w, &params.tonemap, exec)?;
+    let (frames, hdr) = match mode {
         Mode::Shift => {
-            let prep = prepare_frames(stack, params);
-            let frames = Kernel::new(stack.frames, stack.offsets, params).run(&prep, exec)?;
-            let ldr = mean_tonemapped(&frames, stack.frames, w, &params.tonemap, exec)?;
-            let hdr = mean_hdr(&frames, stack.frames, w, exec)?;
-            Ok(Denoised {
-                frames: Some(frames),
-                hdr,
-                ldr,
-                nonfinite: prep.nonfinite,
-                nonfinite_aux: prep.nonfinite_aux,
-                depth_scale: prep.depth_scale,
-            })
+            let hdr = mean_hdr(&f.data, f.frames, w, exec)?;
+            (Some(f.data), hdr)
         }
-        Mode::NoShift => {
-            let prep = prepare_average(stack, params);
-            let hdr = Kernel::new(1, &[[0.0, 0.0]], params).run(&prep, exec)?;
-            let ldr = mean_tonemapped(&hdr, 1, w, &params.tonemap, exec)?;
-            Ok(Denoised {
-                frames: None,
-                hdr,
-                ldr,
-                nonfinite: prep.nonfinite,
-                nonfinite_aux: prep.nonfinite_aux,
-                depth_scale: prep.depth_scale,
-            })
-        }
-    }
+        Mode::NoShift => (None, f.data),
+    };
+    Ok(Denoised {
+        frames,
+        hdr,
+        ldr,
+        nonfinite: f.nonfinite,
+        nonfinite_aux: f.nonfinite_aux,
+        depth_scale: f.depth_scale,
+    })
 }
 
 /// The plain HDR average of the frames of `stack` (non-finite samples as black), and how

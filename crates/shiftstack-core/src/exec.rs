@@ -3,6 +3,8 @@
 //! closure call in a fixed order, so results are bitwise identical for any thread count.
 
 use crate::error::{Error, Result};
+use crate::kernel::KernelPath;
+use crate::simd::Isa;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
@@ -35,23 +37,36 @@ impl Progress {
 }
 
 /// How heavy work runs. `threads`: 0 = rayon's default (all cores), 1 = serial,
-/// n = n threads. `progress`, where given, counts finished rows of the filter.
+/// n = n threads. `progress`, where given, counts finished rows of the filter. `kernel`:
+/// which implementation of the weight loop (default: the fastest this CPU supports).
 #[derive(Debug, Clone, Default)]
 pub struct Exec {
     pub threads: usize,
     pub progress: Option<Arc<Progress>>,
+    pub kernel: Option<KernelPath>,
 }
 
 impl Exec {
     pub const SERIAL: Exec = Exec {
         threads: 1,
         progress: None,
+        kernel: None,
     };
 
     pub fn with_threads(threads: usize) -> Self {
         Self {
             threads,
-            progress: None,
+            ..Self::default()
+        }
+    }
+
+    /// The kernel that runs: the requested one, or the best fast path of this CPU. A
+    /// requested instruction set this CPU lacks falls back to the baseline path.
+    pub fn kernel_path(&self) -> KernelPath {
+        match self.kernel {
+            Some(KernelPath::Fast(isa)) if !isa.supported() => KernelPath::Fast(Isa::Baseline),
+            Some(path) => path,
+            None => KernelPath::Fast(Isa::best()),
         }
     }
 
@@ -67,21 +82,9 @@ impl Exec {
         }
     }
 
-    /// Calls `f(row_index, row)` for every `row_len`-sized chunk of `out`.
-    pub fn for_each_row<F>(&self, out: &mut [f32], row_len: usize, f: F) -> Result<()>
-    where
-        F: Fn(usize, &mut [f32]) + Sync + Send,
-    {
-        debug_assert!(row_len > 0 && out.len() % row_len == 0);
+    fn run_in_pool<R: Send>(&self, job: impl FnOnce() -> R + Send) -> Result<R> {
         match self.threads {
-            1 => out
-                .chunks_mut(row_len)
-                .enumerate()
-                .for_each(|(i, row)| f(i, row)),
-            0 => out
-                .par_chunks_mut(row_len)
-                .enumerate()
-                .for_each(|(i, row)| f(i, row)),
+            0 | 1 => Ok(job()),
             n => {
                 let pool = rayon::ThreadPoolBuilder::new()
                     .num_threads(n)
@@ -90,13 +93,49 @@ impl Exec {
                         threads: n,
                         why: e.to_string(),
                     })?;
-                pool.install(|| {
-                    out.par_chunks_mut(row_len)
-                        .enumerate()
-                        .for_each(|(i, row)| f(i, row))
-                });
+                Ok(pool.install(job))
             }
         }
-        Ok(())
+    }
+
+    /// Calls `f(scratch, index, item)` for every item, with per-worker scratch from `init`.
+    pub fn for_each_task<T, S, I, F>(&self, items: Vec<T>, init: I, f: F) -> Result<()>
+    where
+        T: Send,
+        I: Fn() -> S + Sync + Send,
+        F: Fn(&mut S, usize, T) + Sync + Send,
+    {
+        if self.threads == 1 {
+            let mut scratch = init();
+            for (i, item) in items.into_iter().enumerate() {
+                f(&mut scratch, i, item);
+            }
+            return Ok(());
+        }
+        self.run_in_pool(|| {
+            items
+                .into_par_iter()
+                .enumerate()
+                .for_each_init(&init, |s, (i, item)| f(s, i, item))
+        })
+    }
+
+    /// Calls `f(row_index, row)` for every `row_len`-sized chunk of `out`.
+    pub fn for_each_row<F>(&self, out: &mut [f32], row_len: usize, f: F) -> Result<()>
+    where
+        F: Fn(usize, &mut [f32]) + Sync + Send,
+    {
+        debug_assert!(row_len > 0 && out.len() % row_len == 0);
+        if self.threads == 1 {
+            out.chunks_mut(row_len)
+                .enumerate()
+                .for_each(|(i, row)| f(i, row));
+            return Ok(());
+        }
+        self.run_in_pool(|| {
+            out.par_chunks_mut(row_len)
+                .enumerate()
+                .for_each(|(i, row)| f(i, row))
+        })
     }
 }

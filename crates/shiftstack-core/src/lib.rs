@@ -8,18 +8,21 @@
 pub mod denoise;
 pub mod error;
 pub mod exec;
+pub mod features;
+pub mod filter;
 pub mod kernel;
 pub mod offsets;
 pub mod params;
-pub mod prepare;
 pub mod reconstruct;
+pub mod simd;
 pub mod stack;
 pub mod tonemap;
 
 pub use denoise::{average, denoise, Denoised};
 pub use error::{Error, Result};
 pub use exec::{Exec, Progress};
-pub use kernel::WEIGHT_MIN;
+pub use kernel::{KernelPath, WEIGHT_MIN};
+pub use simd::Isa;
 pub use params::{ColorSpace, FilterParams, Mode};
 pub use stack::StackView;
 pub use tonemap::{Operator, Tonemap};

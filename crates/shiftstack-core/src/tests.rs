@@ -241,6 +241,7 @@ fn progress_counts_every_row() {
     let exec = Exec {
         threads: 2,
         progress: Some(progress.clone()),
+        ..Exec::default()
     };
     denoise(&s.view(), Mode::Shift, &params_wide(), &exec).unwrap();
     assert_eq!((progress.done(), progress.total()), (21, 21));
@@ -257,4 +258,70 @@ fn bad_parameters_are_errors_not_panics() {
     };
     let e = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap_err();
     assert!(e.to_string().contains("k_col"), "{e}");
+}
+
+fn with_path(path: KernelPath) -> Exec {
+    Exec {
+        threads: 0,
+        kernel: Some(path),
+        ..Exec::default()
+    }
+}
+
+fn close(a: &[f32], b: &[f32], rtol: f32) {
+    assert_eq!(a.len(), b.len());
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!((x - y).abs() <= rtol * y.abs().max(1e-2), "at {i}: {x} vs {y}");
+    }
+}
+
+#[test]
+fn fast_paths_match_the_reference_kernel() {
+    let params = [
+        FilterParams::default(),
+        params_wide(),
+        FilterParams { radius: 1, ..params_wide() },
+        FilterParams { radius: 5, k_col: 2.0, ..params_wide() },
+        FilterParams { color_space: ColorSpace::Tonemapped, k_col: 0.3, ..Default::default() },
+    ];
+    for k in [1, 3, 4, 16] {
+        let s = synthetic(k, 19, 23, 40 + k as u64);
+        for p in &params {
+            for mode in [Mode::Shift, Mode::NoShift] {
+                let want = denoise(&s.view(), mode, p, &with_path(KernelPath::Reference)).unwrap();
+                for isa in Isa::available() {
+                    let got = denoise(&s.view(), mode, p, &with_path(KernelPath::Fast(isa))).unwrap();
+                    close(&got.hdr, &want.hdr, 1e-5);
+                    close(&got.ldr, &want.ldr, 1e-5);
+                    if let (Some(a), Some(b)) = (&got.frames, &want.frames) {
+                        close(a, b, 1e-5);
+                    }
+                    assert_eq!(got.nonfinite, want.nonfinite);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn every_instruction_set_gives_the_same_bits() {
+    let s = synthetic(5, 21, 18, 50);
+    for mode in [Mode::Shift, Mode::NoShift] {
+        let base = denoise(&s.view(), mode, &params_wide(), &with_path(KernelPath::Fast(Isa::Baseline))).unwrap();
+        for isa in Isa::available() {
+            let got = denoise(&s.view(), mode, &params_wide(), &with_path(KernelPath::Fast(isa))).unwrap();
+            assert_eq!(got.hdr, base.hdr, "{isa:?}");
+            assert_eq!(got.frames, base.frames, "{isa:?}");
+        }
+    }
+}
+
+#[test]
+fn bands_do_not_change_the_result() {
+    // Taller than several bands, and a radius larger than a band's halo would need to wrap.
+    let s = synthetic(2, 3 * filter::BAND_ROWS + 5, 9, 60);
+    let p = FilterParams { radius: 7, ..params_wide() };
+    let fast = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap();
+    let reference = denoise(&s.view(), Mode::Shift, &p, &with_path(KernelPath::Reference)).unwrap();
+    close(&fast.hdr, &reference.hdr, 1e-5);
 }

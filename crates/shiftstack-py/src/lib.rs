@@ -149,7 +149,8 @@ fn average<'py>(
 #[pyfunction]
 #[pyo3(signature = (color, albedo, normal, depth, offsets, *, mode = "shift", radius = 3,
     sigma = None, k_tex = 0.002, k_col = 0.1, z_max = 0.1, n_max = 0.1, k_s = 0.1,
-    tonemap = "srgb", exposure = 1.0, color_space = "hdr", threads = 0, progress = None))]
+    tonemap = "srgb", exposure = 1.0, color_space = "hdr", threads = 0, progress = None,
+    kernel = "auto"))]
 #[allow(clippy::too_many_arguments)]
 fn denoise<'py>(
     py: Python<'py>,
@@ -171,7 +172,13 @@ fn denoise<'py>(
     color_space: &str,
     threads: usize,
     progress: Option<PyRef<'py, Progress>>,
+    kernel: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let path = core::KernelPath::parse(kernel).ok_or_else(|| {
+        PyValueError::new_err(format!(
+            "unknown kernel {kernel:?}; expected \"auto\", \"reference\", \"baseline\", \"avx2\" or \"avx512\""
+        ))
+    })?;
     let mode = core::Mode::parse(mode).map_err(value_error)?;
     let params = core::FilterParams {
         radius,
@@ -195,6 +202,7 @@ fn denoise<'py>(
     let exec = core::Exec {
         threads,
         progress: progress.map(|p| p.0.clone()),
+        kernel: Some(path),
     };
     let result = py
         .detach(|| {
@@ -213,7 +221,17 @@ fn denoise<'py>(
     out.set_item("nonfinite", result.nonfinite)?;
     out.set_item("nonfinite_aux", result.nonfinite_aux)?;
     out.set_item("depth_scale", result.depth_scale)?;
+    out.set_item("kernel", exec.kernel_path().name())?;
     Ok(out)
+}
+
+/// kernels() -> list of the weight-loop implementations this CPU runs, slowest first, and
+/// the one "auto" picks: (["reference", "baseline", ...], "avx512").
+#[pyfunction]
+fn kernels() -> (Vec<&'static str>, &'static str) {
+    let mut names = vec!["reference"];
+    names.extend(core::Isa::available().into_iter().map(|i| i.name()));
+    (names, core::Isa::best().name())
 }
 
 #[pymodule]
@@ -224,6 +242,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(tonemap, m)?)?;
     m.add_function(wrap_pyfunction!(average, m)?)?;
     m.add_function(wrap_pyfunction!(denoise, m)?)?;
+    m.add_function(wrap_pyfunction!(kernels, m)?)?;
     m.add("WEIGHT_MIN", core::WEIGHT_MIN)?;
     m.add("MAX_RADIUS", core::params::MAX_RADIUS)?;
     Ok(())

@@ -1,0 +1,286 @@
+//! Per-sample features of a band of rows, in the layout the kernel reads: non-finite values
+//! replaced, depth normalised, the colour guide chosen, and (mode `NoShift`) the frames
+//! averaged with their spread.
+//!
+//! Structure of arrays: one plane per feature, each indexed `(row * width + x) * frames + j`,
+//! so that the samples of a window row (all its pixels, all frames) are contiguous, and
+//! padded with `PAD` zeros so that the kernel can read whole vector chunks past the end.
+
+use crate::params::{ColorSpace, FilterParams};
+use crate::stack::StackView;
+
+/// Values past the end of every plane: the kernel reads at most this far beyond a window row.
+pub const PAD: usize = 16;
+
+/// Plane indices.
+pub const GR: usize = 0;
+pub const GG: usize = 1;
+pub const GB: usize = 2;
+pub const AR: usize = 3;
+pub const AG: usize = 4;
+pub const AB: usize = 5;
+pub const NX: usize = 6;
+pub const NY: usize = 7;
+pub const NZ: usize = 8;
+pub const Z: usize = 9;
+pub const CR: usize = 10;
+pub const CG: usize = 11;
+pub const CB: usize = 12;
+/// s(q) / (2 k_s^2) of mode `NoShift` (0 in mode `Shift`).
+pub const PEN: usize = 13;
+pub const PLANES: usize = 14;
+
+/// The features of rows `first_row..first_row + rows` of every frame (or of the average).
+#[derive(Debug, Clone, Default)]
+pub struct Planes {
+    pub frames: usize,
+    pub width: usize,
+    pub first_row: usize,
+    pub rows: usize,
+    stride: usize,
+    data: Vec<f32>,
+    /// Colour samples (frame, pixel) of the counted rows with a non-finite channel.
+    pub nonfinite: usize,
+    /// Non-finite albedo or normal values of the counted rows.
+    pub nonfinite_aux: usize,
+}
+
+impl Planes {
+    #[inline(always)]
+    pub fn plane(&self, p: usize) -> &[f32] {
+        &self.data[p * self.stride..(p + 1) * self.stride]
+    }
+
+    /// Index of frame `j`'s sample of pixel (x, y) in every plane (y in image rows).
+    #[inline(always)]
+    pub fn index(&self, x: usize, y: usize, j: usize) -> usize {
+        debug_assert!(y >= self.first_row && y < self.first_row + self.rows);
+        ((y - self.first_row) * self.width + x) * self.frames + j
+    }
+
+    /// Reshapes (reusing the allocation) for `rows` rows of `frames` samples; zeroes it.
+    fn reset(&mut self, frames: usize, width: usize, first_row: usize, rows: usize) {
+        self.frames = frames;
+        self.width = width;
+        self.first_row = first_row;
+        self.rows = rows;
+        self.stride = rows * width * frames + PAD;
+        self.data.clear();
+        self.data.resize(PLANES * self.stride, 0.0);
+        self.nonfinite = 0;
+        self.nonfinite_aux = 0;
+    }
+
+    #[inline(always)]
+    fn set(&mut self, i: usize, f: &Sample) {
+        let s = self.stride;
+        let d = &mut self.data;
+        for c in 0..3 {
+            d[(GR + c) * s + i] = f.guide[c];
+            d[(AR + c) * s + i] = f.albedo[c];
+            d[(NX + c) * s + i] = f.normal[c];
+            d[(CR + c) * s + i] = f.color[c];
+        }
+        d[Z * s + i] = f.depth;
+        d[PEN * s + i] = f.penalty;
+    }
+}
+
+/// The largest finite, positive depth of all frames; 1 where every pixel is a miss.
+pub fn depth_scale(depth: &[f32]) -> f32 {
+    let m = depth
+        .iter()
+        .copied()
+        .filter(|d| d.is_finite() && *d > 0.0)
+        .fold(0.0_f32, f32::max);
+    if m > 0.0 {
+        m
+    } else {
+        1.0
+    }
+}
+
+/// Depth divided by the stack's scale; a miss (infinite, NaN, zero or negative) goes to
+/// 1 + z_max so that misses match only each other.
+#[inline]
+pub fn normalise_depth(d: f32, scale: f32, z_max: f32) -> f32 {
+    if d.is_finite() && d > 0.0 {
+        d / scale
+    } else {
+        1.0 + z_max
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Sample {
+    guide: [f32; 3],
+    albedo: [f32; 3],
+    normal: [f32; 3],
+    depth: f32,
+    color: [f32; 3],
+    penalty: f32,
+}
+
+#[inline]
+fn rgb_at(buf: &[f32], i: usize) -> [f32; 3] {
+    [buf[3 * i], buf[3 * i + 1], buf[3 * i + 2]]
+}
+
+/// Sample `i` of the stack with non-finite values replaced; returns it and whether its
+/// colour was non-finite, and adds non-finite albedo/normal values to `bad_aux`.
+fn sample(
+    stack: &StackView,
+    i: usize,
+    scale: f32,
+    params: &FilterParams,
+    bad_aux: &mut usize,
+) -> (Sample, bool) {
+    let mut color = rgb_at(stack.color, i);
+    let bad = !color.iter().all(|v| v.is_finite());
+    if bad {
+        color = [0.0; 3];
+    }
+    let mut clean = |mut v: [f32; 3]| {
+        for x in &mut v {
+            if !x.is_finite() {
+                *x = 0.0;
+                *bad_aux += 1;
+            }
+        }
+        v
+    };
+    let albedo = clean(rgb_at(stack.albedo, i));
+    let normal = clean(rgb_at(stack.normal, i));
+    let s = Sample {
+        guide: guide_of(color, params),
+        albedo,
+        normal,
+        depth: normalise_depth(stack.depth[i], scale, params.z_max),
+        color,
+        penalty: 0.0,
+    };
+    (s, bad)
+}
+
+fn guide_of(color: [f32; 3], params: &FilterParams) -> [f32; 3] {
+    match params.color_space {
+        ColorSpace::Hdr => color,
+        ColorSpace::Tonemapped => params.tonemap.rgb(color),
+    }
+}
+
+/// s(q): the largest squared RGB distance between any two frames' samples of one pixel.
+fn spread(samples: &[[f32; 3]]) -> f32 {
+    let mut s = 0.0_f32;
+    for (i, a) in samples.iter().enumerate() {
+        for b in &samples[i + 1..] {
+            let d = (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
+            s = s.max(d);
+        }
+    }
+    s
+}
+
+/// Rows `rows` of every frame, for the 3D window of mode `Shift`. Non-finite values are
+/// counted in rows `counted` only (bands overlap by their halos).
+pub fn fill_frames(
+    planes: &mut Planes,
+    stack: &StackView,
+    params: &FilterParams,
+    scale: f32,
+    rows: std::ops::Range<usize>,
+    counted: std::ops::Range<usize>,
+) {
+    let (k, w) = (stack.frames, stack.width);
+    let npix = stack.frame_pixels();
+    planes.reset(k, w, rows.start, rows.len());
+    for y in rows {
+        let count = counted.contains(&y);
+        for x in 0..w {
+            let p = y * w + x;
+            for j in 0..k {
+                let mut aux = 0;
+                let (s, bad) = sample(stack, j * npix + p, scale, params, &mut aux);
+                if count {
+                    planes.nonfinite += usize::from(bad);
+                    planes.nonfinite_aux += aux;
+                }
+                let i = planes.index(x, y, j);
+                planes.set(i, &s);
+            }
+        }
+    }
+}
+
+/// Rows `rows` of the frame average, with the spread penalty, for mode `NoShift`.
+pub fn fill_average(
+    planes: &mut Planes,
+    stack: &StackView,
+    params: &FilterParams,
+    scale: f32,
+    rows: std::ops::Range<usize>,
+    counted: std::ops::Range<usize>,
+) {
+    let (k, w) = (stack.frames, stack.width);
+    let npix = stack.frame_pixels();
+    let inv_2ks2 = 1.0 / (2.0 * params.k_s * params.k_s);
+    let inv_k = 1.0 / k as f32;
+    let mut guides = vec![[0.0_f32; 3]; k];
+    planes.reset(1, w, rows.start, rows.len());
+    for y in rows {
+        let count = counted.contains(&y);
+        for x in 0..w {
+            let p = y * w + x;
+            let mut sum = Sample::default();
+            for (j, g) in guides.iter_mut().enumerate() {
+                let mut aux = 0;
+                let (s, bad) = sample(stack, j * npix + p, scale, params, &mut aux);
+                if count {
+                    planes.nonfinite += usize::from(bad);
+                    planes.nonfinite_aux += aux;
+                }
+                *g = s.guide;
+                for c in 0..3 {
+                    sum.color[c] += s.color[c];
+                    sum.albedo[c] += s.albedo[c];
+                    sum.normal[c] += s.normal[c];
+                }
+                sum.depth += s.depth;
+            }
+            let color = sum.color.map(|v| v * inv_k);
+            let avg = Sample {
+                guide: guide_of(color, params),
+                albedo: sum.albedo.map(|v| v * inv_k),
+                normal: sum.normal.map(|v| v * inv_k),
+                depth: sum.depth * inv_k,
+                color,
+                penalty: spread(&guides) * inv_2ks2,
+            };
+            let i = planes.index(x, y, 0);
+            planes.set(i, &avg);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn depth_normalisation_and_misses() {
+        let d = [0.0, 2.0, f32::INFINITY, 4.0, f32::NAN, -1.0];
+        assert_eq!(depth_scale(&d), 4.0);
+        assert_eq!(normalise_depth(2.0, 4.0, 0.1), 0.5);
+        for miss in [0.0, f32::INFINITY, f32::NAN, -1.0] {
+            assert_eq!(normalise_depth(miss, 4.0, 0.1), 1.1);
+        }
+        assert_eq!(depth_scale(&[0.0, f32::INFINITY]), 1.0);
+    }
+
+    #[test]
+    fn spread_is_max_pairwise() {
+        let s = spread(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0]]);
+        assert_eq!(s, 5.0);
+        assert_eq!(spread(&[[1.0, 2.0, 3.0]]), 0.0);
+    }
+}
