@@ -88,3 +88,10 @@ def test_auto_is_the_best_kernel():
     names, best = shiftstack.kernels()
     assert best in names and names[0] == "reference"
     assert shiftstack.denoise(synthetic_stack(k=2, h=4, w=4)).kernel == best
+
+
+@pytest.mark.parametrize("mode", ["shift", "noshift"])
+def test_matches_reference_across_bands(mode):
+    """Taller than one band of the fast kernel (32 rows): pairs across band borders."""
+    stack = synthetic_stack(k=3, h=70, w=9, seed=7, offsets="hammersley" if mode == "shift" else "none")
+    _compare(stack, {"radius": 3, "k_col": 0.7}, mode)

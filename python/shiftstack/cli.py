@@ -1,4 +1,4 @@
-"""The `shiftstack` command line: render, denoise, info.
+"""The `shiftstack` command line: render, denoise, info, bench.
 
 Exit status: 0 on success, 2 on bad usage or bad input (one line on stderr), 1 on an
 internal error. A failed command leaves earlier outputs intact (every write is atomic and
@@ -129,6 +129,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "reference.exr of the stack where present, 'none' skips "
                         "(default: %(default)s)")
     _add_filter_args(d)
+
+    b = sub.add_parser("bench", help="time the filter next to Open Image Denoise",
+                       description="Time the filter on synthetic stacks (K in 1, 4, 16; r in "
+                                   "2, 3, 5) and OIDN on the same image, in one run.")
+    b.add_argument("--size", type=_positive_int, default=None,
+                   help="image side in pixels (default: 1024, i.e. 1 MP)")
+    b.add_argument("--quick", action="store_true", help="small images, for a smoke test")
+    b.add_argument("--full", action="store_true", help="also the 4096x4096 size-scaling point")
+    b.add_argument("--json", default=None, help="also write the results to this JSON file")
+    b.add_argument("--no-oidn", action="store_true", help="do not time OIDN")
 
     i = sub.add_parser("info", help="describe a stack directory")
     i.add_argument("stack", help="stack directory (or its stack.json)")
@@ -270,7 +280,15 @@ def cmd_info(a: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-COMMANDS = {"render": cmd_render, "denoise": cmd_denoise, "info": cmd_info}
+def cmd_bench(a: argparse.Namespace) -> int:
+    from .bench import main_bench
+
+    if a.json:
+        _check_writable(a.json)
+    return main_bench(a.size, a.quick, a.full, a.json, a.no_oidn)
+
+
+COMMANDS = {"render": cmd_render, "denoise": cmd_denoise, "info": cmd_info, "bench": cmd_bench}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -168,12 +168,14 @@ def _with_progress_bar(args: tuple[Any, ...], **kwargs: Any) -> dict[str, Any]:
     worker.start()
     with tqdm(total=None, unit="row", desc="denoise", file=sys.stderr,
               dynamic_ncols=True) as bar:
-        while worker.is_alive():
+        while True:
             worker.join(0.2)
             if counter.total:
                 bar.total = counter.total
                 bar.n = counter.done
                 bar.refresh()
+            if not worker.is_alive():
+                break
     if "error" in box:
         raise box["error"]
     return box["out"]

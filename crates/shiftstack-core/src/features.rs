@@ -170,11 +170,16 @@ fn guide_of(color: [f32; 3], params: &FilterParams) -> [f32; 3] {
 }
 
 /// s(q): the largest squared RGB distance between any two frames' samples of one pixel.
-fn spread(samples: &[[f32; 3]]) -> f32 {
+///
+/// Each sample is compared with every sample (itself included, at distance 0) in a
+/// fixed-length inner loop that vectorises; the maximum does not depend on the order, so
+/// this equals the loop over pairs i < j.
+fn spread(r: &[f32], g: &[f32], b: &[f32]) -> f32 {
     let mut s = 0.0_f32;
-    for (i, a) in samples.iter().enumerate() {
-        for b in &samples[i + 1..] {
-            let d = (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2);
+    for i in 0..r.len() {
+        let (ri, gi, bi) = (r[i], g[i], b[i]);
+        for ((rj, gj), bj) in r.iter().zip(g).zip(b) {
+            let d = (ri - rj) * (ri - rj) + (gi - gj) * (gi - gj) + (bi - bj) * (bi - bj);
             s = s.max(d);
         }
     }
@@ -194,13 +199,13 @@ pub fn fill_frames(
     let (k, w) = (stack.frames, stack.width);
     let npix = stack.frame_pixels();
     planes.reset(k, w, rows.start, rows.len());
+    // Frame by frame along each row: the input is read in order (one stream per buffer).
     for y in rows {
         let count = counted.contains(&y);
-        for x in 0..w {
-            let p = y * w + x;
-            for j in 0..k {
+        for j in 0..k {
+            for x in 0..w {
                 let mut aux = 0;
-                let (s, bad) = sample(stack, j * npix + p, scale, params, &mut aux);
+                let (s, bad) = sample(stack, j * npix + y * w + x, scale, params, &mut aux);
                 if count {
                     planes.nonfinite += usize::from(bad);
                     planes.nonfinite_aux += aux;
@@ -225,21 +230,22 @@ pub fn fill_average(
     let npix = stack.frame_pixels();
     let inv_2ks2 = 1.0 / (2.0 * params.k_s * params.k_s);
     let inv_k = 1.0 / k as f32;
-    let mut guides = vec![[0.0_f32; 3]; k];
+    // One row's running sums, and every frame's guide of it ([x][j]) for the spread.
+    let mut sums = vec![Sample::default(); w];
+    let (mut gr, mut gg, mut gb) = (vec![0.0_f32; w * k], vec![0.0_f32; w * k], vec![0.0_f32; w * k]);
     planes.reset(1, w, rows.start, rows.len());
     for y in rows {
         let count = counted.contains(&y);
-        for x in 0..w {
-            let p = y * w + x;
-            let mut sum = Sample::default();
-            for (j, g) in guides.iter_mut().enumerate() {
+        sums.iter_mut().for_each(|s| *s = Sample::default());
+        for j in 0..k {
+            for (x, sum) in sums.iter_mut().enumerate() {
                 let mut aux = 0;
-                let (s, bad) = sample(stack, j * npix + p, scale, params, &mut aux);
+                let (s, bad) = sample(stack, j * npix + y * w + x, scale, params, &mut aux);
                 if count {
                     planes.nonfinite += usize::from(bad);
                     planes.nonfinite_aux += aux;
                 }
-                *g = s.guide;
+                (gr[x * k + j], gg[x * k + j], gb[x * k + j]) = (s.guide[0], s.guide[1], s.guide[2]);
                 for c in 0..3 {
                     sum.color[c] += s.color[c];
                     sum.albedo[c] += s.albedo[c];
@@ -247,14 +253,17 @@ pub fn fill_average(
                 }
                 sum.depth += s.depth;
             }
+        }
+        for (x, sum) in sums.iter().enumerate() {
             let color = sum.color.map(|v| v * inv_k);
+            let g = x * k..(x + 1) * k;
             let avg = Sample {
                 guide: guide_of(color, params),
                 albedo: sum.albedo.map(|v| v * inv_k),
                 normal: sum.normal.map(|v| v * inv_k),
                 depth: sum.depth * inv_k,
                 color,
-                penalty: spread(&guides) * inv_2ks2,
+                penalty: spread(&gr[g.clone()], &gg[g.clone()], &gb[g]) * inv_2ks2,
             };
             let i = planes.index(x, y, 0);
             planes.set(i, &avg);
@@ -279,8 +288,8 @@ mod tests {
 
     #[test]
     fn spread_is_max_pairwise() {
-        let s = spread(&[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0]]);
+        let s = spread(&[0.0, 1.0, 0.0], &[0.0, 0.0, 2.0], &[0.0, 0.0, 0.0]);
         assert_eq!(s, 5.0);
-        assert_eq!(spread(&[[1.0, 2.0, 3.0]]), 0.0);
+        assert_eq!(spread(&[1.0], &[2.0], &[3.0]), 0.0);
     }
 }

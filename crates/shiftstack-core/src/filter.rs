@@ -12,7 +12,7 @@ use crate::params::{FilterParams, Mode};
 use crate::stack::StackView;
 
 /// Rows per band: a task for the thread pool, and the unit of feature scratch space.
-pub const BAND_ROWS: usize = 16;
+pub const BAND_ROWS: usize = 32;
 
 /// Filtered frames (K of them in mode `Shift`, 1 in mode `NoShift`) and what was replaced.
 #[derive(Debug, Clone)]
@@ -47,7 +47,7 @@ pub fn filter(stack: &StackView, mode: Mode, params: &FilterParams, exec: &Exec)
     let nonfinite = AtomicUsize::new(0);
     let nonfinite_aux = AtomicUsize::new(0);
     exec.start(frames * h);
-    exec.for_each_task(bands, Planes::default, |planes, band, outputs| {
+    exec.for_each_task(bands, <(Planes, Vec<f32>)>::default, |(planes, scratch), band, mut outputs| {
         let y0 = band * BAND_ROWS;
         let y1 = (y0 + BAND_ROWS).min(h);
         let rows = y0.saturating_sub(params.radius)..(y1 + params.radius).min(h);
@@ -57,10 +57,16 @@ pub fn filter(stack: &StackView, mode: Mode, params: &FilterParams, exec: &Exec)
         }
         nonfinite.fetch_add(planes.nonfinite, Ordering::Relaxed);
         nonfinite_aux.fetch_add(planes.nonfinite_aux, Ordering::Relaxed);
-        for (k, out) in outputs.into_iter().enumerate() {
-            for (i, row) in out.chunks_exact_mut(w * 3).enumerate() {
-                kernel.row(path, mode == Mode::NoShift, planes, k, y0 + i, h, row);
-                exec.step();
+        match mode {
+            Mode::Shift => {
+                kernel.band(path, planes, y0..y1, h, scratch, &mut outputs);
+                (0..frames * (y1 - y0)).for_each(|_| exec.step());
+            }
+            Mode::NoShift => {
+                for (i, row) in outputs[0].chunks_exact_mut(w * 3).enumerate() {
+                    kernel.row(path, true, planes, 0, y0 + i, h, row);
+                    exec.step();
+                }
             }
         }
     })?;

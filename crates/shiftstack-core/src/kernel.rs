@@ -188,84 +188,164 @@ impl Kernel {
         }
     }
 
+    /// Slices of one window row (`padded` samples from `base`) of every plane, and the
+    /// matching spatial exponents from `sp_at`.
+    #[inline(always)]
+    fn window_row<'p>(&'p self, pl: &'p Planes, base: usize, sp_at: usize, padded: usize) -> WindowRow<'p> {
+        let row = |i: usize| -> &'p [f32] { &pl.plane(i)[base..base + padded] };
+        debug_assert_eq!(padded % LANES, 0);
+        WindowRow {
+            padded,
+            sp: &self.spatial[sp_at..sp_at + padded],
+            g: [row(GR), row(GG), row(GB)],
+            a: [row(AR), row(AG), row(AB)],
+            n: [row(NX), row(NY), row(NZ)],
+            z: row(Z),
+            c: [row(CR), row(CG), row(CB)],
+            pen: row(PEN),
+        }
+    }
+
+    /// The weights of the chunk at `off` of a window row against centre `c`; lanes outside
+    /// `first..last` (offsets relative to the chunk) are 0.
+    #[inline(always)]
+    fn chunk_weights<const PENALTY: bool>(&self, c: &Centre, row: &WindowRow, off: usize, first: u32, last: u32) -> [f32; LANES] {
+        let lanes = |s: &[f32]| row.lanes(s, off);
+        let sp = lanes(row.sp);
+        let (qgr, qgg, qgb) = (lanes(row.g[0]), lanes(row.g[1]), lanes(row.g[2]));
+        let (qar, qag, qab) = (lanes(row.a[0]), lanes(row.a[1]), lanes(row.a[2]));
+        let (qnx, qny, qnz, qz) = (lanes(row.n[0]), lanes(row.n[1]), lanes(row.n[2]), lanes(row.z));
+        let qpen = if PENALTY { lanes(row.pen) } else { [0.0; LANES] };
+        let mut w = [0.0_f32; LANES];
+        for l in 0..LANES {
+            let dtex = dist2(c.a, [qar[l], qag[l], qab[l]]);
+            let dcol = dist2(c.g, [qgr[l], qgg[l], qgb[l]]);
+            let mut e = sp[l] + self.inv_2ktex2 * dtex + self.inv_2kcol2 * dcol;
+            if PENALTY {
+                e += qpen[l];
+            }
+            let fz = 1.0 - (c.z - qz[l]).abs() * c.inv_zmax;
+            let fnrm = 1.0 - dist2(c.n, [qnx[l], qny[l], qnz[l]]).sqrt() * c.inv_nmax;
+            // sqrt(a) * sqrt(b) as sqrt(a * b): one square root fewer per weight.
+            let wl = exp_neg(-e.min(EXPONENT_MAX)) * (fz.max(0.0) * fnrm.max(0.0)).sqrt();
+            // 32-bit lane tests: 64-bit ones cost two vector compares per chunk.
+            let lane = l as u32;
+            let keep = (lane >= first) & (lane < last) & (e <= EXPONENT_MAX) & (fz > 0.0) & (fnrm > 0.0) & (wl >= WEIGHT_MIN);
+            w[l] = if keep { wl } else { 0.0 };
+        }
+        w
+    }
+
+    #[inline(always)]
+    fn centre(&self, pl: &Planes, c: usize) -> Centre {
+        let v = |p: usize| pl.plane(p)[c];
+        Centre {
+            g: [v(GR), v(GG), v(GB)],
+            a: [v(AR), v(AG), v(AB)],
+            n: [v(NX), v(NY), v(NZ)],
+            z: v(Z),
+            color: [v(CR), v(CG), v(CB)],
+            inv_zmax: 1.0 / self.z_max,
+            inv_nmax: 1.0 / self.n_max,
+        }
+    }
+
     /// The fast implementation of [`Kernel::pixel_reference`]. `PENALTY`: whether the planes
     /// carry a penalty (mode `NoShift`); it is 0 otherwise and not read.
     #[inline(always)]
-    fn pixel_fast<'p, const PENALTY: bool>(&'p self, pl: &'p Planes, k: usize, x: usize, y: usize, height: usize) -> [f32; 3] {
+    fn pixel_fast<const PENALTY: bool>(&self, pl: &Planes, k: usize, x: usize, y: usize, height: usize) -> [f32; 3] {
         let kf = self.frames;
-        let p = |i: usize| -> &'p [f32] { pl.plane(i) };
-        let (gr, gg, gb) = (p(GR), p(GG), p(GB));
-        let (ar, ag, ab) = (p(AR), p(AG), p(AB));
-        let (nx, ny, nz, z) = (p(NX), p(NY), p(NZ), p(Z));
-        let (cr, cg, cb, pen) = (p(CR), p(CG), p(CB), p(PEN));
-        let c = pl.index(x, y, k);
-        let (c_g, c_a, c_n, c_z) = (
-            [gr[c], gg[c], gb[c]],
-            [ar[c], ag[c], ab[c]],
-            [nx[c], ny[c], nz[c]],
-            z[c],
-        );
-        let inv_zmax = 1.0 / self.z_max;
-        let inv_nmax = 1.0 / self.n_max;
+        let c = self.centre(pl, pl.index(x, y, k));
         let win = self.window(x, y, pl.width, height);
         let len = (win.x1 - win.x0 + 1) * kf;
         let ix0 = win.x0 + self.radius - x;
-        let mut acc_w = [0.0_f32; LANES];
-        let mut acc_r = [0.0_f32; LANES];
-        let mut acc_g = [0.0_f32; LANES];
-        let mut acc_b = [0.0_f32; LANES];
+        let mut acc = Acc::default();
         for qy in win.y0..=win.y1 {
             let iy = qy + self.radius - y;
-            let sp_row = (k * self.diameter + iy) * self.row_stride + ix0 * kf;
-            let base = pl.index(win.x0, qy, 0);
             // Whole chunks: lanes past `len` read padding or neighbours and are masked off.
             let chunks = len.div_ceil(LANES);
-            let padded = chunks * LANES;
-            let row = |s: &'p [f32], at: usize| -> &'p [f32] { &s[at..at + padded] };
-            let rsp = row(&self.spatial, sp_row);
-            let (rgr, rgg, rgb) = (row(gr, base), row(gg, base), row(gb, base));
-            let (rar, rag, rab) = (row(ar, base), row(ag, base), row(ab, base));
-            let (rnx, rny, rnz, rz) = (row(nx, base), row(ny, base), row(nz, base), row(z, base));
-            let (rcr, rcg, rcb) = (row(cr, base), row(cg, base), row(cb, base));
-            let rpen = if PENALTY { row(pen, base) } else { rsp };
+            let row = self.window_row(pl, pl.index(win.x0, qy, 0), (k * self.diameter + iy) * self.row_stride + ix0 * kf, chunks * LANES);
             for chunk in 0..chunks {
                 let off = chunk * LANES;
-                let lanes = |s: &[f32]| -> [f32; LANES] {
-                    s[off..off + LANES].try_into().expect("a whole chunk")
-                };
-                let sp = lanes(rsp);
-                let (qgr, qgg, qgb) = (lanes(rgr), lanes(rgg), lanes(rgb));
-                let (qar, qag, qab) = (lanes(rar), lanes(rag), lanes(rab));
-                let (qnx, qny, qnz, qz) = (lanes(rnx), lanes(rny), lanes(rnz), lanes(rz));
-                let (qcr, qcg, qcb) = (lanes(rcr), lanes(rcg), lanes(rcb));
-                let qpen = if PENALTY { lanes(rpen) } else { [0.0; LANES] };
-                // 32-bit lane test: a 64-bit one costs two vector compares per chunk.
-                let remaining = (len - off) as u32;
-                for l in 0..LANES {
-                    let dtex = dist2(c_a, [qar[l], qag[l], qab[l]]);
-                    let dcol = dist2(c_g, [qgr[l], qgg[l], qgb[l]]);
-                    let mut e = sp[l] + self.inv_2ktex2 * dtex + self.inv_2kcol2 * dcol;
-                    if PENALTY {
-                        e += qpen[l];
-                    }
-                    let fz = 1.0 - (c_z - qz[l]).abs() * inv_zmax;
-                    let fnrm = 1.0 - dist2(c_n, [qnx[l], qny[l], qnz[l]]).sqrt() * inv_nmax;
-                    // sqrt(a) * sqrt(b) as sqrt(a * b): one square root fewer per weight.
-                    let w = exp_neg(-e.min(EXPONENT_MAX)) * (fz.max(0.0) * fnrm.max(0.0)).sqrt();
-                    let keep = ((l as u32) < remaining) & (e <= EXPONENT_MAX) & (fz > 0.0) & (fnrm > 0.0) & (w >= WEIGHT_MIN);
-                    let w = if keep { w } else { 0.0 };
-                    acc_w[l] += w;
-                    acc_r[l] += w * qcr[l];
-                    acc_g[l] += w * qcg[l];
-                    acc_b[l] += w * qcb[l];
-                }
+                let w = self.chunk_weights::<PENALTY>(&c, &row, off, 0, (len - off) as u32);
+                acc.add(&w, &row, off);
             }
         }
-        let den = hsum(&acc_w);
+        let (den, rgb) = acc.sums();
         if den > 0.0 {
-            [hsum(&acc_r) / den, hsum(&acc_g) / den, hsum(&acc_b) / den]
+            rgb.map(|v| v / den)
         } else {
-            [cr[c], cg[c], cb[c]]
+            c.color
+        }
+    }
+
+    /// Mode `Shift` for a whole band, using the symmetry of the weight: a pair of samples
+    /// that are both outputs of the band is weighed once, and the weight is added to both.
+    /// Centres are visited in sample order (row, pixel, frame); a centre weighs the samples
+    /// after it in that order (its "forward" half) on both sides, window rows in the halo on
+    /// its own side only, and skips the samples before it, whose weights with it were added
+    /// when they were the centre. Deterministic: the order depends only on the band.
+    #[inline(always)]
+    fn band_symmetric(&self, pl: &Planes, band: std::ops::Range<usize>, height: usize, scratch: &mut Vec<f32>, outputs: &mut [&mut [f32]]) {
+        let (kf, w) = (self.frames, pl.width);
+        let band_samples = band.len() * w * kf;
+        // Memory accumulators of the band's samples: weight and r, g, b, plus padding.
+        let stride = band_samples + LANES;
+        scratch.clear();
+        scratch.resize(4 * stride, 0.0);
+        let first_sample = pl.index(0, band.start, 0);
+        for y in band.clone() {
+            for x in 0..w {
+                let win = self.window(x, y, w, height);
+                let len = (win.x1 - win.x0 + 1) * kf;
+                let chunks = len.div_ceil(LANES);
+                let ix0 = win.x0 + self.radius - x;
+                for k in 0..kf {
+                    let ci = pl.index(x, y, k);
+                    let c = self.centre(pl, ci);
+                    let mut acc = Acc::default();
+                    for qy in win.y0..=win.y1 {
+                        let in_band = band.contains(&qy);
+                        if in_band && qy < y {
+                            continue;
+                        }
+                        let base = pl.index(win.x0, qy, 0);
+                        let iy = qy + self.radius - y;
+                        let row = self.window_row(pl, base, (k * self.diameter + iy) * self.row_stride + ix0 * kf, chunks * LANES);
+                        // In the centre's own row only the samples after it are forward.
+                        let start = if qy == y { ci - base + 1 } else { 0 };
+                        for chunk in start / LANES..chunks {
+                            let off = chunk * LANES;
+                            let first = start.saturating_sub(off) as u32;
+                            let wts = self.chunk_weights::<false>(&c, &row, off, first, (len - off) as u32);
+                            acc.add(&wts, &row, off);
+                            if in_band {
+                                let m = base - first_sample + off;
+                                let (mw, rest) = scratch.split_at_mut(stride);
+                                let (mr, rest) = rest.split_at_mut(stride);
+                                let (mg, mb) = rest.split_at_mut(stride);
+                                let (mw, mr) = (&mut mw[m..m + LANES], &mut mr[m..m + LANES]);
+                                let (mg, mb) = (&mut mg[m..m + LANES], &mut mb[m..m + LANES]);
+                                for l in 0..LANES {
+                                    mw[l] += wts[l];
+                                    mr[l] += wts[l] * c.color[0];
+                                    mg[l] += wts[l] * c.color[1];
+                                    mb[l] += wts[l] * c.color[2];
+                                }
+                            }
+                        }
+                    }
+                    // Its own weight (1), its forward and halo sums, and what earlier
+                    // centres added for it.
+                    let (den, rgb) = acc.sums();
+                    let m = ci - first_sample;
+                    let den = (1.0 + den) + scratch[m];
+                    let out = &mut outputs[k][((y - band.start) * w + x) * 3..][..3];
+                    for ch in 0..3 {
+                        out[ch] = ((c.color[ch] + rgb[ch]) + scratch[(ch + 1) * stride + m]) / den;
+                    }
+                }
+            }
         }
     }
 
@@ -307,6 +387,41 @@ impl Kernel {
         }
     }
 
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn band_avx2(&self, pl: &Planes, band: std::ops::Range<usize>, height: usize, scratch: &mut Vec<f32>, outputs: &mut [&mut [f32]]) {
+        self.band_symmetric(pl, band, height, scratch, outputs)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn band_avx512(&self, pl: &Planes, band: std::ops::Range<usize>, height: usize, scratch: &mut Vec<f32>, outputs: &mut [&mut [f32]]) {
+        self.band_symmetric(pl, band, height, scratch, outputs)
+    }
+
+    /// Mode `Shift`: filters rows `band` of every frame into `outputs[k]` (the band's rows
+    /// of frame k). The fast paths weigh each in-band pair once (see `band_symmetric`);
+    /// the reference path weighs every pixel on its own.
+    pub fn band(&self, path: KernelPath, pl: &Planes, band: std::ops::Range<usize>, height: usize, scratch: &mut Vec<f32>, outputs: &mut [&mut [f32]]) {
+        let row_len = pl.width * 3;
+        match path {
+            KernelPath::Reference => {
+                for (k, out) in outputs.iter_mut().enumerate() {
+                    for (i, dst) in out.chunks_exact_mut(row_len).enumerate() {
+                        self.row(path, false, pl, k, band.start + i, height, dst);
+                    }
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Isa::Avx2` is only used after `supported()` said yes.
+            KernelPath::Fast(Isa::Avx2) => unsafe { self.band_avx2(pl, band, height, scratch, outputs) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX-512F.
+            KernelPath::Fast(Isa::Avx512) => unsafe { self.band_avx512(pl, band, height, scratch, outputs) },
+            KernelPath::Fast(_) => self.band_symmetric(pl, band, height, scratch, outputs),
+        }
+    }
+
     /// Filters row `y` of output frame `k` into `dst` (W * 3 values).
     pub fn row(&self, path: KernelPath, penalty: bool, pl: &Planes, k: usize, y: usize, height: usize, dst: &mut [f32]) {
         match path {
@@ -318,6 +433,73 @@ impl Kernel {
             KernelPath::Fast(isa) if penalty => self.row_dispatch::<true>(isa, pl, k, y, height, dst),
             KernelPath::Fast(isa) => self.row_dispatch::<false>(isa, pl, k, y, height, dst),
         }
+    }
+}
+
+/// The features of a centre sample, broadcast against the lanes.
+struct Centre {
+    g: [f32; 3],
+    a: [f32; 3],
+    n: [f32; 3],
+    z: f32,
+    color: [f32; 3],
+    inv_zmax: f32,
+    inv_nmax: f32,
+}
+
+/// One window row of every plane: every slice has exactly `padded` values, a multiple of
+/// `LANES` (established by `Kernel::window_row`, which slices with bounds checks).
+struct WindowRow<'p> {
+    padded: usize,
+    sp: &'p [f32],
+    g: [&'p [f32]; 3],
+    a: [&'p [f32]; 3],
+    n: [&'p [f32]; 3],
+    z: &'p [f32],
+    c: [&'p [f32]; 3],
+    pen: &'p [f32],
+}
+
+/// Per-lane sums of weights and weighted colours.
+#[derive(Default)]
+struct Acc {
+    w: [f32; LANES],
+    r: [f32; LANES],
+    g: [f32; LANES],
+    b: [f32; LANES],
+}
+
+impl WindowRow<'_> {
+    /// The chunk at `off` of `s`, one of this row's slices.
+    #[inline(always)]
+    fn lanes(&self, s: &[f32], off: usize) -> [f32; LANES] {
+        // The checked form costs a compare and branch per plane and chunk in the hottest
+        // loop (LLVM cannot tell that the slices have one length), so the check is made once
+        // here, for the row length every slice of the row has.
+        assert!(off + LANES <= self.padded);
+        debug_assert_eq!(s.len(), self.padded);
+        // SAFETY: `s` is one of this row's slices, all of length `self.padded`, and
+        // `off + LANES <= self.padded` was just checked.
+        unsafe { *(s.as_ptr().add(off) as *const [f32; LANES]) }
+    }
+}
+
+impl Acc {
+    #[inline(always)]
+    fn add(&mut self, w: &[f32; LANES], row: &WindowRow, off: usize) {
+        let lanes = |s: &[f32]| row.lanes(s, off);
+        let (cr, cg, cb) = (lanes(row.c[0]), lanes(row.c[1]), lanes(row.c[2]));
+        for l in 0..LANES {
+            self.w[l] += w[l];
+            self.r[l] += w[l] * cr[l];
+            self.g[l] += w[l] * cg[l];
+            self.b[l] += w[l] * cb[l];
+        }
+    }
+
+    #[inline(always)]
+    fn sums(&self) -> (f32, [f32; 3]) {
+        (hsum(&self.w), [hsum(&self.r), hsum(&self.g), hsum(&self.b)])
     }
 }
 

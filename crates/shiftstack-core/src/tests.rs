@@ -324,4 +324,13 @@ fn bands_do_not_change_the_result() {
     let fast = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap();
     let reference = denoise(&s.view(), Mode::Shift, &p, &with_path(KernelPath::Reference)).unwrap();
     close(&fast.hdr, &reference.hdr, 1e-5);
+    close(fast.frames.as_ref().unwrap(), reference.frames.as_ref().unwrap(), 1e-5);
+    for threads in [2, 3, 0] {
+        for mode in [Mode::Shift, Mode::NoShift] {
+            let serial = denoise(&s.view(), mode, &p, &Exec::SERIAL).unwrap();
+            let parallel = denoise(&s.view(), mode, &p, &Exec::with_threads(threads)).unwrap();
+            assert_eq!(serial.hdr, parallel.hdr, "{mode:?} with {threads} threads");
+            assert_eq!(serial.frames, parallel.frames);
+        }
+    }
 }

@@ -1,0 +1,220 @@
+"""`shiftstack bench`: the filter's speed on synthetic stacks, next to Open Image Denoise
+on the same image, in one run (ratios are what to compare: these machines are noisy).
+
+The synthetic stack is the worst case for the filter: every weight of the window is
+computed (the kernel has no early exits, so its cost does not depend on the content).
+Every timing is the best of `repeats` runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import resource
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import _core
+from .stack import Stack, hammersley
+
+__all__ = ["BenchConfig", "run_bench", "FLOPS_PER_WEIGHT", "synthetic_stack"]
+
+#: Floating-point operations of one weight in the fast kernel, counted from its source:
+#: albedo and colour distances 16, exponent sum 4, depth factor 3, normal distance and
+#: factor 11 (one sqrt), exp 21, the combined sqrt factor 5, accumulation 7.
+FLOPS_PER_WEIGHT = 67
+_LANES = {"baseline": 4, "avx2": 8, "avx512": 16}
+
+
+@dataclass
+class BenchConfig:
+    size: int = 1024
+    frames: tuple[int, ...] = (1, 4, 16)
+    radii: tuple[int, ...] = (2, 3, 5)
+    sizes: tuple[int, ...] = (256, 512, 1024, 2048)
+    repeats: int = 3
+    crop: int = 96
+    oidn: bool = True
+
+
+QUICK = BenchConfig(size=256, frames=(1, 4, 16), radii=(2, 3), sizes=(64, 128, 256),
+                    repeats=2, crop=48)
+FULL = BenchConfig(sizes=(256, 512, 1024, 2048, 4096))
+
+
+def synthetic_stack(k: int, h: int, w: int, seed: int = 0) -> Stack:
+    rng = np.random.default_rng(seed)
+    color = rng.random((k, h, w, 3), dtype=np.float32)
+    albedo = np.full((k, h, w, 3), 0.5, np.float32)
+    normal = np.zeros((k, h, w, 3), np.float32)
+    normal[..., 2] = 1.0
+    depth = np.ones((k, h, w), np.float32)
+    return Stack(color, albedo, normal, depth, hammersley(k))
+
+
+def _best(fn: Callable[[], Any], repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def _filter_seconds(stack: Stack, radius: int, repeats: int, *, mode: str = "shift",
+                    threads: int = 0, kernel: str = "auto") -> float:
+    args = (stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets)
+    return _best(lambda: _core.denoise(*args, mode=mode, radius=radius, threads=threads,
+                                       kernel=kernel), repeats)
+
+
+def _weights(k: int, radius: int, mode: str = "shift") -> int:
+    d = 2 * radius + 1
+    return (k * k if mode == "shift" else 1) * d * d
+
+
+def _cpu_info() -> dict[str, Any]:
+    info: dict[str, Any] = {"machine": platform.machine(), "cores": os.cpu_count()}
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                key, value = key.strip(), value.strip()
+                if key == "model name":
+                    info.setdefault("model", value)
+                elif key == "cpu MHz":
+                    info.setdefault("mhz", float(value))
+    except OSError:
+        pass
+    return info
+
+
+def vector_peak(cpu: dict[str, Any], isa: str, threads: int) -> float | None:
+    """Peak single-precision FLOP/s of the vector units the path uses: threads x clock x
+    lanes x 2 FMA pipes x 2 FLOPs per FMA (the clock is /proc/cpuinfo's `cpu MHz`)."""
+    mhz, lanes = cpu.get("mhz"), _LANES.get(isa)
+    if not mhz or not lanes:
+        return None
+    return threads * mhz * 1e6 * lanes * 2 * 2
+
+
+def _oidn_seconds(stack: Stack, repeats: int) -> tuple[float | None, str]:
+    try:
+        import pyoidn
+    except ImportError as e:
+        return None, f"skipped: pyoidn is not installed ({e})"
+    color = np.ascontiguousarray(stack.color.mean(axis=0))
+    albedo = np.ascontiguousarray(stack.albedo.mean(axis=0))
+    normal = np.ascontiguousarray(stack.normal.mean(axis=0))
+    t = _best(lambda: pyoidn.denoise(color, albedo=albedo, normal=normal, hdr=True,
+                                     quality="high"), repeats)
+    return t, "pyoidn, quality high, HDR, albedo + normal"
+
+
+@dataclass
+class BenchResult:
+    machine: dict[str, Any]
+    config: dict[str, Any]
+    kernel: str
+    oidn_seconds: float | None = None
+    oidn_note: str = ""
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    paths: list[dict[str, Any]] = field(default_factory=list)
+    size_scaling: list[dict[str, Any]] = field(default_factory=list)
+    thread_scaling: list[dict[str, Any]] = field(default_factory=list)
+    peak_rss_mb: float = 0.0
+    seconds: float = 0.0
+
+
+def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResult:
+    t_start = time.perf_counter()
+    names, best = _core.kernels()
+    cpu = _cpu_info()
+    threads = os.cpu_count() or 1
+    res = BenchResult(machine=cpu | {"kernels": list(names)}, config=asdict(cfg), kernel=best)
+    n = cfg.size
+    mp = n * n / 1e6
+    log(f"shiftstack bench: {n}x{n} ({mp:.2f} MP), kernel {best}, {threads} threads, "
+        f"best of {cfg.repeats}")
+    big = {k: synthetic_stack(k, n, n, seed=k) for k in sorted(set(cfg.frames))}
+    if cfg.oidn:
+        res.oidn_seconds, res.oidn_note = _oidn_seconds(big[max(big)], cfg.repeats)
+        log(f"OIDN: {res.oidn_seconds:.3f} s ({res.oidn_note})" if res.oidn_seconds
+            else f"OIDN: {res.oidn_note}")
+    peak = vector_peak(cpu, best, threads)
+    for mode in ("shift", "noshift"):
+        for k in cfg.frames:
+            if mode == "noshift" and k == 1:
+                continue
+            for r in cfg.radii:
+                t = _filter_seconds(big[k], r, cfg.repeats, mode=mode)
+                w = _weights(k, r, mode) * n * n
+                row = {"mode": mode, "frames": k, "radius": r, "seconds": t,
+                       "mpix_per_s": mp / t, "weights_per_s": w / t,
+                       "oidn_ratio": t / res.oidn_seconds if res.oidn_seconds else None,
+                       "peak_fraction": w / t * FLOPS_PER_WEIGHT / peak if peak else None}
+                res.rows.append(row)
+                log(_fmt_row(row))
+    # The plain reference kernel on a crop, scaled to the full size by pixel count.
+    c = cfg.crop
+    crop = synthetic_stack(16, c, c, seed=99)
+    for path in names:
+        t = _filter_seconds(crop, 3, 1 if path == "reference" else cfg.repeats, kernel=path)
+        scaled = t * (n * n) / (c * c)
+        w = _weights(16, 3) * c * c
+        pk = vector_peak(cpu, path, threads)
+        res.paths.append({"kernel": path, "frames": 16, "radius": 3, "crop": c,
+                          "seconds_scaled": scaled, "weights_per_s": w / t,
+                          "peak_fraction": w / t * FLOPS_PER_WEIGHT / pk if pk else None})
+        log(f"  path {path:9s} K=16 r=3: {w / t / 1e9:6.3f} Gweights/s "
+            f"({scaled:7.2f} s at {n}x{n}, from a {c}x{c} crop)")
+    for s in cfg.sizes:
+        st = synthetic_stack(4, s, s, seed=s)
+        t = _filter_seconds(st, 3, cfg.repeats)
+        res.size_scaling.append({"size": s, "seconds": t, "ns_per_pixel": t / (s * s) * 1e9})
+        log(f"  size {s:5d}x{s:<5d} K=4 r=3: {t:8.3f} s, {t / (s * s) * 1e9:8.1f} ns/pixel")
+        del st
+    st = big[4] if 4 in big else synthetic_stack(4, n, n)
+    for th in sorted({1, threads}):
+        t = _filter_seconds(st, 3, cfg.repeats, threads=th)
+        res.thread_scaling.append({"threads": th, "seconds": t})
+    if len(res.thread_scaling) > 1:
+        t1, tn = res.thread_scaling[0]["seconds"], res.thread_scaling[-1]["seconds"]
+        log(f"  threads 1 -> {threads} (K=4 r=3): {t1:.3f} s -> {tn:.3f} s, speed-up {t1 / tn:.2f}x")
+    res.peak_rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    res.seconds = time.perf_counter() - t_start
+    return res
+
+
+def _fmt_row(row: dict[str, Any]) -> str:
+    ratio = f"{row['oidn_ratio']:6.2f}x OIDN" if row["oidn_ratio"] else ""
+    peak = f"{100 * row['peak_fraction']:5.1f}% of peak" if row["peak_fraction"] else ""
+    return (f"  {row['mode']:7s} K={row['frames']:<2d} r={row['radius']}: {row['seconds']:8.3f} s "
+            f"{row['mpix_per_s']:7.3f} MP/s {row['weights_per_s'] / 1e9:6.3f} Gw/s {ratio} {peak}")
+
+
+def write_json(res: BenchResult, path: str) -> None:
+    from .atomic import write_text_atomic
+
+    write_text_atomic(path, json.dumps(asdict(res), indent=2) + "\n")
+
+
+def main_bench(size: int | None, quick: bool, full: bool, json_path: str | None,
+               no_oidn: bool) -> int:
+    cfg = QUICK if quick else FULL if full else BenchConfig()
+    if size is not None:
+        cfg = BenchConfig(**(asdict(cfg) | {"size": size}))
+    if no_oidn:
+        cfg = BenchConfig(**(asdict(cfg) | {"oidn": False}))
+    res = run_bench(cfg, log=lambda m: print(m, flush=True))
+    print(f"peak resident memory {res.peak_rss_mb:.0f} MB, {res.seconds:.0f} s in all",
+          file=sys.stderr)
+    if json_path:
+        write_json(res, json_path)
+    return 0
