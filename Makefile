@@ -5,16 +5,18 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 OUT ?= out/demo
+OUT_BENCH ?= out/bench.json
 DEMO_SCENE ?= grille
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build demo test test-rust test-python llvm clean help
+.PHONY: all venv build demo test test-rust test-python bench bench-rust llvm clean help
 
 all: demo
 
 help:
 	@echo "make demo   render $(DEMO_SCENE) (256x256, K=16 frames x 4 spp) and denoise it into $(OUT)/"
 	@echo "make test   build, then run the Rust and Python tests"
+	@echo "make bench  time the filter next to Open Image Denoise (writes $(OUT_BENCH))"
 	@echo "make llvm   install Debian's libllvm19 (optional: Mitsuba's faster llvm_ad_rgb variant)"
 
 $(VENV)/.deps: requirements.txt pyproject.toml
@@ -45,6 +47,13 @@ test-python: build
 	$(PY) -m pytest -q
 
 test: test-rust test-python
+
+bench: build
+	@mkdir -p $(dir $(OUT_BENCH))
+	$(VENV)/bin/shiftstack bench --json $(OUT_BENCH)
+
+bench-rust:
+	cargo bench -p shiftstack-core --bench kernel
 
 llvm:
 	apt-get update -qq && apt-get install -y -qq libllvm19

@@ -102,7 +102,7 @@ pub fn depth_scale(depth: &[f32]) -> f32 {
 
 /// Depth divided by the stack's scale; a miss (infinite, NaN, zero or negative) goes to
 /// 1 + z_max so that misses match only each other.
-#[inline]
+#[inline(always)]
 pub fn normalise_depth(d: f32, scale: f32, z_max: f32) -> f32 {
     if d.is_finite() && d > 0.0 {
         d / scale
@@ -169,23 +169,6 @@ fn guide_of(color: [f32; 3], params: &FilterParams) -> [f32; 3] {
     }
 }
 
-/// s(q): the largest squared RGB distance between any two frames' samples of one pixel.
-///
-/// Each sample is compared with every sample (itself included, at distance 0) in a
-/// fixed-length inner loop that vectorises; the maximum does not depend on the order, so
-/// this equals the loop over pairs i < j.
-fn spread(r: &[f32], g: &[f32], b: &[f32]) -> f32 {
-    let mut s = 0.0_f32;
-    for i in 0..r.len() {
-        let (ri, gi, bi) = (r[i], g[i], b[i]);
-        for ((rj, gj), bj) in r.iter().zip(g).zip(b) {
-            let d = (ri - rj) * (ri - rj) + (gi - gj) * (gi - gj) + (bi - bj) * (bi - bj);
-            s = s.max(d);
-        }
-    }
-    s
-}
-
 /// Rows `rows` of every frame, for the 3D window of mode `Shift`. Non-finite values are
 /// counted in rows `counted` only (bands overlap by their halos).
 pub fn fill_frames(
@@ -218,6 +201,9 @@ pub fn fill_frames(
 }
 
 /// Rows `rows` of the frame average, with the spread penalty, for mode `NoShift`.
+///
+/// Row by row, frame by frame, in branch-free loops over x that vectorise: this mode
+/// filters one image, so preparing K frames is most of its cost.
 pub fn fill_average(
     planes: &mut Planes,
     stack: &StackView,
@@ -230,40 +216,79 @@ pub fn fill_average(
     let npix = stack.frame_pixels();
     let inv_2ks2 = 1.0 / (2.0 * params.k_s * params.k_s);
     let inv_k = 1.0 / k as f32;
-    // One row's running sums, and every frame's guide of it ([x][j]) for the spread.
-    let mut sums = vec![Sample::default(); w];
-    let (mut gr, mut gg, mut gb) = (vec![0.0_f32; w * k], vec![0.0_f32; w * k], vec![0.0_f32; w * k]);
+    let tonemapped = params.color_space == ColorSpace::Tonemapped;
+    // One row's sums (colour, albedo, normal: 3 each; depth), and each frame's guide.
+    let mut sums = vec![0.0_f32; 10 * w];
+    let mut guides = vec![0.0_f32; 3 * k * w];
+    let mut spread = vec![0.0_f32; w];
     planes.reset(1, w, rows.start, rows.len());
     for y in rows {
         let count = counted.contains(&y);
-        sums.iter_mut().for_each(|s| *s = Sample::default());
+        sums.fill(0.0);
         for j in 0..k {
-            for (x, sum) in sums.iter_mut().enumerate() {
-                let mut aux = 0;
-                let (s, bad) = sample(stack, j * npix + y * w + x, scale, params, &mut aux);
-                if count {
-                    planes.nonfinite += usize::from(bad);
-                    planes.nonfinite_aux += aux;
+            let base = j * npix + y * w;
+            let col = &stack.color[3 * base..3 * (base + w)];
+            let alb = &stack.albedo[3 * base..3 * (base + w)];
+            let nrm = &stack.normal[3 * base..3 * (base + w)];
+            let dep = &stack.depth[base..base + w];
+            // Disjoint slices, so that the compiler knows the stores do not alias.
+            let mut s = sums.chunks_exact_mut(w);
+            let mut next = || s.next().expect("10 sums");
+            let (s_c, s_a, s_n, s_z) = (
+                [next(), next(), next()],
+                [next(), next(), next()],
+                [next(), next(), next()],
+                next(),
+            );
+            let mut gs = guides[3 * j * w..3 * (j + 1) * w].chunks_exact_mut(w);
+            let mut gnext = || gs.next().expect("3 guides");
+            let g = [gnext(), gnext(), gnext()];
+            let (mut bad, mut bad_aux) = (0usize, 0usize);
+            for x in 0..w {
+                let c = [col[3 * x], col[3 * x + 1], col[3 * x + 2]];
+                let ok = c[0].is_finite() & c[1].is_finite() & c[2].is_finite();
+                bad += usize::from(!ok);
+                let c = c.map(|v| if ok { v } else { 0.0 });
+                let gx = if tonemapped { params.tonemap.rgb(c) } else { c };
+                for ch in 0..3 {
+                    let a = alb[3 * x + ch];
+                    let n = nrm[3 * x + ch];
+                    bad_aux += usize::from(!a.is_finite()) + usize::from(!n.is_finite());
+                    s_c[ch][x] += c[ch];
+                    s_a[ch][x] += if a.is_finite() { a } else { 0.0 };
+                    s_n[ch][x] += if n.is_finite() { n } else { 0.0 };
+                    g[ch][x] = gx[ch];
                 }
-                (gr[x * k + j], gg[x * k + j], gb[x * k + j]) = (s.guide[0], s.guide[1], s.guide[2]);
-                for c in 0..3 {
-                    sum.color[c] += s.color[c];
-                    sum.albedo[c] += s.albedo[c];
-                    sum.normal[c] += s.normal[c];
-                }
-                sum.depth += s.depth;
+                s_z[x] += normalise_depth(dep[x], scale, params.z_max);
+            }
+            if count {
+                planes.nonfinite += bad;
+                planes.nonfinite_aux += bad_aux;
             }
         }
-        for (x, sum) in sums.iter().enumerate() {
-            let color = sum.color.map(|v| v * inv_k);
-            let g = x * k..(x + 1) * k;
+        // s(q) = max over frame pairs of the squared guide distance, for all x at once.
+        spread.fill(0.0);
+        for i in 0..k {
+            for j in i + 1..k {
+                let (gi, gj) = (&guides[3 * i * w..3 * (i + 1) * w], &guides[3 * j * w..3 * (j + 1) * w]);
+                for x in 0..w {
+                    let dr = gi[x] - gj[x];
+                    let dg = gi[w + x] - gj[w + x];
+                    let db = gi[2 * w + x] - gj[2 * w + x];
+                    spread[x] = spread[x].max(dr * dr + dg * dg + db * db);
+                }
+            }
+        }
+        let sum = |i: usize, x: usize| sums[i * w + x] * inv_k;
+        for x in 0..w {
+            let color = [sum(0, x), sum(1, x), sum(2, x)];
             let avg = Sample {
                 guide: guide_of(color, params),
-                albedo: sum.albedo.map(|v| v * inv_k),
-                normal: sum.normal.map(|v| v * inv_k),
-                depth: sum.depth * inv_k,
+                albedo: [sum(3, x), sum(4, x), sum(5, x)],
+                normal: [sum(6, x), sum(7, x), sum(8, x)],
+                depth: sum(9, x),
                 color,
-                penalty: spread(&gr[g.clone()], &gg[g.clone()], &gb[g]) * inv_2ks2,
+                penalty: spread[x] * inv_2ks2,
             };
             let i = planes.index(x, y, 0);
             planes.set(i, &avg);
@@ -284,12 +309,5 @@ mod tests {
             assert_eq!(normalise_depth(miss, 4.0, 0.1), 1.1);
         }
         assert_eq!(depth_scale(&[0.0, f32::INFINITY]), 1.0);
-    }
-
-    #[test]
-    fn spread_is_max_pairwise() {
-        let s = spread(&[0.0, 1.0, 0.0], &[0.0, 0.0, 2.0], &[0.0, 0.0, 0.0]);
-        assert_eq!(s, 5.0);
-        assert_eq!(spread(&[1.0], &[2.0], &[3.0]), 0.0);
     }
 }
