@@ -202,8 +202,8 @@ pub fn fill_frames(
 
 /// Rows `rows` of the frame average, with the spread penalty, for mode `NoShift`.
 ///
-/// Row by row, frame by frame, in branch-free loops over x that vectorise: this mode
-/// filters one image, so preparing K frames is most of its cost.
+/// Row by row, frame by frame, in branch-free loops over x: this mode filters one image,
+/// so preparing K frames is most of its cost.
 pub fn fill_average(
     planes: &mut Planes,
     stack: &StackView,
@@ -249,7 +249,6 @@ pub fn fill_average(
                 let ok = c[0].is_finite() & c[1].is_finite() & c[2].is_finite();
                 bad += usize::from(!ok);
                 let c = c.map(|v| if ok { v } else { 0.0 });
-                let gx = if tonemapped { params.tonemap.rgb(c) } else { c };
                 for ch in 0..3 {
                     let a = alb[3 * x + ch];
                     let n = nrm[3 * x + ch];
@@ -257,9 +256,18 @@ pub fn fill_average(
                     s_c[ch][x] += c[ch];
                     s_a[ch][x] += if a.is_finite() { a } else { 0.0 };
                     s_n[ch][x] += if n.is_finite() { n } else { 0.0 };
-                    g[ch][x] = gx[ch];
+                    g[ch][x] = c[ch];
                 }
                 s_z[x] += normalise_depth(dep[x], scale, params.z_max);
+            }
+            // A separate pass, so that the loop above has no call in it and vectorises.
+            if tonemapped {
+                for x in 0..w {
+                    let t = params.tonemap.rgb([g[0][x], g[1][x], g[2][x]]);
+                    for ch in 0..3 {
+                        g[ch][x] = t[ch];
+                    }
+                }
             }
             if count {
                 planes.nonfinite += bad;
