@@ -1,0 +1,26 @@
+"""The bench command's plumbing on tiny sizes (no timing is asserted: tests must pass on a
+slow, busy machine)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+from shiftstack.bench import BenchConfig, run_bench, write_json
+
+
+def test_bench_reports_every_configuration(tmp_path):
+    cfg = BenchConfig(size=24, frames=(1, 4), radii=(1, 2), sizes=(8, 16), repeats=1, crop=8,
+                      oidn=False)
+    res = run_bench(cfg, log=lambda m: None)
+    shift = [(r["frames"], r["radius"]) for r in res.rows if r["mode"] == "shift"]
+    noshift = [(r["frames"], r["radius"]) for r in res.rows if r["mode"] == "noshift"]
+    assert shift == [(1, 1), (1, 2), (4, 1), (4, 2)] and noshift == [(4, 1), (4, 2)]
+    for r in res.rows:
+        assert r["seconds"] > 0 and math.isfinite(r["weights_per_s"]) and r["oidn_ratio"] is None
+    assert [p["kernel"] for p in res.paths][0] == "reference"
+    assert [s["size"] for s in res.size_scaling] == [8, 16]
+    assert res.thread_scaling[0]["threads"] == 1
+    write_json(res, tmp_path / "b.json")
+    data = json.loads((tmp_path / "b.json").read_text())
+    assert data["kernel"] == res.kernel and len(data["rows"]) == 6
