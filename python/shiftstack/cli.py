@@ -140,6 +140,18 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", default=None, help="also write the results to this JSON file")
     b.add_argument("--no-oidn", action="store_true", help="do not time OIDN")
 
+    e = sub.add_parser("eval", help="compare with today's denoisers against a reference",
+                       description="Render (cached) and denoise scenes with every method under "
+                                   "one sample budget; write DIR/index.html, results.json, "
+                                   "results.md.")
+    e.add_argument("scenes", nargs="*",
+                   help="Mitsuba XML files or built-in names (default: the built-ins and "
+                        "../shared/scenes where present)")
+    e.add_argument("--out", "-o", required=True, help="report folder (also holds the cache)")
+    e.add_argument("--config", default="quick", help="quick, full, or a JSON file "
+                                                     "(default: %(default)s)")
+    e.add_argument("--no-progress", action="store_true", help="no progress bars")
+
     i = sub.add_parser("info", help="describe a stack directory")
     i.add_argument("stack", help="stack directory (or its stack.json)")
     i.add_argument("--json", action="store_true", help="machine-readable output")
@@ -288,7 +300,22 @@ def cmd_bench(a: argparse.Namespace) -> int:
     return main_bench(a.size, a.quick, a.full, a.json, a.no_oidn)
 
 
-COMMANDS = {"render": cmd_render, "denoise": cmd_denoise, "info": cmd_info, "bench": cmd_bench}
+def cmd_eval(a: argparse.Namespace) -> int:
+    from .evaluation.config import default_scenes, load_config
+    from .evaluation.runner import run_eval
+
+    cfg = load_config(a.config)
+    scenes = a.scenes or default_scenes(cfg)
+    res = run_eval(scenes, a.out, cfg, progress=not a.no_progress)
+    done = sum(1 for r in res["rows"] if "flip" in r)
+    skipped = sum(1 for r in res["rows"] if "skipped" in r)
+    print(f"{a.out}/index.html: {len(res['scenes'])} scenes, {done} results, {skipped} skipped, "
+          f"{res['seconds']:.0f} s")
+    return EXIT_OK
+
+
+COMMANDS = {"render": cmd_render, "denoise": cmd_denoise, "info": cmd_info, "bench": cmd_bench,
+            "eval": cmd_eval}
 
 
 def main(argv: list[str] | None = None) -> int:

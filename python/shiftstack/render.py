@@ -28,7 +28,7 @@ from .stackdir import (
     write_manifest,
 )
 
-__all__ = ["RenderPlan", "RenderSummary", "render_stack", "REFERENCE_FILE"]
+__all__ = ["RenderPlan", "RenderSummary", "render_stack", "render_reference", "REFERENCE_FILE"]
 
 REFERENCE_FILE = "reference.exr"
 # Test hook: the render SIGKILLs itself after writing this many frames, like a crash.
@@ -225,7 +225,12 @@ def _reference_done(out: Path, extra: dict[str, Any], spp: int) -> bool:
 
 def _render_reference(renderer: Any, out: Path, offs: np.ndarray, total: int,
                       seed: int, bar: Any) -> None:
-    """The HDR average over the same offsets, `total` samples in all."""
+    write_rgb(out / REFERENCE_FILE, _reference_image(renderer, offs, total, seed, bar))
+
+
+def _reference_image(renderer: Any, offs: np.ndarray, total: int, seed: int,
+                     bar: Any) -> np.ndarray:
+    """The HDR average over the offsets, `total` samples in all."""
     acc = np.zeros((renderer.height, renderer.width, 3), np.float64)
     for k, n in enumerate(reference_spp_split(total, len(offs))):
         if n > 0:
@@ -233,7 +238,7 @@ def _render_reference(renderer: Any, out: Path, offs: np.ndarray, total: int,
                                         renderer.seeds(seed, "reference", k, n))
             acc += img.astype(np.float64) * n
         bar.update(1)
-    write_rgb(out / REFERENCE_FILE, (acc / total).astype(np.float32))
+    return (acc / total).astype(np.float32)
 
 
 def _progress(total: int, enabled: bool) -> Any:
@@ -241,3 +246,36 @@ def _progress(total: int, enabled: bool) -> Any:
 
     return tqdm(total=total, unit="frame", desc="render", disable=not enabled or total == 0,
                 file=sys.stderr, dynamic_ncols=True)
+
+
+def render_reference(
+    scene: Any,
+    path: str | os.PathLike[str],
+    *,
+    frames: int,
+    spp: int,
+    offsets: str = "hammersley",
+    width: int | None = None,
+    height: int | None = None,
+    seed: int = 0,
+    variant: str = "auto",
+    progress: bool = True,
+) -> Path:
+    """Renders only a converged reference: `spp` samples in all over the K offsets of the
+    named sequence, averaged in HDR, written atomically to `path` (an EXR). An existing
+    file is kept: the caller names the file by what it holds (scene, size, spp, offsets)."""
+    from .mitsuba.driver import MitsubaRenderer
+
+    path = Path(path)
+    if path.is_file():
+        return path
+    frames = _check_int("frames", frames, 1, 4096)
+    spp = _check_int("spp", spp, 1, 1 << 24)
+    renderer = MitsubaRenderer(scene, width=width, height=height, variant=variant)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    bar = _progress(frames, progress)
+    bar.set_description("reference")
+    img = _reference_image(renderer, make_offsets(offsets, frames), spp, seed, bar)
+    bar.close()
+    write_rgb(path, img)
+    return path

@@ -1,0 +1,99 @@
+"""Evaluation suites: which scenes, sizes, budgets and methods."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+__all__ = ["EvalConfig", "PRESETS", "load_config", "default_scenes"]
+
+#: Every method the harness knows, in report order.
+ALL_METHODS = ("average", "shift", "shift-hdr", "noshift", "bilateral-1", "oidn",
+               "oidn-color", "nlmeans", "surface-blur")
+
+
+@dataclass
+class EvalConfig:
+    """One study. `budgets` are total spp per pixel N (summed over the K frames); each
+    must be a multiple of every K in `frames`."""
+
+    name: str = "custom"
+    width: int = 320
+    budgets: list[int] = field(default_factory=lambda: [16, 64, 256])
+    frames: list[int] = field(default_factory=lambda: [16, 4])
+    reference_spp: int = 4096
+    radius: int = 3
+    methods: list[str] = field(default_factory=lambda: list(ALL_METHODS))
+    seed: int = 0
+    variant: str = "auto"
+    crop: int = 48
+    shared_scenes: bool = True
+
+    def validate(self) -> None:
+        for n in self.budgets:
+            for k in self.frames:
+                if n < k or n % k:
+                    raise ValueError(f"budget N = {n} is not a multiple of K = {k} "
+                                     "(every frame gets N / K samples)")
+        unknown = [m for m in self.methods if m not in ALL_METHODS]
+        if unknown:
+            raise ValueError(f"unknown methods {unknown}; known: {', '.join(ALL_METHODS)}")
+        if self.width < 8:
+            raise ValueError(f"width must be at least 8, got {self.width}")
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+PRESETS = {
+    # About a minute on 2 cores: tiny images, for tests and a first look.
+    "quick": EvalConfig(name="quick", width=48, budgets=[16, 64], frames=[4],
+                        reference_spp=256, crop=16, shared_scenes=False),
+    # The real study.
+    "full": EvalConfig(name="full"),
+}
+
+
+def load_config(spec: str) -> EvalConfig:
+    """A preset name or a JSON file with any of EvalConfig's fields."""
+    if spec in PRESETS:
+        cfg = PRESETS[spec]
+    else:
+        path = Path(spec)
+        if not path.is_file():
+            raise ValueError(f"--config {spec!r} is neither a preset ({', '.join(PRESETS)}) "
+                             "nor a file")
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON ({e})") from None
+        known = {f.name for f in fields(EvalConfig)}
+        bad = sorted(set(data) - known)
+        if bad:
+            raise ValueError(f"{path}: unknown keys {bad}; known: {sorted(known)}")
+        cfg = EvalConfig(**{**asdict(EvalConfig(name=path.stem)), **data})
+    cfg = EvalConfig(**asdict(cfg))
+    cfg.validate()
+    return cfg
+
+
+def default_scenes(cfg: EvalConfig) -> list[str]:
+    """The built-ins and, where present, the scenes of ../shared/scenes (or
+    $SHIFTSTACK_SCENES)."""
+    scenes = ["cornell", "grille"]
+    if not cfg.shared_scenes:
+        return scenes
+    root = os.environ.get("SHIFTSTACK_SCENES")
+    candidates = [Path(root)] if root else []
+    candidates.append(Path(__file__).resolve().parents[3].parent / "shared" / "scenes")
+    for base in candidates:
+        if base.is_dir():
+            for d in sorted(p for p in base.iterdir() if p.is_dir()):
+                xml = d / "scene.xml"
+                if xml.is_file():
+                    scenes.append(str(xml))
+            break
+    return scenes

@@ -1,0 +1,212 @@
+"""The denoisers compared, each under the same total sample budget N.
+
+Stack methods get K frames of N/K spp; single-image methods get the HDR average of that
+same shifted stack (one image of N spp) with its averaged albedo, normal and depth;
+`noshift` gets its own stack rendered without offsets (same N and K). Every method returns
+an LDR image (sRGB-encoded, [0, 1]) and an HDR image (linear); methods that only produce
+LDR give the sRGB-decoded LDR as HDR (marked `ldr_only`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..denoise import denoise
+from ..images import tonemap
+from ..stack import Stack
+
+__all__ = ["Inputs", "Output", "Skipped", "METHODS", "run_method", "surface_blur",
+           "srgb_decode", "averaged_stack"]
+
+
+@dataclass
+class Inputs:
+    shifted: Stack  # K frames of N/K spp, Hammersley offsets
+    unshifted: Stack  # K frames of N/K spp, no offsets
+    radius: int
+
+
+@dataclass
+class Output:
+    ldr: np.ndarray
+    hdr: np.ndarray
+    seconds: float
+    spp: int  # total samples per pixel the method consumed
+    ldr_only: bool = False
+    note: str = ""
+
+
+@dataclass
+class Skipped:
+    reason: str
+
+
+def srgb_decode(v: np.ndarray) -> np.ndarray:
+    v = np.asarray(v, np.float64)
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def _spp(stack: Stack) -> int:
+    frames = stack.metadata.get("frames") or []
+    total = sum(int(f.get("spp", 0)) for f in frames if isinstance(f, dict))
+    return total
+
+
+def averaged_stack(stack: Stack) -> Stack:
+    """One frame: the HDR average of the stack with its averaged albedo, normal and depth,
+    at offset 0."""
+    return Stack(stack.average()[None], stack.albedo.mean(0, dtype=np.float32)[None],
+                 stack.normal.mean(0, dtype=np.float32)[None],
+                 stack.depth.mean(0, dtype=np.float32)[None], np.zeros((1, 2)),
+                 metadata={"frames": [{"spp": _spp(stack)}]})
+
+
+def _timed(fn: Callable[[], tuple[np.ndarray, np.ndarray]], spp: int, **kw: Any) -> Output:
+    t = time.perf_counter()
+    ldr, hdr = fn()
+    return Output(np.clip(ldr, 0, 1).astype(np.float32), hdr.astype(np.float32),
+                  time.perf_counter() - t, spp, **kw)
+
+
+def _average(inp: Inputs) -> Output:
+    s = inp.shifted
+    return _timed(lambda: (tonemap(s.average()), s.average()), _spp(s))
+
+
+def _shift(inp: Inputs) -> Output:
+    def run():
+        r = denoise(inp.shifted, radius=inp.radius)
+        return r.ldr, r.hdr
+    return _timed(run, _spp(inp.shifted))
+
+
+def _shift_hdr(inp: Inputs) -> Output:
+    def run():
+        r = denoise(inp.shifted, radius=inp.radius)
+        return tonemap(r.hdr), r.hdr
+    return _timed(run, _spp(inp.shifted), note="filtered frames averaged in HDR, then tone-mapped")
+
+
+def _noshift(inp: Inputs) -> Output:
+    def run():
+        r = denoise(inp.unshifted, mode="noshift", radius=inp.radius)
+        return r.ldr, r.hdr
+    return _timed(run, _spp(inp.unshifted))
+
+
+def _bilateral_1(inp: Inputs) -> Output:
+    def run():
+        r = denoise(averaged_stack(inp.shifted), radius=inp.radius)
+        return r.ldr, r.hdr
+    return _timed(run, _spp(inp.shifted), note="the cross-bilateral filter in 2D on the N-spp average")
+
+
+def bilateral_one_frame(inp: Inputs) -> Output:
+    """The paper's figure 2, second column: the 2D filter on one noisy frame of N/K spp
+    (outside the equal-budget tables)."""
+    one = inp.shifted.subset([0])
+    one = Stack(one.color, one.albedo, one.normal, one.depth, np.zeros((1, 2)),
+                metadata={"frames": [inp.shifted.metadata.get("frames", [{}])[0]]})
+    def run():
+        r = denoise(one, radius=inp.radius)
+        return r.ldr, r.hdr
+    return _timed(run, _spp(one), note="one frame of N/K spp")
+
+
+def _oidn(with_aux: bool) -> Callable[[Inputs], Output | Skipped]:
+    def method(inp: Inputs) -> Output | Skipped:
+        try:
+            import pyoidn
+        except ImportError as e:
+            return Skipped(f"pyoidn is not installed ({e})")
+        s = inp.shifted
+        color = np.ascontiguousarray(s.average())
+        albedo = np.ascontiguousarray(s.albedo.mean(0, dtype=np.float32))
+        normal = np.ascontiguousarray(s.normal.mean(0, dtype=np.float32))
+
+        def run():
+            if with_aux:
+                out = pyoidn.denoise(color, albedo=albedo, normal=normal, hdr=True, quality="high")
+            else:
+                out = pyoidn.denoise(color, hdr=True, quality="high")
+            out = np.asarray(out, np.float32)
+            return tonemap(out), out
+        return _timed(run, _spp(s), note="quality high, HDR" + (", albedo + normal" if with_aux else ""))
+    return method
+
+
+#: Non-local means parameters (Buades et al., scikit-image's fast mode): patch 5x5,
+#: search 13x13, h = 0.8 sigma, sigma estimated per image (wavelet MAD).
+NLMEANS = {"patch_size": 5, "patch_distance": 6, "h_factor": 0.8}
+
+
+def _nlmeans(inp: Inputs) -> Output | Skipped:
+    try:
+        from skimage.restoration import denoise_nl_means, estimate_sigma
+    except ImportError as e:
+        return Skipped(f"scikit-image is not installed ({e})")
+    ldr_in = tonemap(inp.shifted.average())
+
+    def run():
+        sigma = float(estimate_sigma(ldr_in, channel_axis=-1, average_sigmas=True))
+        out = denoise_nl_means(ldr_in, h=NLMEANS["h_factor"] * max(sigma, 1e-4), sigma=sigma,
+                               patch_size=NLMEANS["patch_size"],
+                               patch_distance=NLMEANS["patch_distance"], fast_mode=True,
+                               channel_axis=-1)
+        out = np.clip(out, 0, 1).astype(np.float32)
+        return out, srgb_decode(out)
+    return _timed(run, _spp(inp.shifted), ldr_only=True,
+                  note=f"scikit-image, on the tone-mapped average, {NLMEANS}")
+
+
+#: Photoshop's Surface Blur as commonly described: per channel, neighbours within the
+#: radius weighted by max(0, 1 - |difference| / (2.5 * threshold)), uniform in space.
+SURFACE_BLUR = {"radius": 5, "threshold": 15.0 / 255.0}
+
+
+def surface_blur(img: np.ndarray, radius: int, threshold: float) -> np.ndarray:
+    h, w, _ = img.shape
+    x = img.astype(np.float64)
+    pad = np.pad(x, ((radius, radius), (radius, radius), (0, 0)), mode="edge")
+    num = np.zeros_like(x)
+    den = np.zeros_like(x)
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            q = pad[radius + dy:radius + dy + h, radius + dx:radius + dx + w]
+            wgt = np.maximum(0.0, 1.0 - np.abs(q - x) / (2.5 * threshold))
+            num += wgt * q
+            den += wgt
+    return (num / den).astype(np.float32)
+
+
+def _surface_blur(inp: Inputs) -> Output:
+    ldr_in = tonemap(inp.shifted.average())
+
+    def run():
+        out = surface_blur(ldr_in, SURFACE_BLUR["radius"], SURFACE_BLUR["threshold"])
+        return out, srgb_decode(out)
+    return _timed(run, _spp(inp.shifted), ldr_only=True,
+                  note=f"on the tone-mapped average, radius {SURFACE_BLUR['radius']}, "
+                       f"threshold {SURFACE_BLUR['threshold'] * 255:.0f}/255")
+
+
+METHODS: dict[str, Callable[[Inputs], Output | Skipped]] = {
+    "average": _average,
+    "shift": _shift,
+    "shift-hdr": _shift_hdr,
+    "noshift": _noshift,
+    "bilateral-1": _bilateral_1,
+    "oidn": _oidn(True),
+    "oidn-color": _oidn(False),
+    "nlmeans": _nlmeans,
+    "surface-blur": _surface_blur,
+}
+
+
+def run_method(name: str, inp: Inputs) -> Output | Skipped:
+    return METHODS[name](inp)

@@ -1,0 +1,213 @@
+"""The evaluation report: index.html (readable offline: no external assets; images are
+files beside it), results.json and results.md."""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from ..atomic import write_text_atomic
+
+__all__ = ["write_report", "METRICS", "FIGURES"]
+
+#: (key, label, higher is better)
+METRICS = [("psnr", "PSNR dB", True), ("ssim", "SSIM", True), ("flip", "FLIP", False),
+           ("relmse", "relMSE", False), ("relmse_trim", "relMSE 99.9%", False),
+           ("smape", "SMAPE", False)]
+#: The paper's figure rows: (title, entries); "frame" and "reference" are not methods.
+FIGURES = [
+    ("Figure 2: one frame, bilateral on it, average, shift, reference",
+     ["frame", "bilateral-1-frame", "average", "shift", "reference"]),
+    ("Figure 3: average, no-shift, shift, reference", ["average", "noshift", "shift", "reference"]),
+    ("Figure 4: NL-means, surface blur, OIDN, shift, reference",
+     ["nlmeans", "surface-blur", "oidn", "shift", "reference"]),
+]
+
+
+def _fmt(v: Any, key: str) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if key == "psnr":
+        return f"{v:.2f}"
+    if key in ("ssim", "flip", "smape"):
+        return f"{v:.4f}"
+    return f"{v:.5f}"
+
+
+def _best(rows: list[dict[str, Any]], key: str, higher: bool) -> float | None:
+    vals = [r[key] for r in rows if key in r and r.get("equal_budget") and math.isfinite(r[key])]
+    if not vals:
+        return None
+    return max(vals) if higher else min(vals)
+
+
+def _groups(results: dict[str, Any]):
+    for p in results["panels"]:
+        rows = [r for r in results["rows"] if (r["scene"], r["frames"], r["spp"]) ==
+                (p["scene"], p["frames"], p["spp"])]
+        yield p, rows
+
+
+def _crops(out: Path, panel: dict[str, Any]) -> dict[str, str]:
+    """Enlarged crops of every image of a panel (nearest neighbour), as files."""
+    from PIL import Image
+
+    y, x, size = panel["crop"]
+    scale = max(1, 192 // size)
+    sources = {"reference": panel["reference"], "frame": panel["frame"]}
+    sources.update({m: v["image"] for m, v in panel["methods"].items()})
+    sources.update({f"{m}.flip": v["flip"] for m, v in panel["methods"].items()})
+    crops = {}
+    for name, rel in sources.items():
+        im = Image.open(out / rel).convert("RGB").crop((x, y, x + size, y + size))
+        im = im.resize((size * scale, size * scale), Image.NEAREST)
+        dst = f"{panel['dir']}/crop.{name}.png"
+        im.save(out / dst)
+        crops[name] = dst
+    return crops
+
+
+def _convergence_plots(out: Path, results: dict[str, Any]) -> dict[str, str]:
+    """metric against total spp, every method, per scene and K (matplotlib, PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plots = {}
+    cfg = results["config"]
+    for sid in results["scenes"]:
+        for k in cfg["frames"]:
+            rows = [r for r in results["rows"] if r["scene"] == sid and r["frames"] == k
+                    and "flip" in r and r["equal_budget"]]
+            if not rows:
+                continue
+            fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+            for ax, (key, label, _) in zip(axes, [METRICS[0], METRICS[2], METRICS[3]]):
+                for method in dict.fromkeys(r["method"] for r in rows):
+                    pts = sorted((r["spp"], r[key]) for r in rows if r["method"] == method)
+                    style = dict(ls="--", color="black", lw=2) if method == "average" else {}
+                    ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=method,
+                            **style)
+                ax.set_xscale("log", base=2)
+                if key != "psnr":
+                    ax.set_yscale("log")
+                ax.set_xlabel("total spp N")
+                ax.set_title(label)
+                ax.grid(alpha=0.3)
+            axes[0].legend(fontsize=7)
+            fig.suptitle(f"{sid}, K = {k}")
+            fig.tight_layout()
+            rel = f"images/{sid}/K{k}/convergence.png"
+            fig.savefig(out / rel, dpi=90)
+            plt.close(fig)
+            plots[f"{sid}/K{k}"] = rel
+    return plots
+
+
+def _table_md(rows: list[dict[str, Any]]) -> str:
+    head = "| method | " + " | ".join(l for _, l, _ in METRICS) + " | worth spp | denoise s |"
+    lines = [head, "|" + "---|" * (len(METRICS) + 3)]
+    best = {k: _best(rows, k, hi) for k, _, hi in METRICS}
+    for r in rows:
+        if "skipped" in r:
+            lines.append(f"| {r['method']} | skipped: {r['skipped']} |" + " |" * (len(METRICS) + 1))
+            continue
+        cells = []
+        for k, _, _ in METRICS:
+            c = _fmt(r[k], k)
+            cells.append(f"**{c}**" if r["equal_budget"] and r[k] == best[k] else c)
+        name = r["method"] + ("" if r["equal_budget"] else " (N/K spp)")
+        worth = f"{r['worth_spp']:.0f}" if math.isfinite(r.get("worth_spp", math.nan)) else "-"
+        if r.get("worth_how") == "extrapolated":
+            worth += "*"
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {worth} | {r['seconds_denoise']:.2f} |")
+    return "\n".join(lines)
+
+
+def _table_html(rows: list[dict[str, Any]]) -> str:
+    best = {k: _best(rows, k, hi) for k, _, hi in METRICS}
+    out = ["<table><tr><th>method</th>" + "".join(
+        f"<th>{html.escape(l)} {'&uarr;' if hi else '&darr;'}</th>" for _, l, hi in METRICS)
+        + "<th>worth spp</th><th>denoise s</th></tr>"]
+    for r in rows:
+        name = html.escape(r["method"] + ("" if r["equal_budget"] else " (N/K spp)"))
+        if "skipped" in r:
+            out.append(f"<tr><td>{name}</td><td colspan='{len(METRICS) + 2}'>skipped: "
+                       f"{html.escape(r['skipped'])}</td></tr>")
+            continue
+        cells = []
+        for k, _, _ in METRICS:
+            c = _fmt(r[k], k)
+            is_best = r["equal_budget"] and r[k] == best[k]
+            cells.append(f"<td class='{'best' if is_best else ''}'>{c}</td>")
+        worth = f"{r['worth_spp']:.0f}" if math.isfinite(r.get("worth_spp", math.nan)) else "-"
+        if r.get("worth_how") == "extrapolated":
+            worth += "*"
+        out.append(f"<tr><td title='{html.escape(r.get('note', ''))}'>{name}</td>{''.join(cells)}"
+                   f"<td>{worth}</td><td>{r['seconds_denoise']:.2f}</td></tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+_CSS = """body{font-family:sans-serif;margin:1.5em;max-width:1400px}
+img{image-rendering:pixelated;display:block}
+figure{display:inline-block;margin:0 .4em .8em 0;vertical-align:top}
+figcaption{font-size:.8em;text-align:center}
+table{border-collapse:collapse;margin:.5em 0 1.5em}td,th{border:1px solid #ccc;padding:2px 6px;
+font-size:.85em;text-align:right}td:first-child{text-align:left}.best{font-weight:bold;
+background:#dfd}.row{white-space:nowrap;overflow-x:auto}.skip{width:160px;height:160px;
+border:1px dashed #999;font-size:.8em;padding:4px}"""
+
+
+def _figure_row(panel: dict[str, Any], crops: dict[str, str], entries: list[str],
+                rows: list[dict[str, Any]]) -> str:
+    parts = []
+    skipped = {r["method"]: r.get("skipped") for r in rows if "skipped" in r}
+    for e in entries:
+        if e not in crops:
+            reason = skipped.get(e, "not run")
+            parts.append(f"<figure><div class='skip'>{html.escape(e)}: {html.escape(reason)}"
+                         f"</div><figcaption>{html.escape(e)}</figcaption></figure>")
+            continue
+        full = panel["reference"] if e == "reference" else panel["frame"] if e == "frame" \
+            else panel["methods"][e]["image"]
+        flip = f"<img src='{crops[e + '.flip']}' width='160'>" if e + ".flip" in crops else ""
+        parts.append(f"<figure><img src='{full}' width='160'><img src='{crops[e]}' width='160'>"
+                     f"{flip}<figcaption>{html.escape(e)}</figcaption></figure>")
+    return "<div class='row'>" + "".join(parts) + "</div>"
+
+
+def write_report(out: Path, results: dict[str, Any]) -> None:
+    plots = _convergence_plots(out, results)
+    cfg = results["config"]
+    md = [f"# shiftstack evaluation ({cfg['name']})", "",
+          f"Width {cfg['width']} px; budgets N = {cfg['budgets']} total spp; K = {cfg['frames']}; "
+          f"reference {cfg['reference_spp']} spp over the same offsets; radius {cfg['radius']}. "
+          "Bold: best of the equal-budget methods. worth spp: the spp the plain average needs "
+          "for the same FLIP (log-log interpolation on its curve; * extrapolated).", ""]
+    body = [f"<h1>shiftstack evaluation ({html.escape(cfg['name'])})</h1>",
+            f"<p>{html.escape(md[2])}</p>", f"<p>Total time {results['seconds']:.0f} s.</p>"]
+    for panel, rows in _groups(results):
+        crops = _crops(out, panel)
+        title = f"{panel['scene']}, K = {panel['frames']}, N = {panel['spp']}"
+        md += [f"## {title}", "", _table_md(rows), ""]
+        body.append(f"<h2>{html.escape(title)}</h2>")
+        body.append(_table_html(rows))
+        for fig_title, entries in FIGURES:
+            body.append(f"<h3>{html.escape(fig_title)}</h3>")
+            body.append(_figure_row(panel, crops, entries, rows))
+    if plots:
+        body.append("<h2>Convergence</h2>")
+        md += ["## Convergence", ""]
+        for name, rel in plots.items():
+            body.append(f"<figure><img src='{rel}'><figcaption>{html.escape(name)}</figcaption></figure>")
+            md.append(f"![{name}]({rel})")
+    page = ("<!doctype html><html><head><meta charset='utf-8'><title>shiftstack evaluation"
+            f"</title><style>{_CSS}</style></head><body>{''.join(body)}</body></html>\n")
+    write_text_atomic(out / "index.html", page)
+    write_text_atomic(out / "results.md", "\n".join(md) + "\n")
+    write_text_atomic(out / "results.json", json.dumps(results, indent=2, default=float) + "\n")

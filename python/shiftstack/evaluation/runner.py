@@ -1,0 +1,185 @@
+"""Running a study: render (cached), denoise with every method, measure, report."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import metrics
+from ..exr import read_channels
+from ..images import tonemap, write_png
+from ..render import render_reference, render_stack
+from ..stackdir import load_stack
+from .config import EvalConfig
+from .methods import Inputs, Output, Skipped, bilateral_one_frame, run_method
+
+__all__ = ["run_eval", "scene_id", "worth_spp", "choose_crop"]
+
+
+def scene_id(scene: str) -> str:
+    p = Path(scene)
+    if p.suffix == ".xml":
+        return p.parent.name if p.name == "scene.xml" else p.stem
+    return scene
+
+
+def _rgb(path: Path) -> np.ndarray:
+    ch = read_channels(path)
+    return np.stack([ch["R"], ch["G"], ch["B"]], axis=-1)
+
+
+def _render_seconds(stack_dir: Path) -> float:
+    m = json.loads((stack_dir / "stack.json").read_text())
+    return float(sum(f.get("seconds", 0.0) or 0.0 for f in m["frames"]))
+
+
+def choose_crop(images: list[np.ndarray], size: int) -> tuple[int, int, int]:
+    """(y, x, size) of the square window where the images differ most (summed per-pixel
+    standard deviation across them)."""
+    h, w = images[0].shape[:2]
+    size = max(1, min(size, h, w))
+    spread = np.stack(images).std(axis=0).mean(axis=-1)
+    integral = np.pad(spread, ((1, 0), (1, 0))).cumsum(0).cumsum(1)
+    sums = (integral[size:, size:] - integral[:-size, size:] - integral[size:, :-size]
+            + integral[:-size, :-size])
+    y, x = np.unravel_index(int(np.argmax(sums)), sums.shape)
+    return int(y), int(x), size
+
+
+def worth_spp(budgets: list[int], average_flip: list[float], flip: float) -> tuple[float, str]:
+    """The spp the plain average needs to reach `flip`, interpolated on its convergence curve
+    in log-log; outside the measured range it is extrapolated from the nearest segment and
+    marked so."""
+    pts = sorted(zip(budgets, average_flip))
+    if len(pts) < 2 or not all(f > 0 for _, f in pts) or flip <= 0:
+        return float("nan"), "n/a"
+    ln = [(math.log(n), math.log(f)) for n, f in pts]
+    target = math.log(flip)
+    seg = None
+    for (x0, y0), (x1, y1) in zip(ln, ln[1:]):
+        if min(y0, y1) <= target <= max(y0, y1) and y0 != y1:
+            seg = ((x0, y0), (x1, y1))
+            break
+    tag = "interpolated"
+    if seg is None:
+        seg = (ln[-2], ln[-1]) if target < min(y for _, y in ln) else (ln[0], ln[1])
+        tag = "extrapolated"
+    (x0, y0), (x1, y1) = seg
+    if y1 == y0:
+        return float("nan"), "n/a"
+    x = x0 + (target - y0) * (x1 - x0) / (y1 - y0)
+    return float(math.exp(x)), tag
+
+
+def _measure(out: Output, ref_hdr: np.ndarray, ref_ldr: np.ndarray) -> dict[str, Any]:
+    flip_mean, flip_map = metrics.flip(out.ldr, ref_ldr)
+    return {
+        "psnr": metrics.psnr(out.ldr, ref_ldr),
+        "ssim": metrics.ssim(out.ldr, ref_ldr),
+        "flip": flip_mean,
+        "relmse": metrics.relmse(out.hdr, ref_hdr),
+        "relmse_trim": metrics.relmse_trimmed(out.hdr, ref_hdr),
+        "smape": metrics.smape(out.hdr, ref_hdr),
+        "_flip_map": flip_map,
+    }
+
+
+def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
+             progress: bool = True, log: Any = None) -> dict[str, Any]:
+    """Runs the study and writes the report; returns what results.json holds."""
+    from .report import write_report
+
+    log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+    cfg.validate()
+    out = Path(out_dir)
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    panels: list[dict[str, Any]] = []
+    for scene in scenes:
+        sid = scene_id(scene)
+        cache = out / "cache" / sid / f"w{cfg.width}"
+        for k in cfg.frames:
+            ref_path = cache / f"reference_K{k}_hammersley_{cfg.reference_spp}spp.exr"
+            log(f"[{sid}] reference: {cfg.reference_spp} spp over K = {k} Hammersley offsets")
+            t = time.perf_counter()
+            render_reference(scene, ref_path, frames=k, spp=cfg.reference_spp, width=cfg.width,
+                             seed=cfg.seed + 1000, variant=cfg.variant, progress=progress)
+            ref_seconds = time.perf_counter() - t
+            ref_hdr = _rgb(ref_path)
+            ref_ldr = tonemap(ref_hdr)
+            img_dir = out / "images" / sid / f"K{k}"
+            img_dir.mkdir(parents=True, exist_ok=True)
+            write_png(img_dir / "reference.png", ref_ldr)
+            for n in cfg.budgets:
+                log(f"[{sid}] K = {k}, N = {n}: {n // k} spp a frame")
+                dirs = {}
+                for offsets in ("hammersley", "none"):
+                    d = cache / f"K{k}_N{n}_{offsets}"
+                    render_stack(scene, d, frames=k, spp=n // k, offsets=offsets, width=cfg.width,
+                                 seed=cfg.seed, variant=cfg.variant, progress=progress,
+                                 log=lambda m: None)
+                    dirs[offsets] = d
+                inp = Inputs(load_stack(dirs["hammersley"]), load_stack(dirs["none"]), cfg.radius)
+                render_s = {o: _render_seconds(d) for o, d in dirs.items()}
+                panel = {"scene": sid, "frames": k, "spp": n, "dir": f"images/{sid}/K{k}/N{n}",
+                         "reference": f"images/{sid}/K{k}/reference.png", "methods": {}}
+                (out / panel["dir"]).mkdir(parents=True, exist_ok=True)
+                outputs: dict[str, Output] = {}
+                for name in cfg.methods + ["bilateral-1-frame"]:
+                    res = (bilateral_one_frame(inp) if name == "bilateral-1-frame"
+                           else run_method(name, inp))
+                    row: dict[str, Any] = {"scene": sid, "frames": k, "spp": n, "method": name,
+                                           "equal_budget": name != "bilateral-1-frame"}
+                    if isinstance(res, Skipped):
+                        row.update(skipped=res.reason)
+                        log(f"  {name}: skipped ({res.reason})")
+                        rows.append(row)
+                        continue
+                    m = _measure(res, ref_hdr, ref_ldr)
+                    flip_map = m.pop("_flip_map")
+                    row.update(m, seconds_denoise=res.seconds, input_spp=res.spp,
+                               seconds_render=render_s["none" if name == "noshift" else "hammersley"],
+                               ldr_only=res.ldr_only, note=res.note)
+                    write_png(out / panel["dir"] / f"{name}.png", res.ldr)
+                    write_png(out / panel["dir"] / f"{name}.flip.png", flip_map)
+                    panel["methods"][name] = {"image": f"{panel['dir']}/{name}.png",
+                                              "flip": f"{panel['dir']}/{name}.flip.png"}
+                    outputs[name] = res
+                    rows.append(row)
+                    log(f"  {name:17s} PSNR {m['psnr']:6.2f}  FLIP {m['flip']:.4f}  "
+                        f"relMSE {m['relmse']:.5f}  ({res.seconds:.2f} s)")
+                # single noisy frame, for the paper's figure 2
+                frame0 = tonemap(inp.shifted.color[0])
+                write_png(out / panel["dir"] / "frame.png", frame0)
+                panel["frame"] = f"{panel['dir']}/frame.png"
+                imgs = [o.ldr for o in outputs.values()] + [ref_ldr]
+                panel["crop"] = list(choose_crop(imgs, cfg.crop))
+                panel["reference_seconds"] = ref_seconds
+                panels.append(panel)
+    results = {"config": cfg.to_json(), "scenes": [scene_id(s) for s in scenes],
+               "rows": rows, "panels": panels, "seconds": 0.0}
+    _add_worth(results, cfg)
+    results["seconds"] = time.perf_counter() - t0
+    write_report(out, results)
+    return results
+
+
+def _add_worth(results: dict[str, Any], cfg: EvalConfig) -> None:
+    rows = results["rows"]
+    for sid in results["scenes"]:
+        for k in cfg.frames:
+            avg = sorted((r["spp"], r["flip"]) for r in rows
+                         if r["scene"] == sid and r["frames"] == k and r["method"] == "average"
+                         and "flip" in r)
+            budgets = [a for a, _ in avg]
+            flips = [b for _, b in avg]
+            for r in rows:
+                if r["scene"] == sid and r["frames"] == k and "flip" in r:
+                    r["worth_spp"], r["worth_how"] = worth_spp(budgets, flips, r["flip"])

@@ -1,0 +1,131 @@
+"""The evaluation harness: a tiny study end to end, and its building blocks."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from shiftstack.evaluation.config import ALL_METHODS, EvalConfig, load_config
+from shiftstack.evaluation.methods import surface_blur
+from shiftstack.evaluation.runner import choose_crop, worth_spp
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    pytest.importorskip("mitsuba")
+    from shiftstack.evaluation.runner import run_eval
+
+    out = tmp_path_factory.mktemp("eval")
+    cfg = EvalConfig(name="test", width=24, budgets=[8, 16], frames=[4], reference_spp=64,
+                     crop=8, shared_scenes=False)
+    return out, run_eval(["cornell"], out, cfg, progress=False, log=lambda m: None)
+
+
+@pytest.mark.render
+def test_every_method_is_present_or_skipped_with_a_reason(study):
+    _, res = study
+    for n in (8, 16):
+        rows = {r["method"]: r for r in res["rows"] if r["spp"] == n}
+        assert set(rows) == set(ALL_METHODS) | {"bilateral-1-frame"}
+        for r in rows.values():
+            assert "flip" in r or r.get("skipped")
+
+
+@pytest.mark.render
+def test_every_number_is_finite(study):
+    _, res = study
+    for r in res["rows"]:
+        if "skipped" in r:
+            continue
+        for key in ("psnr", "ssim", "flip", "relmse", "relmse_trim", "smape", "seconds_denoise"):
+            assert math.isfinite(r[key]), (r["method"], key)
+
+
+@pytest.mark.render
+def test_equal_budgets(study):
+    """Every equal-budget method consumed N samples per pixel; the figure-2 single frame N/K."""
+    _, res = study
+    for r in res["rows"]:
+        if "skipped" in r:
+            continue
+        want = r["spp"] if r["equal_budget"] else r["spp"] // r["frames"]
+        assert r["input_spp"] == want, r["method"]
+
+
+@pytest.mark.render
+def test_report_references_only_files_that_exist(study):
+    out, res = study
+    page = (out / "index.html").read_text()
+    refs = re.findall(r"src='([^']+)'", page)
+    assert len(refs) > 20
+    for ref in refs:
+        assert not ref.startswith(("http:", "https:", "//")), ref
+        assert (out / ref).is_file(), ref
+    assert "<script" not in page and "stylesheet" not in page
+    data = json.loads((out / "results.json").read_text())
+    assert data["scenes"] == ["cornell"] and (out / "results.md").is_file()
+
+
+@pytest.mark.render
+def test_rerun_reuses_the_cache(study, tmp_path):
+    from shiftstack.evaluation.runner import run_eval
+
+    out, res = study
+    cache = out / "cache" / "cornell" / "w24"
+    before = {p: p.stat().st_mtime_ns for p in cache.rglob("*.exr")}
+    cfg = EvalConfig(name="test", width=24, budgets=[8], frames=[4], reference_spp=64,
+                     methods=["average"], crop=8, shared_scenes=False)
+    run_eval(["cornell"], out, cfg, progress=False, log=lambda m: None)
+    after = {p: p.stat().st_mtime_ns for p in cache.rglob("*.exr")}
+    assert {p: after[p] for p in before} == before
+
+
+def test_worth_interpolates_in_log_log():
+    # FLIP halves from 16 to 64 spp: a FLIP halfway in log lies at 32 spp.
+    n, how = worth_spp([16, 64], [0.2, 0.1], math.sqrt(0.2 * 0.1))
+    assert n == pytest.approx(32) and how == "interpolated"
+    n, how = worth_spp([16, 64], [0.2, 0.1], 0.05)
+    assert n == pytest.approx(256) and how == "extrapolated"
+    assert math.isnan(worth_spp([16], [0.2], 0.1)[0])
+
+
+def test_crop_goes_where_images_differ():
+    a = np.zeros((40, 50, 3), np.float32)
+    b = a.copy()
+    b[30:36, 10:16] = 1.0
+    y, x, size = choose_crop([a, b], 6)
+    assert (y, x, size) == (30, 10, 6)
+    assert choose_crop([a, b], 100)[2] == 40
+
+
+def test_surface_blur_keeps_edges_and_flattens_noise():
+    rng = np.random.default_rng(0)
+    img = np.zeros((20, 20, 3), np.float32)
+    img[:, 10:] = 0.8
+    noisy = np.clip(img + 0.01 * rng.standard_normal(img.shape), 0, 1).astype(np.float32)
+    out = surface_blur(noisy, 3, 15 / 255)
+    assert np.abs(out - img).mean() < np.abs(noisy - img).mean()
+    assert out[:, :9].max() < 0.1 and out[:, 11:].min() > 0.7
+
+
+def test_config_validation(tmp_path):
+    assert load_config("quick").name == "quick"
+    with pytest.raises(ValueError, match="not a multiple"):
+        EvalConfig(budgets=[24], frames=[16]).validate()
+    bad = tmp_path / "c.json"
+    bad.write_text(json.dumps({"width": 32, "colour": 1}))
+    with pytest.raises(ValueError, match="unknown keys"):
+        load_config(str(bad))
+    good = tmp_path / "g.json"
+    good.write_text(json.dumps({"width": 32, "budgets": [8], "frames": [4]}))
+    cfg = load_config(str(good))
+    assert (cfg.name, cfg.width, cfg.budgets) == ("g", 32, [8])
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "eval", "--out", str(tmp_path / "o"),
+                        "--config", str(bad)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "unknown keys" in r.stderr
