@@ -21,10 +21,10 @@ class EvalConfig:
     must be a multiple of every K in `frames`."""
 
     name: str = "custom"
-    width: int = 320
+    width: int = 256
     budgets: list[int] = field(default_factory=lambda: [16, 64, 256])
     frames: list[int] = field(default_factory=lambda: [16, 4])
-    reference_spp: int = 4096
+    reference_spp: int = 2048
     radius: int = 3
     methods: list[str] = field(default_factory=lambda: list(ALL_METHODS))
     seed: int = 0
@@ -52,8 +52,10 @@ PRESETS = {
     # About a minute on 2 cores: tiny images, for tests and a first look.
     "quick": EvalConfig(name="quick", width=48, budgets=[16, 64], frames=[4],
                         reference_spp=256, crop=16, shared_scenes=False),
-    # The real study.
-    "full": EvalConfig(name="full"),
+    # The real study, sized to finish in about an hour on 2 cores with the six scenes
+    # (rendering dominates: about 360 M samples a scene, the references two thirds of it).
+    "full": EvalConfig(name="full", width=256, budgets=[16, 64, 256], frames=[16, 4],
+                       reference_spp=2048),
 }
 
 
