@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from shiftstack.evaluation.config import ALL_METHODS, EvalConfig, load_config
+from shiftstack.evaluation.config import ALL_METHODS, EvalConfig, default_scenes, load_config
 from shiftstack.evaluation.methods import surface_blur
 from shiftstack.evaluation.runner import choose_crop, worth_spp
 
@@ -22,19 +22,20 @@ def study(tmp_path_factory):
     from shiftstack.evaluation.runner import run_eval
 
     out = tmp_path_factory.mktemp("eval")
-    cfg = EvalConfig(name="test", width=24, budgets=[8, 16], frames=[4], reference_spp=64,
-                     crop=8, shared_scenes=False)
-    return out, run_eval(["cornell"], out, cfg, progress=False, log=lambda m: None)
+    cfg = load_config("quick")
+    return out, run_eval(default_scenes(cfg), out, cfg, progress=False, log=lambda m: None)
 
 
 @pytest.mark.render
 def test_every_method_is_present_or_skipped_with_a_reason(study):
     _, res = study
-    for n in (8, 16):
-        rows = {r["method"]: r for r in res["rows"] if r["spp"] == n}
-        assert set(rows) == set(ALL_METHODS) | {"bilateral-1-frame"}
-        for r in rows.values():
-            assert "flip" in r or r.get("skipped")
+    assert res["scenes"] == ["cornell", "grille"]
+    for scene in res["scenes"]:
+        for n in (16, 64):
+            rows = {r["method"]: r for r in res["rows"] if r["spp"] == n and r["scene"] == scene}
+            assert set(rows) == set(ALL_METHODS) | {"bilateral-1-frame"}
+            for r in rows.values():
+                assert "flip" in r or r.get("skipped")
 
 
 @pytest.mark.render
@@ -69,7 +70,7 @@ def test_report_references_only_files_that_exist(study):
         assert (out / ref).is_file(), ref
     assert "<script" not in page and "stylesheet" not in page
     data = json.loads((out / "results.json").read_text())
-    assert data["scenes"] == ["cornell"] and (out / "results.md").is_file()
+    assert data["scenes"] == ["cornell", "grille"] and (out / "results.md").is_file()
 
 
 @pytest.mark.render
@@ -77,10 +78,11 @@ def test_rerun_reuses_the_cache(study, tmp_path):
     from shiftstack.evaluation.runner import run_eval
 
     out, res = study
-    cache = out / "cache" / "cornell" / "w24"
+    cache = out / "cache" / "cornell" / "w48"
     before = {p: p.stat().st_mtime_ns for p in cache.rglob("*.exr")}
-    cfg = EvalConfig(name="test", width=24, budgets=[8], frames=[4], reference_spp=64,
-                     methods=["average"], crop=8, shared_scenes=False)
+    assert len(before) > 8
+    cfg = EvalConfig(name="test", width=48, budgets=[16], frames=[4], reference_spp=256,
+                     methods=["average"], crop=16, shared_scenes=False)
     run_eval(["cornell"], out, cfg, progress=False, log=lambda m: None)
     after = {p: p.stat().st_mtime_ns for p in cache.rglob("*.exr")}
     assert {p: after[p] for p in before} == before
