@@ -71,7 +71,7 @@ def _crops(out: Path, panel: dict[str, Any]) -> dict[str, str]:
 
 
 def _convergence_plots(out: Path, results: dict[str, Any]) -> dict[str, str]:
-    """metric against total spp, every method, per scene and K (matplotlib, PNG)."""
+    """Every metric against total spp, every method, per scene and K (matplotlib, PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -85,20 +85,20 @@ def _convergence_plots(out: Path, results: dict[str, Any]) -> dict[str, str]:
                     and "flip" in r and r["equal_budget"]]
             if not rows:
                 continue
-            fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-            for ax, (key, label, _) in zip(axes, [METRICS[0], METRICS[2], METRICS[3]]):
+            fig, axes = plt.subplots(2, 3, figsize=(13, 7))
+            for ax, (key, label, _) in zip(axes.ravel(), METRICS):
                 for method in dict.fromkeys(r["method"] for r in rows):
                     pts = sorted((r["spp"], r[key]) for r in rows if r["method"] == method)
                     style = dict(ls="--", color="black", lw=2) if method == "average" else {}
                     ax.plot([p[0] for p in pts], [p[1] for p in pts], marker="o", label=method,
                             **style)
                 ax.set_xscale("log", base=2)
-                if key != "psnr":
+                if key not in ("psnr", "ssim"):
                     ax.set_yscale("log")
                 ax.set_xlabel("total spp N")
                 ax.set_title(label)
                 ax.grid(alpha=0.3)
-            axes[0].legend(fontsize=7)
+            axes[0, 0].legend(fontsize=7)
             fig.suptitle(f"{sid}, K = {k}")
             fig.tight_layout()
             rel = f"images/{sid}/K{k}/convergence.png"
