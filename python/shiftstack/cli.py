@@ -152,6 +152,20 @@ def build_parser() -> argparse.ArgumentParser:
                                                      "(default: %(default)s)")
     e.add_argument("--no-progress", action="store_true", help="no progress bars")
 
+    im = sub.add_parser("import", help="build a stack from other renderers' EXR frames",
+                        description="Build a stack directory from per-frame EXR files of "
+                                    "Blender Cycles, pbrt-v4, Mitsuba 3 or shiftstack, in "
+                                    "the order given.")
+    im.add_argument("frames", nargs="+", help="the frames' EXR files, in frame order")
+    im.add_argument("--out", "-o", required=True, help="stack directory to write (new)")
+    im.add_argument("--layout", default="auto",
+                    choices=("auto", "shiftstack", "cycles", "pbrt", "mitsuba"),
+                    help="channel layout of the files (default: %(default)s, detected)")
+    im.add_argument("--offsets", default="auto",
+                    help="a file with one 'x y' line per frame, hammersley, none, or auto: "
+                         "the files' shiftstack.offset header attribute, else hammersley "
+                         "(default: %(default)s)")
+
     i = sub.add_parser("info", help="describe a stack directory")
     i.add_argument("stack", help="stack directory (or its stack.json)")
     i.add_argument("--json", action="store_true", help="machine-readable output")
@@ -314,8 +328,17 @@ def cmd_eval(a: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_import(a: argparse.Namespace) -> int:
+    from .importers import import_frames
+
+    r = import_frames(a.frames, a.out, layout=a.layout, offsets=a.offsets)
+    print(f"{r['out']}: {r['frames']} frames imported ({', '.join(r['layouts'])}), "
+          f"offsets from {r['offsets']}")
+    return EXIT_OK
+
+
 COMMANDS = {"render": cmd_render, "denoise": cmd_denoise, "info": cmd_info, "bench": cmd_bench,
-            "eval": cmd_eval}
+            "eval": cmd_eval, "import": cmd_import}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,7 +10,7 @@ import numpy as np
 from .atomic import write_atomic
 from .errors import StackFormatError
 
-__all__ = ["read_channels", "write_channels", "write_rgb"]
+__all__ = ["read_channels", "read_all_channels", "write_channels", "write_rgb"]
 
 
 def read_channels(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
@@ -39,6 +39,39 @@ def read_channels(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
             )
         out[name] = np.ascontiguousarray(pixels, dtype=np.float32)
     return out
+
+
+def read_all_channels(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+    """Every channel of every part, as float32 (H, W) arrays, and the first part's header.
+
+    In a multi-part file a channel is named `<part>.<channel>` unless its name already
+    starts with the part's name (renderers write both forms).
+    """
+    import OpenEXR
+
+    path = Path(path)
+    if not path.is_file():
+        raise StackFormatError(f"{path}: file not found")
+    out: dict[str, np.ndarray] = {}
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as f:
+            parts = f.parts
+            header = dict(parts[0].header) if parts else {}
+            for part in parts:
+                pname = part.name() if len(parts) > 1 else ""
+                for name, ch in part.channels.items():
+                    full = name if not pname or name.startswith(pname + ".") else f"{pname}.{name}"
+                    out[full] = ch.pixels
+    except StackFormatError:
+        raise
+    except Exception as e:
+        raise StackFormatError(f"{path}: not a readable OpenEXR file ({_one_line(e)})") from None
+    clean = {}
+    for name, pixels in out.items():
+        if pixels is None or getattr(pixels, "ndim", 0) != 2 or pixels.dtype.kind != "f":
+            continue  # non-float channels (ids, masks) are not ours to read
+        clean[name] = np.ascontiguousarray(pixels, dtype=np.float32)
+    return clean, header
 
 
 def _one_line(e: BaseException) -> str:
