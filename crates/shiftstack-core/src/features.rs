@@ -203,7 +203,9 @@ pub fn fill_frames(
 /// Rows `rows` of the frame average, with the spread penalty, for mode `NoShift`.
 ///
 /// Row by row, frame by frame, in branch-free loops over x: this mode filters one image,
-/// so preparing K frames is most of its cost.
+/// so preparing K frames is most of its cost. The replacement rules are those of `sample`,
+/// written out per row so that the loop vectorises (both are checked against the numpy
+/// reference with non-finite input).
 pub fn fill_average(
     planes: &mut Planes,
     stack: &StackView,
