@@ -150,3 +150,12 @@ def test_frames_of_different_sizes(tmp_path):
     (d / "frame_0002.exr").write_bytes((tmp_path / "other" / "frame_0000.exr").read_bytes())
     with pytest.raises(shiftstack.StackFormatError, match="frame_0002.exr: frame is 7x5 pixels"):
         shiftstack.load_stack(d)
+
+
+def test_symlink_leaving_the_stack_is_refused(tmp_path):
+    _, d = _save(tmp_path)
+    outside = tmp_path / "outside.exr"
+    (d / "frame_0001.exr").rename(outside)
+    (d / "frame_0001.exr").symlink_to(outside)
+    with pytest.raises(shiftstack.StackFormatError, match="outside the stack directory"):
+        shiftstack.load_stack(d)

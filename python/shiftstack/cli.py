@@ -268,12 +268,12 @@ def _report(reference: Any, average: Any, noisy: Any, res: Any, a: argparse.Name
 
 
 def cmd_info(a: argparse.Namespace) -> int:
-    from .stackdir import read_manifest, load_frame, _stack_dir
+    from .stackdir import _stack_dir, frame_path, load_frame, read_manifest
 
     d = _stack_dir(a.stack)
     m = read_manifest(d)
     for f in m.frames:
-        load_frame(d / f.file, m.width, m.height)
+        load_frame(frame_path(d, f.file), m.width, m.height)
     info: dict[str, Any] = {
         "path": str(d),
         "width": m.width,

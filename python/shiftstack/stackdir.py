@@ -169,6 +169,16 @@ def read_manifest(path: str | os.PathLike[str]) -> Manifest:
     return parse_manifest(data, str(mpath))
 
 
+def frame_path(d: Path, name: str) -> Path:
+    """`d / name`, refused where it resolves outside `d` (a symlink leading out)."""
+    p = d / name
+    root = d.resolve()
+    target = p.resolve()
+    if target != root and root not in target.parents:
+        raise StackFormatError(f"{p}: frame file resolves to {target}, outside the stack directory")
+    return p
+
+
 def load_frame(path: Path, width: int, height: int) -> dict[str, np.ndarray]:
     """One frame file as color/albedo/normal (H, W, 3) and depth (H, W), checked."""
     ch = read_channels(path)
@@ -200,13 +210,13 @@ def load_stack(path: str | os.PathLike[str]) -> Stack:
     k, h, w = len(m.frames), m.height, m.width
     # The first frame is read before the stack is allocated, so that a manifest claiming a
     # huge size fails on the frame's real size instead of allocating for the claim.
-    first = load_frame(d / m.frames[0].file, w, h)
+    first = load_frame(frame_path(d, m.frames[0].file), w, h)
     color = np.empty((k, h, w, 3), np.float32)
     albedo = np.empty_like(color)
     normal = np.empty_like(color)
     depth = np.empty((k, h, w), np.float32)
     for i, f in enumerate(m.frames):
-        fr = first if i == 0 else load_frame(d / f.file, w, h)
+        fr = first if i == 0 else load_frame(frame_path(d, f.file), w, h)
         color[i], albedo[i], normal[i], depth[i] = (
             fr["color"], fr["albedo"], fr["normal"], fr["depth"]
         )
