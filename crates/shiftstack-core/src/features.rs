@@ -169,6 +169,18 @@ fn guide_of(color: [f32; 3], params: &FilterParams) -> [f32; 3] {
     }
 }
 
+/// `sum += v` where v is finite, elementwise; returns how many values were not.
+#[inline(always)]
+fn add_finite(sum: &mut [f32], values: &[f32]) -> usize {
+    let mut bad = 0usize;
+    for (s, &v) in sum.iter_mut().zip(values) {
+        let ok = v.is_finite();
+        bad += usize::from(!ok);
+        *s += if ok { v } else { 0.0 };
+    }
+    bad
+}
+
 /// Rows `rows` of every frame, for the 3D window of mode `Shift`. Non-finite values are
 /// counted in rows `counted` only (bands overlap by their halos).
 pub fn fill_frames(
@@ -219,7 +231,8 @@ pub fn fill_average(
     let inv_2ks2 = 1.0 / (2.0 * params.k_s * params.k_s);
     let inv_k = 1.0 / k as f32;
     let tonemapped = params.color_space == ColorSpace::Tonemapped;
-    // One row's sums (colour, albedo, normal: 3 each; depth), and each frame's guide.
+    // One row's sums (colour planes, albedo and normal interleaved, depth), and each
+    // frame's guide.
     let mut sums = vec![0.0_f32; 10 * w];
     let mut guides = vec![0.0_f32; 3 * k * w];
     let mut spread = vec![0.0_f32; w];
@@ -233,35 +246,35 @@ pub fn fill_average(
             let alb = &stack.albedo[3 * base..3 * (base + w)];
             let nrm = &stack.normal[3 * base..3 * (base + w)];
             let dep = &stack.depth[base..base + w];
-            // Disjoint slices, so that the compiler knows the stores do not alias.
-            let mut s = sums.chunks_exact_mut(w);
-            let mut next = || s.next().expect("10 sums");
-            let (s_c, s_a, s_n, s_z) = (
-                [next(), next(), next()],
-                [next(), next(), next()],
-                [next(), next(), next()],
-                next(),
-            );
-            let mut gs = guides[3 * j * w..3 * (j + 1) * w].chunks_exact_mut(w);
-            let mut gnext = || gs.next().expect("3 guides");
-            let g = [gnext(), gnext(), gnext()];
-            let (mut bad, mut bad_aux) = (0usize, 0usize);
+            // Disjoint slices, so that the compiler knows the stores do not alias; colour
+            // (whose replacement is per pixel) as planes, albedo and normal (per value)
+            // interleaved like the input, in flat loops.
+            let (s_c, rest) = sums.split_at_mut(3 * w);
+            let (s_a, rest) = rest.split_at_mut(3 * w);
+            let (s_n, s_z) = rest.split_at_mut(3 * w);
+            let (c_r, rest) = s_c.split_at_mut(w);
+            let (c_g, c_b) = rest.split_at_mut(w);
+            let g_all = &mut guides[3 * j * w..3 * (j + 1) * w];
+            let (g_r, rest) = g_all.split_at_mut(w);
+            let (g_g, g_b) = rest.split_at_mut(w);
+            let mut bad = 0usize;
             for x in 0..w {
-                let c = [col[3 * x], col[3 * x + 1], col[3 * x + 2]];
-                let ok = c[0].is_finite() & c[1].is_finite() & c[2].is_finite();
+                let (r, gr, b) = (col[3 * x], col[3 * x + 1], col[3 * x + 2]);
+                let ok = r.is_finite() & gr.is_finite() & b.is_finite();
                 bad += usize::from(!ok);
-                let c = c.map(|v| if ok { v } else { 0.0 });
-                for ch in 0..3 {
-                    let a = alb[3 * x + ch];
-                    let n = nrm[3 * x + ch];
-                    bad_aux += usize::from(!a.is_finite()) + usize::from(!n.is_finite());
-                    s_c[ch][x] += c[ch];
-                    s_a[ch][x] += if a.is_finite() { a } else { 0.0 };
-                    s_n[ch][x] += if n.is_finite() { n } else { 0.0 };
-                    g[ch][x] = c[ch];
-                }
-                s_z[x] += normalise_depth(dep[x], scale, params.z_max);
+                let (r, gr, b) = if ok { (r, gr, b) } else { (0.0, 0.0, 0.0) };
+                c_r[x] += r;
+                c_g[x] += gr;
+                c_b[x] += b;
+                g_r[x] = r;
+                g_g[x] = gr;
+                g_b[x] = b;
             }
+            let bad_aux = add_finite(s_a, alb) + add_finite(s_n, nrm);
+            for (sum, &d) in s_z.iter_mut().zip(dep) {
+                *sum += normalise_depth(d, scale, params.z_max);
+            }
+            let g = [g_r, g_g, g_b];
             // A separate pass, so that the loop above has no call in it and vectorises.
             if tonemapped {
                 for x in 0..w {
@@ -289,14 +302,15 @@ pub fn fill_average(
                 }
             }
         }
-        let sum = |i: usize, x: usize| sums[i * w + x] * inv_k;
+        let plane = |i: usize, x: usize| sums[i * w + x] * inv_k;
+        let inter = |base: usize, x: usize, ch: usize| sums[base + 3 * x + ch] * inv_k;
         for x in 0..w {
-            let color = [sum(0, x), sum(1, x), sum(2, x)];
+            let color = [plane(0, x), plane(1, x), plane(2, x)];
             let avg = Sample {
                 guide: guide_of(color, params),
-                albedo: [sum(3, x), sum(4, x), sum(5, x)],
-                normal: [sum(6, x), sum(7, x), sum(8, x)],
-                depth: sum(9, x),
+                albedo: [inter(3 * w, x, 0), inter(3 * w, x, 1), inter(3 * w, x, 2)],
+                normal: [inter(6 * w, x, 0), inter(6 * w, x, 1), inter(6 * w, x, 2)],
+                depth: plane(9, x),
                 color,
                 penalty: spread[x] * inv_2ks2,
             };
