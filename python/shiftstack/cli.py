@@ -212,8 +212,9 @@ def cmd_denoise(a: argparse.Namespace) -> int:
     params = {k: getattr(a, k) for k in ("mode", "radius", "sigma", "k_tex", "k_col", "z_max",
                                           "n_max", "k_s", "tonemap", "exposure", "color_space")}
     res = denoise(stack, threads=a.threads, progress=not a.no_progress, **params)
-    average = stack.average()
-    noisy = tonemap(average, a.tonemap, a.exposure)
+    # The plain average is only for the noisy PNG and the comparison with a reference.
+    average = stack.average() if a.noisy_png or reference is not None else None
+    noisy = tonemap(average, a.tonemap, a.exposure) if average is not None else None
     write_rgb(a.out, res.hdr)
     if a.png:
         write_png(a.png, res.ldr)
@@ -237,11 +238,11 @@ def cmd_denoise(a: argparse.Namespace) -> int:
 def _load_reference(ref: str, stack_path: str, width: int, height: int) -> Any:
     from .errors import StackFormatError
     from .exr import read_channels
-    from .stackdir import _stack_dir
+    from .stackdir import stack_dir
 
     if ref == "none":
         return None
-    path = _stack_dir(stack_path) / "reference.exr" if ref == "auto" else Path(ref)
+    path = stack_dir(stack_path) / "reference.exr" if ref == "auto" else Path(ref)
     if ref == "auto" and not path.is_file():
         return None
     ch = read_channels(path)
@@ -268,9 +269,9 @@ def _report(reference: Any, average: Any, noisy: Any, res: Any, a: argparse.Name
 
 
 def cmd_info(a: argparse.Namespace) -> int:
-    from .stackdir import _stack_dir, frame_path, load_frame, read_manifest
+    from .stackdir import stack_dir, frame_path, load_frame, read_manifest
 
-    d = _stack_dir(a.stack)
+    d = stack_dir(a.stack)
     m = read_manifest(d)
     for f in m.frames:
         load_frame(frame_path(d, f.file), m.width, m.height)

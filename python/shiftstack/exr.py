@@ -14,31 +14,10 @@ __all__ = ["read_channels", "read_all_channels", "write_channels", "write_rgb"]
 
 
 def read_channels(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
-    """Every channel of the first part of an EXR file, as float32 (H, W) arrays.
-
-    Half and float channels are accepted (half is widened); a file that cannot be read
-    raises `StackFormatError` naming it.
-    """
-    import OpenEXR
-
-    path = Path(path)
-    if not path.is_file():
-        raise StackFormatError(f"{path}: file not found")
-    try:
-        with OpenEXR.File(str(path), separate_channels=True) as f:
-            channels = {name: ch.pixels for name, ch in f.channels().items()}
-    except Exception as e:  # the bindings raise RuntimeError or ValueError for bad files
-        raise StackFormatError(f"{path}: not a readable OpenEXR file ({_one_line(e)})") from None
-    out = {}
-    for name, pixels in channels.items():
-        if pixels is None or pixels.ndim != 2:
-            raise StackFormatError(f"{path}: channel {name!r} has no 2D pixel data")
-        if pixels.dtype.kind != "f":
-            raise StackFormatError(
-                f"{path}: channel {name!r} is {pixels.dtype} (expected half or float)"
-            )
-        out[name] = np.ascontiguousarray(pixels, dtype=np.float32)
-    return out
+    """Every float channel of an EXR file as float32 (H, W) arrays (half is widened); see
+    `read_all_channels` for multi-part files. A file that cannot be read raises
+    `StackFormatError` naming it."""
+    return read_all_channels(path)[0]
 
 
 def read_all_channels(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], dict[str, object]]:

@@ -31,6 +31,7 @@ __all__ = [
     "load_stack",
     "read_manifest",
     "save_stack",
+    "stack_dir",
     "write_frame",
     "write_manifest",
 ]
@@ -80,7 +81,8 @@ def frame_file_name(index: int) -> str:
     return f"frame_{index:04d}.exr"
 
 
-def _stack_dir(path: str | os.PathLike[str]) -> Path:
+def stack_dir(path: str | os.PathLike[str]) -> Path:
+    """The stack directory of `path`: the folder itself, or the folder of its stack.json."""
     p = Path(path)
     return p.parent if p.name == MANIFEST and p.is_file() else p
 
@@ -156,7 +158,7 @@ def parse_manifest(data: Any, where: str) -> Manifest:
 
 def read_manifest(path: str | os.PathLike[str]) -> Manifest:
     """Reads and validates `DIR/stack.json`."""
-    d = _stack_dir(path)
+    d = stack_dir(path)
     mpath = d / MANIFEST
     if not d.is_dir():
         raise StackFormatError(f"{d}: not a stack directory (no such folder)")
@@ -205,7 +207,7 @@ def load_frame(path: Path, width: int, height: int) -> dict[str, np.ndarray]:
 
 def load_stack(path: str | os.PathLike[str]) -> Stack:
     """Loads a stack directory (or its `stack.json`), validating every file."""
-    d = _stack_dir(path)
+    d = stack_dir(path)
     m = read_manifest(d)
     k, h, w = len(m.frames), m.height, m.width
     # The first frame is read before the stack is allocated, so that a manifest claiming a

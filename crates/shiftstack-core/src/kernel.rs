@@ -124,11 +124,6 @@ impl Kernel {
         }
     }
 
-    /// Weights computed per output pixel (interior pixels).
-    pub fn weights_per_pixel(&self) -> usize {
-        self.frames * self.diameter * self.diameter
-    }
-
     fn window(&self, x: usize, y: usize, width: usize, height: usize) -> Window {
         Window {
             x0: x.saturating_sub(self.radius),

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -29,6 +29,21 @@ class Inputs:
     shifted: Stack  # K frames of N/K spp, Hammersley offsets
     unshifted: Stack  # K frames of N/K spp, no offsets
     radius: int
+    _average: np.ndarray | None = field(default=None, repr=False)
+    _shift: Any = field(default=None, repr=False)
+
+    def average(self) -> np.ndarray:
+        """The HDR average of the shifted stack (computed once: several methods start from it)."""
+        if self._average is None:
+            self._average = self.shifted.average()
+        return self._average
+
+    def shift(self) -> Any:
+        """The paper's filter on the shifted stack, run once for `shift` and `shift-hdr`,
+        which differ only in how they average the filtered frames."""
+        if self._shift is None:
+            self._shift = denoise(self.shifted, radius=self.radius)
+        return self._shift
 
 
 @dataclass
@@ -57,39 +72,39 @@ def _spp(stack: Stack) -> int:
     return total
 
 
-def averaged_stack(stack: Stack) -> Stack:
-    """One frame: the HDR average of the stack with its averaged albedo, normal and depth,
-    at offset 0."""
-    return Stack(stack.average()[None], stack.albedo.mean(0, dtype=np.float32)[None],
+def averaged_stack(stack: Stack, average: np.ndarray | None = None) -> Stack:
+    """One frame: the HDR average of the stack (`average`, where already computed) with its
+    averaged albedo, normal and depth, at offset 0."""
+    average = stack.average() if average is None else average
+    return Stack(average[None], stack.albedo.mean(0, dtype=np.float32)[None],
                  stack.normal.mean(0, dtype=np.float32)[None],
                  stack.depth.mean(0, dtype=np.float32)[None], np.zeros((1, 2)),
                  metadata={"frames": [{"spp": _spp(stack)}]})
 
 
-def _timed(fn: Callable[[], tuple[np.ndarray, np.ndarray]], spp: int, **kw: Any) -> Output:
+def _timed(fn: Callable[[], tuple[np.ndarray, np.ndarray]], spp: int, shared: float = 0.0,
+           **kw: Any) -> Output:
+    """Runs `fn`; `shared` is the time of work it reuses (the filter shared by `shift` and
+    `shift-hdr`), counted in the method's time."""
     t = time.perf_counter()
     ldr, hdr = fn()
     return Output(np.clip(ldr, 0, 1).astype(np.float32), hdr.astype(np.float32),
-                  time.perf_counter() - t, spp, **kw)
+                  time.perf_counter() - t + shared, spp, **kw)
 
 
 def _average(inp: Inputs) -> Output:
-    s = inp.shifted
-    return _timed(lambda: (tonemap(s.average()), s.average()), _spp(s))
+    return _timed(lambda: (tonemap(inp.average()), inp.average()), _spp(inp.shifted))
 
 
 def _shift(inp: Inputs) -> Output:
-    def run():
-        r = denoise(inp.shifted, radius=inp.radius)
-        return r.ldr, r.hdr
-    return _timed(run, _spp(inp.shifted))
+    r = inp.shift()
+    return _timed(lambda: (r.ldr, r.hdr), _spp(inp.shifted), shared=r.seconds)
 
 
 def _shift_hdr(inp: Inputs) -> Output:
-    def run():
-        r = denoise(inp.shifted, radius=inp.radius)
-        return tonemap(r.hdr), r.hdr
-    return _timed(run, _spp(inp.shifted), note="filtered frames averaged in HDR, then tone-mapped")
+    r = inp.shift()
+    return _timed(lambda: (tonemap(r.hdr), r.hdr), _spp(inp.shifted), shared=r.seconds,
+                  note="filtered frames averaged in HDR, then tone-mapped")
 
 
 def _noshift(inp: Inputs) -> Output:
@@ -101,7 +116,7 @@ def _noshift(inp: Inputs) -> Output:
 
 def _bilateral_1(inp: Inputs) -> Output:
     def run():
-        r = denoise(averaged_stack(inp.shifted), radius=inp.radius)
+        r = denoise(averaged_stack(inp.shifted, inp.average()), radius=inp.radius)
         return r.ldr, r.hdr
     return _timed(run, _spp(inp.shifted), note="the cross-bilateral filter in 2D on the N-spp average")
 
@@ -125,7 +140,7 @@ def _oidn(with_aux: bool) -> Callable[[Inputs], Output | Skipped]:
         except ImportError as e:
             return Skipped(f"pyoidn is not installed ({e})")
         s = inp.shifted
-        color = np.ascontiguousarray(s.average())
+        color = np.ascontiguousarray(inp.average())
         albedo = np.ascontiguousarray(s.albedo.mean(0, dtype=np.float32))
         normal = np.ascontiguousarray(s.normal.mean(0, dtype=np.float32))
 
@@ -150,7 +165,7 @@ def _nlmeans(inp: Inputs) -> Output | Skipped:
         from skimage.restoration import denoise_nl_means, estimate_sigma
     except ImportError as e:
         return Skipped(f"scikit-image is not installed ({e})")
-    ldr_in = tonemap(inp.shifted.average())
+    ldr_in = tonemap(inp.average())
 
     def run():
         sigma = float(estimate_sigma(ldr_in, channel_axis=-1, average_sigmas=True))
@@ -185,7 +200,7 @@ def surface_blur(img: np.ndarray, radius: int, threshold: float) -> np.ndarray:
 
 
 def _surface_blur(inp: Inputs) -> Output:
-    ldr_in = tonemap(inp.shifted.average())
+    ldr_in = tonemap(inp.average())
 
     def run():
         out = surface_blur(ldr_in, SURFACE_BLUR["radius"], SURFACE_BLUR["threshold"])
