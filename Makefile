@@ -9,7 +9,7 @@ OUT_BENCH ?= out/bench.json
 DEMO_SCENE ?= grille
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build demo test test-rust test-python bench bench-rust llvm clean help
+.PHONY: all venv build demo test test-rust test-python bench bench-ooc bench-rust llvm browser clean help
 
 all: demo
 
@@ -17,6 +17,7 @@ help:
 	@echo "make demo   render $(DEMO_SCENE) (256x256, K=16 frames x 4 spp) and denoise it into $(OUT)/"
 	@echo "make test   build, then run the Rust and Python tests"
 	@echo "make bench  time the filter next to Open Image Denoise (writes $(OUT_BENCH))"
+	@echo "make bench-ooc  time the streamed denoise of a 4K, 16-frame stack against in-memory"
 	@echo "make llvm   install Debian's libllvm19 (optional: Mitsuba's faster llvm_ad_rgb variant)"
 
 $(VENV)/.deps: requirements.txt pyproject.toml
@@ -43,7 +44,7 @@ demo: build
 test-rust:
 	cargo test -p shiftstack-core --release --quiet
 
-test-python: build
+test-python: build browser
 	$(PY) -m pytest -q
 
 test: test-rust test-python
@@ -52,11 +53,25 @@ bench: build
 	@mkdir -p $(dir $(OUT_BENCH))
 	$(VENV)/bin/shiftstack bench --json $(OUT_BENCH)
 
+# The out-of-core target: a 3840x2160 stack of 16 frames, streamed and in memory.
+bench-ooc: build
+	@mkdir -p out
+	$(VENV)/bin/shiftstack bench --out-of-core --json out/bench-ooc.json
+
 bench-rust:
 	cargo bench -p shiftstack-core --bench kernel
 
 llvm:
 	apt-get update -qq && apt-get install -y -qq libllvm19
+
+# Debian's Chromium and its driver, for the viewer's browser test; skipped (the test then
+# says why) where they are missing and apt-get cannot run.
+browser:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		echo "installing Debian's chromium and chromium-driver for the viewer test"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium chromium-driver >/dev/null; \
+	else echo "note: no chromium/chromedriver and no apt-get as root: the browser test will be skipped"; fi
 
 clean:
 	rm -rf $(VENV) target out python/shiftstack/_core*.so

@@ -7,6 +7,7 @@ import numpy.typing as npt
 
 WEIGHT_MIN: float
 MAX_RADIUS: int
+BAND_ROWS: int
 
 class Progress:
     def __init__(self) -> None: ...
@@ -42,5 +43,8 @@ def denoise(
     threads: int = 0,
     progress: Progress | None = None,
     kernel: str = "auto",
+    strip: tuple[int, int, int, int, float] | None = None,
 ) -> dict[str, Any]: ...
 def kernels() -> tuple[list[str], str]: ...
+def depth_max(depth: npt.NDArray[np.float32]) -> float: ...
+def strips(height: int, tile_rows: int, radius: int) -> list[tuple[tuple[int, int], tuple[int, int]]]: ...

@@ -111,11 +111,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--reference-spp", type=_positive_int, default=None,
                    help="also render reference.exr with this many samples in total, spread "
                         "over the same offsets")
+    r.add_argument("--preview", action="store_true",
+                   help="after each frame, update OUT/preview/ (average and filtered image "
+                        "so far, progress.json with metrics against a reference)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     d = sub.add_parser("denoise", help="denoise a stack directory",
                        description="Filter a stack with the paper's method and write the "
-                                   "HDR result as EXR (and optionally PNG).")
+                                   "HDR result as EXR (and optionally PNG). The frames are "
+                                   "read and the outputs written in strips of rows, so "
+                                   "memory is bounded by the strip, not the image.")
     d.add_argument("stack", help="stack directory (or its stack.json)")
     d.add_argument("--out", "-o", required=True, help="output EXR (linear HDR, R G B)")
     d.add_argument("--png", default=None, help="also write the tone-mapped result as PNG")
@@ -123,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the plain average of the frames (tone-mapped) as PNG")
     d.add_argument("--frames-out", default=None,
                    help="also write the filtered frames F_k as EXRs into this folder")
+    d.add_argument("--tile-rows", type=_positive_int, default=None,
+                   help="rows per strip read and filtered at a time (rounded up to a multiple "
+                        "of 32); memory grows with it (default: 32 per worker thread)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.add_argument("--ref", default="auto",
                    help="reference EXR to report PSNR and relMSE against; 'auto' uses "
@@ -139,6 +147,19 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--full", action="store_true", help="also the 4096x4096 size-scaling point")
     b.add_argument("--json", default=None, help="also write the results to this JSON file")
     b.add_argument("--no-oidn", action="store_true", help="do not time OIDN")
+    o = b.add_argument_group("out of core (--out-of-core: streamed denoise vs in memory)")
+    o.add_argument("--out-of-core", action="store_true",
+                   help="time `denoise` on a large stack on disk, streamed and in memory, "
+                        "each in its own process, with their peak memory")
+    o.add_argument("--width", type=_positive_int, default=3840, help="(default: %(default)s)")
+    o.add_argument("--height", type=_positive_int, default=2160, help="(default: %(default)s)")
+    o.add_argument("--frames", type=_positive_int, default=16, help="(default: %(default)s)")
+    o.add_argument("--radius", type=_nonneg_int, default=3, help="(default: %(default)s)")
+    o.add_argument("--tile-rows", type=_positive_int, default=None,
+                   help="strip rows of the streamed run (default: denoise's)")
+    o.add_argument("--workdir", default="out/bench-ooc",
+                   help="where the synthetic stack (kept for reruns) and outputs go "
+                        "(default: %(default)s)")
 
     e = sub.add_parser("eval", help="compare with today's denoisers against a reference",
                        description="Render (cached) and denoise scenes with every method under "
@@ -166,10 +187,41 @@ def build_parser() -> argparse.ArgumentParser:
                          "the files' shiftstack.offset header attribute, else hammersley "
                          "(default: %(default)s)")
 
+    w = sub.add_parser("watch", help="update the previews of a stack while it renders",
+                       description="Next to a render (by shiftstack or by any tool that writes "
+                                   "a stack directory), rewrite DIR/preview/ each time a frame "
+                                   "arrives: average and filtered images over the frames so "
+                                   "far, and progress.json. Ends when the render is complete.")
+    w.add_argument("stack", help="stack directory (it may not exist yet)")
+    w.add_argument("--interval", type=_positive_float, default=1.0,
+                   help="seconds between looks at the stack (default: %(default)s)")
+    w.add_argument("--once", action="store_true", help="update once and exit")
+    w.add_argument("--timeout", type=_positive_float, default=None,
+                   help="give up after this many seconds (default: wait for the render)")
+    _add_filter_args(w)
+
+    v = sub.add_parser("view", help="watch a stack in the browser as it renders",
+                       description="Serve a local page (127.0.0.1 only, no external assets) "
+                                   "that shows the average and filtered images as frames "
+                                   "arrive, with a before/after split, exposure and zoom.")
+    v.add_argument("stack", help="stack directory (rendering or finished)")
+    v.add_argument("--port", type=_nonneg_int, default=8000,
+                   help="port on 127.0.0.1, 0 for any free one (default: %(default)s)")
+    v.add_argument("--no-update", action="store_true",
+                   help="only show the previews; do not make them when another process "
+                        "(render --preview, watch) does not")
+    _add_filter_args(v)
+
     i = sub.add_parser("info", help="describe a stack directory")
     i.add_argument("stack", help="stack directory (or its stack.json)")
     i.add_argument("--json", action="store_true", help="machine-readable output")
     return parser
+
+
+def _filter_params(a: argparse.Namespace) -> dict[str, Any]:
+    """The filter parameters of `_add_filter_args`, as keyword arguments."""
+    return {k: getattr(a, k) for k in ("mode", "radius", "sigma", "k_tex", "k_col", "z_max",
+                                        "n_max", "k_s", "tonemap", "exposure", "color_space")}
 
 
 def _check_writable(path: str | None) -> None:
@@ -189,83 +241,64 @@ def cmd_render(a: argparse.Namespace) -> int:
 
     s = render_stack(a.scene, a.out, frames=a.frames, spp=a.spp, offsets=a.offsets,
                      width=a.width, height=a.height, seed=a.seed, variant=a.variant,
-                     reference_spp=a.reference_spp, progress=not a.no_progress)
+                     reference_spp=a.reference_spp, progress=not a.no_progress,
+                     preview=a.preview)
     print(f"{s.out}: {len(s.rendered)} frames rendered, {len(s.skipped)} skipped, "
           f"reference {s.reference}, {s.seconds:.1f} s ({s.variant})")
     return EXIT_OK
 
 
 def cmd_denoise(a: argparse.Namespace) -> int:
-    from .denoise import denoise
-    from .exr import write_rgb
-    from .images import tonemap, write_png
-    from .stackdir import frame_file_name, load_stack
+    from .stackdir import stack_dir
+    from .stream import denoise_stack_dir
 
     for p in (a.out, a.png, a.noisy_png):
         _check_writable(p)
     if a.frames_out and Path(a.frames_out).exists() and not Path(a.frames_out).is_dir():
         raise UsageError(f"{a.frames_out}: exists and is not a folder")
-    t0 = time.perf_counter()
-    stack = load_stack(a.stack)
-    t_load = time.perf_counter() - t0
-    reference = _load_reference(a.ref, a.stack, stack.width, stack.height)
-    params = {k: getattr(a, k) for k in ("mode", "radius", "sigma", "k_tex", "k_col", "z_max",
-                                          "n_max", "k_s", "tonemap", "exposure", "color_space")}
-    res = denoise(stack, threads=a.threads, progress=not a.no_progress, **params)
-    # The plain average is only for the noisy PNG and the comparison with a reference.
-    average = stack.average() if a.noisy_png or reference is not None else None
-    noisy = tonemap(average, a.tonemap, a.exposure) if average is not None else None
-    write_rgb(a.out, res.hdr)
-    if a.png:
-        write_png(a.png, res.ldr)
-    if a.noisy_png:
-        write_png(a.noisy_png, noisy)
-    if a.frames_out and res.frames is not None:
-        Path(a.frames_out).mkdir(parents=True, exist_ok=True)
-        for k in range(res.frames.shape[0]):
-            write_rgb(Path(a.frames_out) / frame_file_name(k), res.frames[k])
-    msg = (f"{a.out}: {stack.width}x{stack.height}, K={stack.frames}, mode {a.mode}, "
-           f"r={a.radius}: loaded in {t_load:.2f} s, filtered in {res.seconds:.2f} s")
+    reference = None
+    if a.ref != "none":
+        reference = stack_dir(a.stack) / "reference.exr" if a.ref == "auto" else Path(a.ref)
+        if a.ref == "auto" and not reference.is_file():
+            reference = None
+    params = _filter_params(a)
+    res = denoise_stack_dir(a.stack, out=a.out, png=a.png, noisy_png=a.noisy_png,
+                            frames_out=a.frames_out, reference=reference,
+                            tile_rows=a.tile_rows, threads=a.threads,
+                            progress=not a.no_progress, **params)
+    msg = (f"{a.out}: {res.width}x{res.height}, K={res.frames}, mode {a.mode}, r={a.radius}: "
+           f"{res.seconds:.2f} s in {res.strips} strip{'s' if res.strips > 1 else ''} of "
+           f"{res.tile_rows} rows")
     if res.nonfinite or res.nonfinite_aux:
         msg += (f"; replaced {res.nonfinite} non-finite colour samples and "
                 f"{res.nonfinite_aux} non-finite albedo/normal values")
     print(msg)
-    if reference is not None:
-        _report(reference, average, noisy, res, a)
+    if res.metrics is not None:
+        print("                 PSNR (dB, LDR)   relMSE (HDR)")
+        for name, m in res.metrics.items():
+            print(f"  {name:<11}{m['psnr']:16.2f}   {m['relmse']:12.5f}")
     return EXIT_OK
 
 
-def _load_reference(ref: str, stack_path: str, width: int, height: int) -> Any:
-    from .errors import StackFormatError
-    from .exr import read_channels
-    from .stackdir import stack_dir
+def cmd_watch(a: argparse.Namespace) -> int:
+    from .preview import watch
 
-    if ref == "none":
-        return None
-    path = stack_dir(stack_path) / "reference.exr" if ref == "auto" else Path(ref)
-    if ref == "auto" and not path.is_file():
-        return None
-    ch = read_channels(path)
-    missing = [c for c in "RGB" if c not in ch]
-    if missing:
-        raise StackFormatError(f"{path}: reference lacks channel(s) {', '.join(missing)}")
-    import numpy as np
-
-    img = np.stack([ch["R"], ch["G"], ch["B"]], axis=-1)
-    if img.shape[:2] != (height, width):
-        raise StackFormatError(f"{path}: reference is {img.shape[1]}x{img.shape[0]}, the stack "
-                               f"is {width}x{height}")
-    return img
+    params = _filter_params(a)
+    n = watch(a.stack, interval=a.interval, once=a.once, timeout=a.timeout, threads=a.threads,
+              **params)
+    print(f"{a.stack}: {n} preview update{'s' if n != 1 else ''}")
+    return EXIT_OK
 
 
-def _report(reference: Any, average: Any, noisy: Any, res: Any, a: argparse.Namespace) -> None:
-    from .images import tonemap
-    from .metrics import psnr, relmse
+def cmd_view(a: argparse.Namespace) -> int:
+    from .viewer import serve
 
-    ref_ldr = tonemap(reference, a.tonemap, a.exposure)
-    print("                 PSNR (dB, LDR)   relMSE (HDR)")
-    print(f"  average      {psnr(noisy, ref_ldr):14.2f}   {relmse(average, reference):12.5f}")
-    print(f"  denoised     {psnr(res.ldr, ref_ldr):14.2f}   {relmse(res.hdr, reference):12.5f}")
+    params = _filter_params(a)
+    try:
+        serve(a.stack, port=a.port, update=not a.no_update, threads=a.threads, **params)
+    except KeyboardInterrupt:
+        pass
+    return EXIT_OK
 
 
 def cmd_info(a: argparse.Namespace) -> int:
@@ -312,6 +345,13 @@ def cmd_bench(a: argparse.Namespace) -> int:
 
     if a.json:
         _check_writable(a.json)
+    if a.out_of_core:
+        from .bench_stream import OutOfCoreConfig, main_out_of_core
+
+        Path(a.workdir).mkdir(parents=True, exist_ok=True)
+        cfg = OutOfCoreConfig(width=a.width, height=a.height, frames=a.frames, radius=a.radius,
+                              tile_rows=a.tile_rows, workdir=a.workdir)
+        return main_out_of_core(cfg, a.json)
     return main_bench(a.size, a.quick, a.full, a.json, a.no_oidn)
 
 
@@ -339,7 +379,8 @@ def cmd_import(a: argparse.Namespace) -> int:
 
 
 COMMANDS = {"render": cmd_render, "denoise": cmd_denoise, "info": cmd_info, "bench": cmd_bench,
-            "eval": cmd_eval, "import": cmd_import}
+            "eval": cmd_eval, "import": cmd_import, "watch": cmd_watch,
+            "view": cmd_view}
 
 
 def main(argv: list[str] | None = None) -> int:

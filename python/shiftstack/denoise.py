@@ -86,6 +86,30 @@ def _nonneg_int(name: str, value: Any) -> int:
     return int(value)
 
 
+def validate_params(*, mode: str, radius: int, sigma: float | None, k_tex: float,
+                    k_col: float, z_max: float, n_max: float, k_s: float, tonemap: str,
+                    exposure: float, color_space: str) -> dict[str, Any]:
+    """The filter's parameters checked and normalised, as keyword arguments of the core."""
+    return {
+        "mode": _choice("mode", mode, MODES),
+        "radius": _nonneg_int("radius", radius),
+        "sigma": None if sigma is None else _positive("sigma", sigma),
+        "k_tex": _positive("k_tex", k_tex),
+        "k_col": _positive("k_col", k_col),
+        "z_max": _positive("z_max", z_max),
+        "n_max": _positive("n_max", n_max),
+        "k_s": _positive("k_s", k_s),
+        "tonemap": _choice("tonemap", tonemap, TONEMAPS),
+        "exposure": _positive("exposure", exposure),
+        "color_space": _choice("color_space", color_space, COLOR_SPACES),
+    }
+
+
+def check_kernel(kernel: str) -> str:
+    available, _ = _core.kernels()
+    return _choice("kernel", kernel, ("auto", *available))
+
+
 def denoise(
     stack: Stack,
     *,
@@ -116,22 +140,11 @@ def denoise(
     """
     if not isinstance(stack, Stack):
         raise ValueError(f"stack must be a shiftstack.Stack, got {type(stack).__name__}")
-    params = {
-        "mode": _choice("mode", mode, MODES),
-        "radius": _nonneg_int("radius", radius),
-        "sigma": None if sigma is None else _positive("sigma", sigma),
-        "k_tex": _positive("k_tex", k_tex),
-        "k_col": _positive("k_col", k_col),
-        "z_max": _positive("z_max", z_max),
-        "n_max": _positive("n_max", n_max),
-        "k_s": _positive("k_s", k_s),
-        "tonemap": _choice("tonemap", tonemap, TONEMAPS),
-        "exposure": _positive("exposure", exposure),
-        "color_space": _choice("color_space", color_space, COLOR_SPACES),
-    }
+    params = validate_params(mode=mode, radius=radius, sigma=sigma, k_tex=k_tex, k_col=k_col,
+                             z_max=z_max, n_max=n_max, k_s=k_s, tonemap=tonemap,
+                             exposure=exposure, color_space=color_space)
     threads = _nonneg_int("threads", threads)
-    available, _ = _core.kernels()
-    kernel = _choice("kernel", kernel, ("auto", *available))
+    kernel = check_kernel(kernel)
     t0 = time.perf_counter()
     args = (stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets)
     if progress:

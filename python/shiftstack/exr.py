@@ -4,13 +4,21 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .atomic import write_atomic
 from .errors import StackFormatError
 
-__all__ = ["read_channels", "read_all_channels", "write_channels", "write_rgb"]
+__all__ = [
+    "RowReader",
+    "RowWriter",
+    "read_channels",
+    "read_all_channels",
+    "write_channels",
+    "write_rgb",
+]
 
 
 def read_channels(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
@@ -84,3 +92,140 @@ def write_rgb(path: str | os.PathLike[str], rgb: np.ndarray) -> None:
     """Writes an (H, W, 3) linear image as channels R, G, B."""
     rgb = np.asarray(rgb, dtype=np.float32)
     write_channels(path, {"R": rgb[..., 0], "G": rgb[..., 1], "B": rgb[..., 2]})
+
+
+# Out-of-core access goes through OpenEXR's scanline interface (`InputFile.channels` with a
+# row range, `OutputFile.writePixels`), which decodes and encodes only the chunks of the rows
+# asked for: 16 rows per chunk for ZIP, the frames' compression. The `File` API of the same
+# package reads and writes whole images only. The scanline interface is marked deprecated
+# in OpenEXR 3.5; requirements.txt pins the version that has it.
+
+
+def _float_type():  # the scanline interface's pixel-type object
+    import Imath
+
+    return Imath.PixelType(Imath.PixelType.FLOAT)
+
+
+class RowReader:
+    """Rows of named float channels of one scanline or tiled EXR file, read by range.
+
+    Construction checks the size and the channels (no pixels are decoded); `read(y0, y1)`
+    returns rows y0..y1 (0-based, top first) of each channel as float32 (rows, W) arrays,
+    half channels widened. Errors are `StackFormatError`s naming the file.
+
+    The file is open only while a read runs: an open file keeps decoded chunks in memory
+    (about 5 MB for a 4K frame), which adds up over the K frames of a stack.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], channels: tuple[str, ...] | list[str],
+                 width: int, height: int, what: str = "frame") -> None:
+        self.path = Path(path)
+        self.channels = list(channels)
+        if not self.path.is_file():
+            raise StackFormatError(f"{self.path}: file not found")
+        f = self._open()
+        try:
+            header = f.header()
+        finally:
+            f.close()
+        dw = header["dataWindow"]
+        self._y_min = int(dw.min.y)
+        size = (int(dw.max.x) - int(dw.min.x) + 1, int(dw.max.y) - self._y_min + 1)
+        have = header.get("channels", {})
+        missing = [c for c in self.channels if c not in have]
+        if missing:
+            raise StackFormatError(
+                f"{self.path}: missing channel{'s' if len(missing) > 1 else ''} "
+                f"{', '.join(missing)} (the file has {', '.join(sorted(have)) or 'no channels'})"
+            )
+        if size != (width, height):
+            raise StackFormatError(
+                f"{self.path}: {what} is {size[0]}x{size[1]} pixels, expected {width}x{height}"
+            )
+        self.width, self.height = width, height
+
+    def _open(self) -> Any:
+        import OpenEXR
+
+        try:
+            return OpenEXR.InputFile(str(self.path))
+        except Exception as e:
+            raise StackFormatError(f"{self.path}: not a readable OpenEXR file ({_one_line(e)})") from None
+
+    def read(self, y0: int, y1: int) -> dict[str, np.ndarray]:
+        if not 0 <= y0 < y1 <= self.height:
+            raise ValueError(f"rows {y0}..{y1} are outside 0..{self.height}")
+        f = self._open()
+        try:
+            data = f.channels(self.channels, _float_type(), self._y_min + y0, self._y_min + y1 - 1)
+        except Exception as e:
+            raise StackFormatError(
+                f"{self.path}: cannot read rows {y0}..{y1} ({_one_line(e)}; the file may be "
+                "truncated or damaged)"
+            ) from None
+        finally:
+            f.close()
+        rows = y1 - y0
+        out = {}
+        for name, raw in zip(self.channels, data):
+            a = np.frombuffer(raw, dtype=np.float32)
+            if a.size != rows * self.width:
+                raise StackFormatError(f"{self.path}: channel {name!r} gave {a.size} values for "
+                                       f"{rows} rows of {self.width}")
+            out[name] = a.reshape(rows, self.width)
+        return out
+
+    def close(self) -> None:
+        """Nothing to release (the file is open only during a read); kept for symmetry."""
+
+
+class RowWriter:
+    """Writes a ZIP-compressed scanline EXR of float channels from top to bottom, a few rows
+    at a time, into a temporary file that `commit` renames onto `path` (`abort` removes it):
+    a reader never sees a partial file and a failure leaves the old one."""
+
+    def __init__(self, path: str | os.PathLike[str], channels: tuple[str, ...] | list[str],
+                 width: int, height: int) -> None:
+        import tempfile
+
+        import Imath
+        import OpenEXR
+
+        self.path = Path(path)
+        self.channels = list(channels)
+        self.width, self.height, self.rows_written = width, height, 0
+        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=f".tmp{self.path.suffix}",
+                                   dir=self.path.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        header = OpenEXR.Header(width, height)
+        header["compression"] = Imath.Compression(Imath.Compression.ZIP_COMPRESSION)
+        header["channels"] = {c: Imath.Channel(_float_type()) for c in self.channels}
+        try:
+            self._file = OpenEXR.OutputFile(str(self._tmp), header)
+        except BaseException:
+            self._tmp.unlink(missing_ok=True)
+            raise
+
+    def write(self, rows: dict[str, np.ndarray]) -> None:
+        n = next(iter(rows.values())).shape[0]
+        if self.rows_written + n > self.height:
+            raise ValueError(f"{self.path}: {self.rows_written + n} rows for an image of {self.height}")
+        self._file.writePixels(
+            {c: np.ascontiguousarray(rows[c], dtype=np.float32).tobytes() for c in self.channels}, n
+        )
+        self.rows_written += n
+
+    def commit(self) -> None:
+        if self.rows_written != self.height:
+            raise ValueError(f"{self.path}: {self.rows_written} of {self.height} rows written")
+        self._file.close()
+        self._file = None
+        os.replace(self._tmp, self.path)
+
+    def abort(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+        self._tmp.unlink(missing_ok=True)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["mse", "psnr", "relmse", "relmse_trimmed", "smape", "ssim", "flip"]
+__all__ = ["mse", "psnr", "relmse", "relmse_trimmed", "smape", "ssim", "flip", "StripErrors"]
 
 
 def _pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -73,3 +73,25 @@ def flip(test: np.ndarray, reference: np.ndarray) -> tuple[float, np.ndarray]:
     t, r = (np.ascontiguousarray(np.clip(x, 0, 1), np.float32) for x in _pair(test, reference))
     error_map, mean, _ = flip_evaluator.evaluate(r, t, "LDR")
     return float(mean), np.asarray(error_map, np.float32)
+
+
+class StripErrors:
+    """PSNR (LDR) and relMSE (HDR) of an image that arrives in strips and is never held
+    whole: the sums of `psnr` and `relmse`, accumulated in float64 (equal to them up to the
+    order of summation)."""
+
+    def __init__(self, eps: float = 1e-2) -> None:
+        self.eps, self.squared, self.relative, self.values = eps, 0.0, 0.0, 0
+
+    def add(self, ldr: np.ndarray, ref_ldr: np.ndarray, hdr: np.ndarray, ref_hdr: np.ndarray) -> None:
+        t, r = _pair(ldr, ref_ldr)
+        self.squared += float(np.sum((t - r) ** 2))
+        self.relative += float(np.sum(_relative_errors(hdr, ref_hdr, self.eps)))
+        self.values += t.size
+
+    def psnr(self) -> float:
+        e = self.squared / max(self.values, 1)
+        return float("inf") if e == 0 else float(10.0 * np.log10(1.0 / e))
+
+    def relmse(self) -> float:
+        return self.relative / max(self.values, 1)

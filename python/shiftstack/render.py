@@ -112,10 +112,13 @@ def render_stack(
     reference_spp: int | None = None,
     progress: bool = True,
     log: Any = None,
+    preview: bool | dict[str, Any] = False,
 ) -> RenderSummary:
     """Renders K frames of `spp` samples with the named offsets into the directory `out`.
 
     Frames already in `out` (from an interrupted run of the same command) are skipped.
+    `preview`: after each frame (and the reference), rewrite `out/preview/` (see
+    `shiftstack.preview`); a dict gives the filter's parameters for it.
     """
     from .mitsuba.driver import MitsubaRenderer
 
@@ -180,6 +183,23 @@ def render_stack(
         log(f"resuming: {len(summary.skipped)} of {frames} frames already rendered, skipped")
     save_manifest()
     bar = _progress(len(todo) + (frames if ref_needed else 0), progress)
+
+    def reference() -> None:
+        if reference_spp is None:
+            return
+        if not ref_needed:
+            summary.reference = "skipped"
+            return
+        bar.set_description("reference")
+        _render_reference(renderer, out, offs, reference_spp, seed, bar)
+        extra["reference"] = {"file": REFERENCE_FILE, "spp": reference_spp, "offsets": offsets}
+        save_manifest()
+        summary.reference = "rendered"
+        bar.set_description("render")
+
+    # With previews, the reference comes first, so that every preview is measured against it.
+    if preview:
+        reference()
     for k in todo:
         seeds = renderer.seeds(seed, "frame", k, spp)
         t = time.perf_counter()
@@ -190,21 +210,28 @@ def render_stack(
         save_manifest()
         summary.rendered.append(k)
         bar.update(1)
+        if preview:
+            _preview(out, preview, log)
         if kill_after and len(summary.rendered) >= kill_after:
             os.kill(os.getpid(), signal.SIGKILL)
-    if reference_spp is not None:
-        if ref_needed:
-            bar.set_description("reference")
-            _render_reference(renderer, out, offs, reference_spp, seed, bar)
-            extra["reference"] = {"file": REFERENCE_FILE, "spp": reference_spp,
-                                  "offsets": offsets}
-            save_manifest()
-            summary.reference = "rendered"
-        else:
-            summary.reference = "skipped"
+    if not preview:
+        reference()
+    elif not todo and ref_needed:
+        _preview(out, preview, log)
     bar.close()
     summary.seconds = time.perf_counter() - t0
     return summary
+
+
+def _preview(out: Path, preview: bool | dict[str, Any], log: Any) -> None:
+    """Previews are a view of the frames, which are already safe on disk: a failure to make
+    one is reported, and the render goes on."""
+    from .preview import update_preview
+
+    try:
+        update_preview(out, **(preview if isinstance(preview, dict) else {}))
+    except (ShiftstackError, ValueError, OSError) as e:
+        log(f"preview not updated: {e}")
 
 
 def _entry(k: int, off: np.ndarray, spp: int, seeds: list[int], variant: str,

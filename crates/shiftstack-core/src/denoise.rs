@@ -2,7 +2,10 @@
 
 use crate::error::Result;
 use crate::exec::Exec;
-use crate::filter::filter;
+use std::ops::Range;
+
+use crate::features::depth_scale;
+use crate::filter::filter_rows;
 use crate::params::{FilterParams, Mode};
 use crate::reconstruct::{mean_hdr, mean_tonemapped};
 use crate::stack::StackView;
@@ -31,7 +34,21 @@ pub fn denoise(
     params: &FilterParams,
     exec: &Exec,
 ) -> Result<Denoised> {
-    let f = filter(stack, mode, params, exec)?;
+    let scale = depth_scale(stack.depth);
+    denoise_rows(stack, mode, params, scale, stack.rows(), exec)
+}
+
+/// Denoises image rows `out` of a stack strip (see [`filter_rows`]): the building block of
+/// out-of-core filtering. Images in the result hold rows `out` only.
+pub fn denoise_rows(
+    stack: &StackView,
+    mode: Mode,
+    params: &FilterParams,
+    depth_scale: f32,
+    out: Range<usize>,
+    exec: &Exec,
+) -> Result<Denoised> {
+    let f = filter_rows(stack, mode, params, depth_scale, out, exec)?;
     let w = stack.width;
     let ldr = mean_tonemapped(&f.data, f.frames, w, &params.tonemap, exec)?;
     let (frames, hdr) = match mode {

@@ -31,6 +31,10 @@ pub const PEN: usize = 13;
 pub const PLANES: usize = 14;
 
 /// The features of rows `first_row..first_row + rows` of every frame (or of the average).
+///
+/// Planes that would only repeat others are not stored: with the colour distance on HDR
+/// values the guide is the colour itself (its planes are the colour's), and mode `Shift`
+/// has no penalty plane. Planes are most of the filter's memory.
 #[derive(Debug, Clone, Default)]
 pub struct Planes {
     pub frames: usize,
@@ -38,6 +42,9 @@ pub struct Planes {
     pub first_row: usize,
     pub rows: usize,
     stride: usize,
+    /// The storage slot of each logical plane.
+    slot: [usize; PLANES],
+    penalty: bool,
     data: Vec<f32>,
     /// Colour samples (frame, pixel) of the counted rows with a non-finite channel.
     pub nonfinite: usize,
@@ -48,7 +55,14 @@ pub struct Planes {
 impl Planes {
     #[inline(always)]
     pub fn plane(&self, p: usize) -> &[f32] {
-        &self.data[p * self.stride..(p + 1) * self.stride]
+        let s = self.slot[p];
+        &self.data[s * self.stride..(s + 1) * self.stride]
+    }
+
+    /// Whether the penalty plane `PEN` exists (mode `NoShift`).
+    #[inline(always)]
+    pub fn has_penalty(&self) -> bool {
+        self.penalty
     }
 
     /// Index of frame `j`'s sample of pixel (x, y) in every plane (y in image rows).
@@ -59,14 +73,32 @@ impl Planes {
     }
 
     /// Reshapes (reusing the allocation) for `rows` rows of `frames` samples; zeroes it.
-    fn reset(&mut self, frames: usize, width: usize, first_row: usize, rows: usize) {
+    /// `guide_is_color`: the guide planes share the colour's; `penalty`: store `PEN`.
+    fn reset(&mut self, frames: usize, width: usize, first_row: usize, rows: usize, guide_is_color: bool, penalty: bool) {
         self.frames = frames;
         self.width = width;
         self.first_row = first_row;
         self.rows = rows;
         self.stride = rows * width * frames + PAD;
+        self.penalty = penalty;
+        let mut slots = 0;
+        for p in 0..PLANES {
+            let shared = (guide_is_color && (GR..=GB).contains(&p)) || (!penalty && p == PEN);
+            if !shared {
+                self.slot[p] = slots;
+                slots += 1;
+            }
+        }
+        for c in 0..3 {
+            if guide_is_color {
+                self.slot[GR + c] = self.slot[CR + c];
+            }
+        }
+        if !penalty {
+            self.slot[PEN] = usize::MAX; // never read: `has_penalty` is false
+        }
         self.data.clear();
-        self.data.resize(PLANES * self.stride, 0.0);
+        self.data.resize(slots * self.stride, 0.0);
         self.nonfinite = 0;
         self.nonfinite_aux = 0;
     }
@@ -74,15 +106,19 @@ impl Planes {
     #[inline(always)]
     fn set(&mut self, i: usize, f: &Sample) {
         let s = self.stride;
+        let at = self.slot;
         let d = &mut self.data;
         for c in 0..3 {
-            d[(GR + c) * s + i] = f.guide[c];
-            d[(AR + c) * s + i] = f.albedo[c];
-            d[(NX + c) * s + i] = f.normal[c];
-            d[(CR + c) * s + i] = f.color[c];
+            // The guide first: where it shares the colour's planes it is the colour.
+            d[at[GR + c] * s + i] = f.guide[c];
+            d[at[AR + c] * s + i] = f.albedo[c];
+            d[at[NX + c] * s + i] = f.normal[c];
+            d[at[CR + c] * s + i] = f.color[c];
         }
-        d[Z * s + i] = f.depth;
-        d[PEN * s + i] = f.penalty;
+        d[at[Z] * s + i] = f.depth;
+        if self.penalty {
+            d[at[PEN] * s + i] = f.penalty;
+        }
     }
 }
 
@@ -192,15 +228,14 @@ pub fn fill_frames(
     counted: std::ops::Range<usize>,
 ) {
     let (k, w) = (stack.frames, stack.width);
-    let npix = stack.frame_pixels();
-    planes.reset(k, w, rows.start, rows.len());
+    planes.reset(k, w, rows.start, rows.len(), params.color_space == ColorSpace::Hdr, false);
     // Frame by frame along each row: the input is read in order (one stream per buffer).
     for y in rows {
         let count = counted.contains(&y);
         for j in 0..k {
             for x in 0..w {
                 let mut aux = 0;
-                let (s, bad) = sample(stack, j * npix + y * w + x, scale, params, &mut aux);
+                let (s, bad) = sample(stack, stack.pixel(j, x, y), scale, params, &mut aux);
                 if count {
                     planes.nonfinite += usize::from(bad);
                     planes.nonfinite_aux += aux;
@@ -227,7 +262,6 @@ pub fn fill_average(
     counted: std::ops::Range<usize>,
 ) {
     let (k, w) = (stack.frames, stack.width);
-    let npix = stack.frame_pixels();
     let inv_2ks2 = 1.0 / (2.0 * params.k_s * params.k_s);
     let inv_k = 1.0 / k as f32;
     let tonemapped = params.color_space == ColorSpace::Tonemapped;
@@ -236,12 +270,12 @@ pub fn fill_average(
     let mut sums = vec![0.0_f32; 10 * w];
     let mut guides = vec![0.0_f32; 3 * k * w];
     let mut spread = vec![0.0_f32; w];
-    planes.reset(1, w, rows.start, rows.len());
+    planes.reset(1, w, rows.start, rows.len(), params.color_space == ColorSpace::Hdr, true);
     for y in rows {
         let count = counted.contains(&y);
         sums.fill(0.0);
         for j in 0..k {
-            let base = j * npix + y * w;
+            let base = stack.pixel(j, 0, y);
             let col = &stack.color[3 * base..3 * (base + w)];
             let alb = &stack.albedo[3 * base..3 * (base + w)];
             let nrm = &stack.normal[3 * base..3 * (base + w)];

@@ -2,9 +2,10 @@
 //! (with a halo of r rows) in scratch space of the order of the band, not of the image,
 //! and filters every output frame's rows of the band.
 
+use std::ops::Range;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::features::{depth_scale, fill_average, fill_frames, Planes};
 use crate::kernel::Kernel;
@@ -27,33 +28,83 @@ pub struct Filtered {
 
 /// Runs the filter of `mode` over the whole stack.
 pub fn filter(stack: &StackView, mode: Mode, params: &FilterParams, exec: &Exec) -> Result<Filtered> {
-    params.validate()?;
-    let (h, w) = (stack.height, stack.width);
-    let path = exec.kernel_path();
     let scale = depth_scale(stack.depth);
+    filter_rows(stack, mode, params, scale, stack.rows(), exec)
+}
+
+/// The input rows that filtering image rows `out` needs: `out` and `radius` rows either side,
+/// clipped to the image.
+pub fn input_rows(out: &Range<usize>, radius: usize, image_height: usize) -> Range<usize> {
+    out.start.saturating_sub(radius)..(out.end + radius).min(image_height)
+}
+
+/// Filters image rows `out` of a stack that may be a strip of a taller image
+/// ([`StackView::strip_of`]); the strip must hold [`input_rows`] of `out`. `depth_scale` is
+/// the stack-wide one ([`depth_scale`] of every frame's depth), which a strip cannot know.
+///
+/// Bands start at multiples of [`BAND_ROWS`] in image rows, so that filtering an image in
+/// strips whose boundaries are such multiples gives bitwise the result of filtering it whole
+/// (a pair of samples inside one band is weighed once for both, so a pixel's sum is
+/// accumulated in an order that depends on its band).
+pub fn filter_rows(
+    stack: &StackView,
+    mode: Mode,
+    params: &FilterParams,
+    depth_scale: f32,
+    out: Range<usize>,
+    exec: &Exec,
+) -> Result<Filtered> {
+    params.validate()?;
+    let (h, w) = (stack.image_height, stack.width);
+    let need = input_rows(&out, params.radius, h);
+    if out.is_empty() || out.end > h || need.start < stack.first_row || need.end > stack.rows().end {
+        return Err(Error::Dimension(format!(
+            "filtering rows {}..{} of {h} needs input rows {}..{}; the strip holds rows {}..{}",
+            out.start, out.end, need.start, need.end, stack.first_row, stack.rows().end
+        )));
+    }
+    if !(depth_scale.is_finite() && depth_scale > 0.0) {
+        return Err(crate::error::param("depth_scale", format!("must be finite and > 0, got {depth_scale}")));
+    }
+    let path = exec.kernel_path();
     let (frames, kernel) = match mode {
         Mode::Shift => (stack.frames, Kernel::new(stack.frames, stack.offsets, params)),
         Mode::NoShift => (1, Kernel::new(1, &[[0.0, 0.0]], params)),
     };
-    let mut data = vec![0.0_f32; frames * h * w * 3];
+    let rows = out.len();
+    // Bands: image rows cut at multiples of BAND_ROWS, clipped to `out`.
+    let mut cuts = vec![out.start];
+    cuts.extend((out.start / BAND_ROWS + 1..).map(|b| b * BAND_ROWS).take_while(|&c| c < out.end));
+    cuts.push(out.end);
+    let bands: Vec<Range<usize>> = cuts.windows(2).map(|c| c[0]..c[1]).collect();
+    let mut data = vec![0.0_f32; frames * rows * w * 3];
     // One task per band, holding that band's rows of every output frame.
-    let mut per_frame: Vec<_> = data
-        .chunks_mut(h * w * 3)
-        .map(|f| f.chunks_mut(BAND_ROWS * w * 3))
+    let mut per_frame: Vec<Vec<&mut [f32]>> = data
+        .chunks_mut(rows * w * 3)
+        .map(|mut f| {
+            bands
+                .iter()
+                .map(|b| {
+                    let (head, tail) = std::mem::take(&mut f).split_at_mut(b.len() * w * 3);
+                    f = tail;
+                    head
+                })
+                .collect()
+        })
         .collect();
-    let bands: Vec<Vec<&mut [f32]>> = (0..h.div_ceil(BAND_ROWS))
-        .map(|_| per_frame.iter_mut().filter_map(|f| f.next()).collect())
+    let tasks: Vec<Vec<&mut [f32]>> = (0..bands.len())
+        .map(|_| per_frame.iter_mut().map(|f| f.remove(0)).collect())
         .collect();
     let nonfinite = AtomicUsize::new(0);
     let nonfinite_aux = AtomicUsize::new(0);
-    exec.start(frames * h);
-    exec.for_each_task(bands, <(Planes, Vec<f32>)>::default, |(planes, scratch), band, mut outputs| {
-        let y0 = band * BAND_ROWS;
-        let y1 = (y0 + BAND_ROWS).min(h);
-        let rows = y0.saturating_sub(params.radius)..(y1 + params.radius).min(h);
+    exec.start(frames * rows);
+    exec.for_each_task(tasks, <(Planes, Vec<f32>)>::default, |(planes, scratch), band, mut outputs| {
+        let band = bands[band].clone();
+        let (y0, y1) = (band.start, band.end);
+        let rows = input_rows(&band, params.radius, h);
         match mode {
-            Mode::Shift => fill_frames(planes, stack, params, scale, rows, y0..y1),
-            Mode::NoShift => fill_average(planes, stack, params, scale, rows, y0..y1),
+            Mode::Shift => fill_frames(planes, stack, params, depth_scale, rows, y0..y1),
+            Mode::NoShift => fill_average(planes, stack, params, depth_scale, rows, y0..y1),
         }
         nonfinite.fetch_add(planes.nonfinite, Ordering::Relaxed);
         nonfinite_aux.fetch_add(planes.nonfinite_aux, Ordering::Relaxed);
@@ -75,6 +126,6 @@ pub fn filter(stack: &StackView, mode: Mode, params: &FilterParams, exec: &Exec)
         data,
         nonfinite: nonfinite.into_inner(),
         nonfinite_aux: nonfinite_aux.into_inner(),
-        depth_scale: scale,
+        depth_scale,
     })
 }

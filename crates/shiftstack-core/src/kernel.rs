@@ -152,7 +152,7 @@ impl Kernel {
                     let e = spatial
                         + self.inv_2ktex2 * dist2(rgb(AR, c), rgb(AR, q))
                         + self.inv_2kcol2 * dist2(rgb(GR, c), rgb(GR, q))
-                        + get(PEN, q);
+                        + if pl.has_penalty() { get(PEN, q) } else { 0.0 };
                     if e > EXPONENT_MAX {
                         continue;
                     }
@@ -197,7 +197,8 @@ impl Kernel {
             n: [row(NX), row(NY), row(NZ)],
             z: row(Z),
             c: [row(CR), row(CG), row(CB)],
-            pen: row(PEN),
+            // Only mode NoShift has (and reads) the penalty plane.
+            pen: if pl.has_penalty() { row(PEN) } else { &[] },
         }
     }
 

@@ -16,9 +16,12 @@ pub mod params;
 pub mod reconstruct;
 pub mod simd;
 pub mod stack;
+pub mod tiles;
 pub mod tonemap;
 
-pub use denoise::{average, denoise, Denoised};
+pub use denoise::{average, denoise, denoise_rows, Denoised};
+pub use features::depth_scale;
+pub use filter::{input_rows, BAND_ROWS};
 pub use error::{Error, Result};
 pub use exec::{Exec, Progress};
 pub use kernel::{KernelPath, WEIGHT_MIN};

@@ -8,11 +8,18 @@ pub const MAX_SIDE: usize = 1 << 16;
 
 /// K frames of H x W pixels, all buffers frame-major and row-major, channels interleaved:
 /// `color`, `albedo`, `normal` are (K, H, W, 3), `depth` is (K, H, W), `offsets` (K) of (x, y).
+///
+/// The H rows may be a strip of a taller image (out-of-core filtering): rows
+/// `first_row..first_row + height` of an image of `image_height` rows (see [`StackView::strip_of`]).
 #[derive(Debug, Clone, Copy)]
 pub struct StackView<'a> {
     pub frames: usize,
     pub height: usize,
     pub width: usize,
+    /// The image row of this view's first row (0 for a whole image).
+    pub first_row: usize,
+    /// Rows of the whole image (`height` for a whole image).
+    pub image_height: usize,
     pub color: &'a [f32],
     pub albedo: &'a [f32],
     pub normal: &'a [f32],
@@ -89,6 +96,8 @@ impl<'a> StackView<'a> {
             frames,
             height,
             width,
+            first_row: 0,
+            image_height: height,
             color,
             albedo,
             normal,
@@ -100,6 +109,32 @@ impl<'a> StackView<'a> {
     /// Pixels in one frame.
     pub fn frame_pixels(&self) -> usize {
         self.height * self.width
+    }
+
+    /// Declares this view to be rows `first_row..first_row + height` of an image of
+    /// `image_height` rows, so that windows are clipped at the image's borders, not the strip's.
+    pub fn strip_of(mut self, first_row: usize, image_height: usize) -> Result<Self> {
+        if image_height > MAX_SIDE || first_row + self.height > image_height {
+            return Err(Error::Dimension(format!(
+                "a strip of rows {first_row}..{} does not fit an image of {image_height} rows",
+                first_row + self.height
+            )));
+        }
+        self.first_row = first_row;
+        self.image_height = image_height;
+        Ok(self)
+    }
+
+    /// The image rows this view holds.
+    pub fn rows(&self) -> std::ops::Range<usize> {
+        self.first_row..self.first_row + self.height
+    }
+
+    /// Index of frame `j`'s pixel (x, y), y in image rows, in the per-pixel buffers.
+    #[inline(always)]
+    pub fn pixel(&self, j: usize, x: usize, y: usize) -> usize {
+        debug_assert!(self.rows().contains(&y));
+        (j * self.height + (y - self.first_row)) * self.width + x
     }
 }
 

@@ -334,3 +334,94 @@ fn bands_do_not_change_the_result() {
         }
     }
 }
+
+impl Owned {
+    /// Rows `rows` of every frame, as a separate stack (what an out-of-core reader holds).
+    fn rows(&self, rows: std::ops::Range<usize>) -> Owned {
+        let (k, h, w) = (self.k, self.h, self.w);
+        let take = |buf: &[f32], ch: usize| -> Vec<f32> {
+            (0..k)
+                .flat_map(|j| buf[(j * h + rows.start) * w * ch..(j * h + rows.end) * w * ch].to_vec())
+                .collect()
+        };
+        Owned {
+            k,
+            h: rows.len(),
+            w,
+            color: take(&self.color, 3),
+            albedo: take(&self.albedo, 3),
+            normal: take(&self.normal, 3),
+            depth: take(&self.depth, 1),
+            offsets: self.offsets.clone(),
+        }
+    }
+}
+
+/// The stack filtered strip by strip (each strip from its own copy of its input rows).
+fn denoise_in_strips(s: &Owned, mode: Mode, p: &FilterParams, outputs: &[std::ops::Range<usize>]) -> (Denoised, Vec<f32>) {
+    let scale = depth_scale(&s.depth);
+    let mut hdr = Vec::new();
+    let mut frames = vec![Vec::new(); s.k];
+    let mut last = None;
+    for out in outputs {
+        let input = input_rows(out, p.radius, s.h);
+        let strip = s.rows(input.clone());
+        let view = strip.view().strip_of(input.start, s.h).unwrap();
+        let r = denoise_rows(&view, mode, p, scale, out.clone(), &Exec::with_threads(2)).unwrap();
+        hdr.extend_from_slice(&r.hdr);
+        if let Some(f) = &r.frames {
+            for (j, fr) in f.chunks_exact(out.len() * s.w * 3).enumerate() {
+                frames[j].extend_from_slice(fr);
+            }
+        }
+        let (nf, na) = last.map_or((0, 0), |d: Denoised| (d.nonfinite, d.nonfinite_aux));
+        last = Some(Denoised { nonfinite: nf + r.nonfinite, nonfinite_aux: na + r.nonfinite_aux, ..r });
+    }
+    let mut d = last.unwrap();
+    d.hdr = hdr;
+    (d, frames.concat())
+}
+
+#[test]
+fn strips_at_band_boundaries_give_the_same_bits() {
+    let mut s = synthetic(3, 3 * filter::BAND_ROWS + 7, 10, 70);
+    s.color[3 * (5 * s.w + 2)] = f32::NAN;
+    s.albedo[3 * (70 * s.w + 4)] = f32::INFINITY;
+    for (radius, tile) in [(3, 1), (3, 64), (40, 32), (0, 32)] {
+        let p = FilterParams { radius, ..params_wide() };
+        let plan: Vec<_> = tiles::strips(s.h, tile, radius).unwrap().into_iter().map(|t| t.output).collect();
+        for mode in [Mode::Shift, Mode::NoShift] {
+            let whole = denoise(&s.view(), mode, &p, &Exec::SERIAL).unwrap();
+            let (strips, frames) = denoise_in_strips(&s, mode, &p, &plan);
+            assert_eq!(strips.hdr, whole.hdr, "{mode:?} r={radius} tile={tile}");
+            if let Some(f) = &whole.frames {
+                assert_eq!(&frames, f);
+            }
+            assert_eq!((strips.nonfinite, strips.nonfinite_aux), (whole.nonfinite, whole.nonfinite_aux));
+            assert_eq!((strips.nonfinite, strips.nonfinite_aux), (1, 1));
+        }
+    }
+}
+
+#[test]
+fn strips_anywhere_match_to_rounding() {
+    // Strips not cut at band boundaries change the order of the sums, not their terms.
+    let s = synthetic(3, 50, 8, 80);
+    let p = FilterParams { radius: 4, ..params_wide() };
+    let whole = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap();
+    let (strips, _) = denoise_in_strips(&s, Mode::Shift, &p, &[0..3, 3..4, 4..37, 37..50]);
+    close(&strips.hdr, &whole.hdr, 1e-6);
+}
+
+#[test]
+fn a_strip_without_its_halo_is_refused() {
+    let s = synthetic(2, 40, 8, 90);
+    let strip = s.rows(10..30);
+    let view = strip.view().strip_of(10, 40).unwrap();
+    let p = FilterParams { radius: 3, ..params_wide() };
+    let e = denoise_rows(&view, Mode::Shift, &p, 1.0, 12..20, &Exec::SERIAL).unwrap_err();
+    assert!(e.to_string().contains("needs input rows 9..23"), "{e}");
+    assert!(denoise_rows(&view, Mode::Shift, &p, 1.0, 13..27, &Exec::SERIAL).is_ok());
+    assert!(denoise_rows(&view, Mode::Shift, &p, f32::NAN, 13..27, &Exec::SERIAL).is_err());
+    assert!(strip.view().strip_of(25, 40).is_err());
+}

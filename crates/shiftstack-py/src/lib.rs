@@ -146,11 +146,16 @@ fn average<'py>(
 ///
 /// Arrays must be C-contiguous float32, (K, H, W, 3) and (K, H, W), offsets float64 (K, 2).
 /// The dict has `frames` (or None), `hdr`, `ldr`, `nonfinite`, `nonfinite_aux`, `depth_scale`.
+///
+/// Out of core: with `strip = (first_row, image_height, out_start, out_end, depth_scale)` the
+/// arrays hold rows first_row.. of an image of image_height rows, and only image rows
+/// out_start..out_end are filtered (the arrays must hold them and `radius` rows around them);
+/// depth_scale is the whole stack's (see `depth_max`).
 #[pyfunction]
 #[pyo3(signature = (color, albedo, normal, depth, offsets, *, mode = "shift", radius = 3,
     sigma = None, k_tex = 0.002, k_col = 0.1, z_max = 0.1, n_max = 0.1, k_s = 0.1,
     tonemap = "srgb", exposure = 1.0, color_space = "hdr", threads = 0, progress = None,
-    kernel = "auto"))]
+    kernel = "auto", strip = None))]
 #[allow(clippy::too_many_arguments)]
 fn denoise<'py>(
     py: Python<'py>,
@@ -173,6 +178,7 @@ fn denoise<'py>(
     threads: usize,
     progress: Option<PyRef<'py, Progress>>,
     kernel: &str,
+    strip: Option<(usize, usize, usize, usize, f32)>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let path = core::KernelPath::parse(kernel).ok_or_else(|| {
         PyValueError::new_err(format!(
@@ -207,22 +213,53 @@ fn denoise<'py>(
     let result = py
         .detach(|| {
             let stack = core::StackView::new(d.k, d.h, d.w, c, a, n, z, &offs)?;
-            core::denoise(&stack, mode, &params, &exec)
+            match strip {
+                None => core::denoise(&stack, mode, &params, &exec),
+                Some((first, image_h, y0, y1, scale)) => {
+                    if y0 >= y1 {
+                        return Err(core::Error::Dimension(format!("empty output rows {y0}..{y1}")));
+                    }
+                    let stack = stack.strip_of(first, image_h)?;
+                    core::denoise_rows(&stack, mode, &params, scale, y0..y1, &exec)
+                }
+            }
         })
         .map_err(value_error)?;
+    let rows = strip.map_or(d.h, |s| s.3 - s.2);
     let out = PyDict::new(py);
     let frames = match result.frames {
-        Some(f) => Some(PyArray1::from_vec(py, f).reshape([d.k, d.h, d.w, 3])?),
+        Some(f) => Some(PyArray1::from_vec(py, f).reshape([d.k, rows, d.w, 3])?),
         None => None,
     };
     out.set_item("frames", frames)?;
-    out.set_item("hdr", result.hdr.into_pyarray(py).reshape([d.h, d.w, 3])?)?;
-    out.set_item("ldr", result.ldr.into_pyarray(py).reshape([d.h, d.w, 3])?)?;
+    out.set_item("hdr", result.hdr.into_pyarray(py).reshape([rows, d.w, 3])?)?;
+    out.set_item("ldr", result.ldr.into_pyarray(py).reshape([rows, d.w, 3])?)?;
     out.set_item("nonfinite", result.nonfinite)?;
     out.set_item("nonfinite_aux", result.nonfinite_aux)?;
     out.set_item("depth_scale", result.depth_scale)?;
     out.set_item("kernel", exec.kernel_path().name())?;
     Ok(out)
+}
+
+/// depth_max(depth float32 array) -> the largest finite, positive value, 0.0 where none:
+/// the stack-wide depth normalisation is max(depth_max of every frame), or 1 where all are 0.
+#[pyfunction]
+fn depth_max(py: Python<'_>, depth: numpy::PyReadonlyArrayDyn<'_, f32>) -> PyResult<f32> {
+    let z = slice("depth", &depth)?;
+    let m = py.detach(|| core::depth_scale(z));
+    // depth_scale answers 1 for "no hit"; a strip must say "none" so that maxima combine.
+    let any = py.detach(|| z.iter().any(|d| d.is_finite() && *d > 0.0));
+    Ok(if any { m } else { 0.0 })
+}
+
+/// strips(height, tile_rows, radius) -> [((out_start, out_end), (in_start, in_end)), ...]:
+/// the row strips of out-of-core filtering; tile_rows is rounded up to whole bands.
+type RowPair = ((usize, usize), (usize, usize));
+
+#[pyfunction]
+fn strips(height: usize, tile_rows: usize, radius: usize) -> PyResult<Vec<RowPair>> {
+    let s = core::tiles::strips(height, tile_rows, radius).map_err(value_error)?;
+    Ok(s.into_iter().map(|t| ((t.output.start, t.output.end), (t.input.start, t.input.end))).collect())
 }
 
 /// kernels() -> list of the weight-loop implementations this CPU runs, slowest first, and
@@ -243,6 +280,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(average, m)?)?;
     m.add_function(wrap_pyfunction!(denoise, m)?)?;
     m.add_function(wrap_pyfunction!(kernels, m)?)?;
+    m.add_function(wrap_pyfunction!(depth_max, m)?)?;
+    m.add_function(wrap_pyfunction!(strips, m)?)?;
+    m.add("BAND_ROWS", core::BAND_ROWS)?;
     m.add("WEIGHT_MIN", core::WEIGHT_MIN)?;
     m.add("MAX_RADIUS", core::params::MAX_RADIUS)?;
     Ok(())
