@@ -8,6 +8,7 @@ happens only after all the work succeeded).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -108,9 +109,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--variant", choices=VARIANTS, default="auto",
                    help="Mitsuba variant; auto picks llvm_ad_rgb where LLVM 19+ is found "
                         "(default: %(default)s)")
+    r.add_argument("--render-threads", type=_positive_int, default=None,
+                   help="Mitsuba threads per process (default: all cores); 1 makes frames "
+                        "bitwise reproducible")
     r.add_argument("--reference-spp", type=_positive_int, default=None,
                    help="also render reference.exr with this many samples in total, spread "
                         "over the same offsets")
+    _add_cluster_args(r, "frames and reference passes")
     r.add_argument("--preview", action="store_true",
                    help="after each frame, update OUT/preview/ (average and filtered image "
                         "so far, progress.json with metrics against a reference)")
@@ -128,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also write the plain average of the frames (tone-mapped) as PNG")
     d.add_argument("--frames-out", default=None,
                    help="also write the filtered frames F_k as EXRs into this folder")
+    _add_cluster_args(d, "strips")
     d.add_argument("--tile-rows", type=_positive_int, default=None,
                    help="rows per strip read and filtered at a time (rounded up to a multiple "
                         "of 32); memory grows with it (default: 32 per worker thread)")
@@ -187,6 +193,20 @@ def build_parser() -> argparse.ArgumentParser:
                          "the files' shiftstack.offset header attribute, else hammersley "
                          "(default: %(default)s)")
 
+    bt = sub.add_parser("batch", help="render (and denoise) many stacks on a cluster",
+                        description="Render every stack of a JSON job file together, so that "
+                                    "the cluster stays busy, then denoise those that ask for "
+                                    "it; print what was rendered, skipped and failed.")
+    bt.add_argument("jobfile", help='JSON: {"jobs": [{"scene": ..., "out": ..., "frames": 16, '
+                                    '"spp": 4, "width": ..., "seed": 0, "reference_spp": ..., '
+                                    '"denoise": {"out": "denoised.exr", "png": ...}}, ...]}')
+    _add_cluster_args(bt, "frames, reference passes and strips", default="local")
+    bt.add_argument("--render-threads", type=_positive_int, default=None,
+                    help="Mitsuba threads per worker (default: all cores); 1 makes frames "
+                         "bitwise reproducible")
+    bt.add_argument("--json", default=None, help="also write the summary to this JSON file")
+    bt.add_argument("--no-progress", action="store_true", help="no progress bar")
+
     w = sub.add_parser("watch", help="update the previews of a stack while it renders",
                        description="Next to a render (by shiftstack or by any tool that writes "
                                    "a stack directory), rewrite DIR/preview/ each time a frame "
@@ -218,6 +238,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_cluster_args(p: argparse.ArgumentParser, what: str, default: str | None = None) -> None:
+    g = p.add_argument_group("scale-out on Dask")
+    g.add_argument("--cluster", default=default, metavar="local[:N]|ADDRESS",
+                   help=f"run the {what} as Dask tasks: on a local cluster of N worker "
+                        "processes, or on the scheduler at ADDRESS"
+                        + (" (default: %(default)s)" if default else ""))
+    g.add_argument("--transfer", choices=("shared", "send"), default="shared",
+                   help="shared: workers read and write the stack directory under the same "
+                        "path; send: data travels through the scheduler (default: %(default)s)")
+
+
 def _filter_params(a: argparse.Namespace) -> dict[str, Any]:
     """The filter parameters of `_add_filter_args`, as keyword arguments."""
     return {k: getattr(a, k) for k in ("mode", "radius", "sigma", "k_tex", "k_col", "z_max",
@@ -237,15 +268,63 @@ def _check_writable(path: str | None) -> None:
 
 
 def cmd_render(a: argparse.Namespace) -> int:
-    from .render import render_stack
+    from .render import RenderJob, render_stack
 
-    s = render_stack(a.scene, a.out, frames=a.frames, spp=a.spp, offsets=a.offsets,
-                     width=a.width, height=a.height, seed=a.seed, variant=a.variant,
-                     reference_spp=a.reference_spp, progress=not a.no_progress,
-                     preview=a.preview)
+    kwargs = dict(frames=a.frames, spp=a.spp, offsets=a.offsets, width=a.width,
+                  height=a.height, seed=a.seed, variant=a.variant,
+                  reference_spp=a.reference_spp, threads=a.render_threads)
+    failures: list[Any] = []
+    if a.cluster:
+        from .cluster import connect, render_on_cluster
+
+        if a.preview:
+            raise UsageError("--preview runs with a local render; with --cluster, run "
+                             "`shiftstack watch OUT` next to it")
+        with connect(a.cluster) as client:
+            job = RenderJob(a.scene, a.out, **kwargs)
+            s, failures = render_on_cluster(client, job, transfer=a.transfer,
+                                            progress=not a.no_progress)
+    else:
+        s = render_stack(a.scene, a.out, progress=not a.no_progress, preview=a.preview, **kwargs)
     print(f"{s.out}: {len(s.rendered)} frames rendered, {len(s.skipped)} skipped, "
           f"reference {s.reference}, {s.seconds:.1f} s ({s.variant})")
+    if failures:
+        for f in failures:
+            print(f"  failed: {f.frame}: {f.error}", file=sys.stderr)
+        print(f"shiftstack render: error: {len(failures)} task(s) failed after retries; "
+              "run the same command again to retry them", file=sys.stderr)
+        return EXIT_USAGE
     return EXIT_OK
+
+
+def cmd_batch(a: argparse.Namespace) -> int:
+    from .cluster import connect, read_jobfile, run_batch
+
+    if a.json:
+        _check_writable(a.json)
+    jobs = read_jobfile(a.jobfile)
+    t0 = time.perf_counter()
+    with connect(a.cluster) as client:
+        summary = run_batch(client, jobs, transfer=a.transfer, progress=not a.no_progress,
+                            threads=a.render_threads)
+    summary["seconds"] = round(time.perf_counter() - t0, 2)
+    for row in summary["jobs"]:
+        if row["status"] == "refused":
+            print(f"  {row['name']:<20} refused: {row['error']}")
+            continue
+        line = (f"  {row['name']:<20} {row['status']:<7} {row['rendered']} rendered, "
+                f"{row['skipped']} skipped, reference {row['reference']}")
+        if "denoised" in row:
+            line += f", denoised in {row['denoised']['seconds']:.1f} s"
+        print(line)
+        for f in row["failed"]:
+            print(f"    failed: {f}")
+    print(f"{len(jobs)} jobs, {summary['failed']} with failures, {summary['seconds']:.1f} s")
+    if a.json:
+        from .atomic import write_text_atomic
+
+        write_text_atomic(a.json, json.dumps(summary, indent=2) + "\n")
+    return EXIT_USAGE if summary["failed"] else EXIT_OK
 
 
 def cmd_denoise(a: argparse.Namespace) -> int:
@@ -262,10 +341,17 @@ def cmd_denoise(a: argparse.Namespace) -> int:
         if a.ref == "auto" and not reference.is_file():
             reference = None
     params = _filter_params(a)
-    res = denoise_stack_dir(a.stack, out=a.out, png=a.png, noisy_png=a.noisy_png,
-                            frames_out=a.frames_out, reference=reference,
-                            tile_rows=a.tile_rows, threads=a.threads,
-                            progress=not a.no_progress, **params)
+    with contextlib.ExitStack() as stack:
+        client = None
+        if a.cluster:
+            from .cluster import connect
+
+            client = stack.enter_context(connect(a.cluster))
+        res = denoise_stack_dir(a.stack, out=a.out, png=a.png, noisy_png=a.noisy_png,
+                                frames_out=a.frames_out, reference=reference,
+                                tile_rows=a.tile_rows, threads=a.threads,
+                                progress=not a.no_progress, cluster=client,
+                                transfer=a.transfer if client else "send", **params)
     msg = (f"{a.out}: {res.width}x{res.height}, K={res.frames}, mode {a.mode}, r={a.radius}: "
            f"{res.seconds:.2f} s in {res.strips} strip{'s' if res.strips > 1 else ''} of "
            f"{res.tile_rows} rows")
@@ -380,7 +466,7 @@ def cmd_import(a: argparse.Namespace) -> int:
 
 COMMANDS = {"render": cmd_render, "denoise": cmd_denoise, "info": cmd_info, "bench": cmd_bench,
             "eval": cmd_eval, "import": cmd_import, "watch": cmd_watch,
-            "view": cmd_view}
+            "view": cmd_view, "batch": cmd_batch}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,7 +28,8 @@ from .stackdir import (
     write_manifest,
 )
 
-__all__ = ["RenderPlan", "RenderSummary", "render_stack", "render_reference", "REFERENCE_FILE"]
+__all__ = ["RenderJob", "RenderPlan", "RenderSummary", "render_stack", "render_reference",
+           "REFERENCE_FILE"]
 
 REFERENCE_FILE = "reference.exr"
 # Test hook: the render SIGKILLs itself after writing this many frames, like a crash.
@@ -98,6 +99,129 @@ def _existing(out: Path, plan: RenderPlan) -> Manifest | None:
     return m
 
 
+class RenderJob:
+    """One stack to render: the plan, what is already on disk, and the bookkeeping of every
+    finished frame (file, manifest entry, manifest), whoever rendered it: this process
+    (`render_stack`) or the workers of a cluster (`shiftstack.cluster`).
+
+    Creating it loads the scene here (for its size, description and seeds), makes `out`,
+    refuses a folder that holds another render, and adopts finished frames.
+    """
+
+    def __init__(self, scene: Any, out: str | os.PathLike[str], *, frames: int, spp: int,
+                 offsets: str = "hammersley", width: int | None = None,
+                 height: int | None = None, seed: int = 0, variant: str = "auto",
+                 reference_spp: int | None = None, log: Any = None,
+                 threads: int | None = None) -> None:
+        from .mitsuba.driver import MitsubaRenderer
+
+        self.log = log or (lambda msg: print(msg, file=sys.stderr))
+        self.frames = _check_int("frames", frames, 1, 4096)
+        self.spp = _check_int("spp", spp, 1, 1 << 20)
+        self.seed = _check_int("seed", seed, 0, (1 << 31) - 1)
+        if reference_spp is not None:
+            reference_spp = _check_int("reference_spp", reference_spp, 1, 1 << 24)
+        self.reference_spp = reference_spp
+        if offsets not in OFFSET_SEQUENCES:
+            raise ValueError(f"offsets must be one of {', '.join(OFFSET_SEQUENCES)}, got {offsets!r}")
+        self.scene = scene
+        self.out = out = Path(out)
+        self.t0 = time.perf_counter()
+        self.renderer = renderer = MitsubaRenderer(scene, width=width, height=height,
+                                                   variant=variant, threads=threads)
+        self.log(f"mitsuba variant {renderer.choice.variant} ({renderer.choice.reason})")
+        scene_name = renderer.scene_info["name"]
+        if renderer.scene_info["kind"] == "file":
+            scene_name = renderer.scene_info["path"]
+        self.plan = plan = RenderPlan(scene_name, self.frames, self.spp, offsets, renderer.width,
+                                      renderer.height, self.seed, reference_spp)
+        out.mkdir(parents=True, exist_ok=True)
+        prior = _existing(out, plan)
+        self.offs = offs = make_offsets(offsets, self.frames)
+        self.done: dict[int, FrameEntry] = {}
+        if prior is not None:
+            by_file = {f.file: f for f in prior.frames}
+            for k in range(self.frames):
+                entry = by_file.get(frame_file_name(k))
+                if entry is not None and (out / entry.file).is_file():
+                    self.done[k] = entry
+        self.summary = RenderSummary(out, renderer.choice.variant, renderer.choice.reason)
+        self.extra: dict[str, Any] = {
+            "renderer": renderer.info,
+            "scene": renderer.scene_info,
+            "render": asdict(plan),
+            "frames_planned": self.frames,
+        }
+        if prior is not None and isinstance(prior.extra.get("reference"), dict):
+            self.extra["reference"] = prior.extra["reference"]
+        # A frame file renamed into place just before a kill, but not yet in the manifest, is
+        # complete (writes are atomic): adopt it rather than render it again.
+        for k in range(self.frames):
+            f = out / frame_file_name(k)
+            if k not in self.done and f.is_file():
+                try:
+                    load_frame(f, plan.width, plan.height)
+                except StackFormatError:
+                    continue
+                self.done[k] = self.entry(k, None)
+        self.ref_needed = (reference_spp is not None
+                           and not _reference_done(out, self.extra, reference_spp))
+        self.todo = [k for k in range(self.frames) if k not in self.done]
+        self.summary.skipped = sorted(self.done)
+        if self.summary.skipped:
+            self.log(f"resuming: {len(self.summary.skipped)} of {self.frames} frames already "
+                     "rendered, skipped")
+        self.save_manifest()
+
+    def seeds(self, k: int) -> list[int]:
+        return self.renderer.seeds(self.seed, "frame", k, self.spp)
+
+    def entry(self, k: int, seconds: float | None) -> FrameEntry:
+        return _entry(k, self.offs[k], self.spp, self.seeds(k), self.renderer.choice.variant,
+                      seconds)
+
+    def save_manifest(self) -> None:
+        entries = [self.done[k] for k in sorted(self.done)]
+        if entries:
+            write_manifest(self.out, Manifest(self.plan.width, self.plan.height, entries,
+                                              extra=self.extra))
+
+    def frame_finished(self, k: int, frame: Any | None, seconds: float) -> None:
+        """Records frame k; writes its file first where `frame` carries the pixels (else a
+        worker has written it already)."""
+        if frame is not None:
+            write_frame(self.out / frame_file_name(k), frame.color, frame.albedo, frame.normal,
+                        frame.depth)
+        self.done[k] = self.entry(k, seconds)
+        self.save_manifest()
+        self.summary.rendered.append(k)
+
+    def reference_passes(self) -> list[tuple[int, int, list[int]]]:
+        """(frame index, samples, seeds) of each pass of the reference."""
+        assert self.reference_spp is not None
+        return [(k, n, self.renderer.seeds(self.seed, "reference", k, n))
+                for k, n in enumerate(reference_spp_split(self.reference_spp, self.frames))
+                if n > 0]
+
+    def reference_finished(self, passes: list[tuple[int, np.ndarray]]) -> None:
+        """Writes the reference from its passes' images: the sample-weighted HDR mean, summed
+        in pass order (so that it does not depend on who rendered which pass)."""
+        assert self.reference_spp is not None
+        counts = {k: n for k, n, _ in self.reference_passes()}
+        ordered = [(counts[k], img) for k, img in sorted(passes, key=lambda p: p[0])]
+        write_rgb(self.out / REFERENCE_FILE, _pass_mean(ordered, self.reference_spp))
+        self.extra["reference"] = {"file": REFERENCE_FILE, "spp": self.reference_spp,
+                                   "offsets": self.plan.offsets}
+        self.save_manifest()
+        self.summary.reference = "rendered"
+
+    def finish(self) -> RenderSummary:
+        if self.reference_spp is not None and self.summary.reference == "none":
+            self.summary.reference = "skipped"
+        self.summary.seconds = time.perf_counter() - self.t0
+        return self.summary
+
+
 def render_stack(
     scene: Any,
     out: str | os.PathLike[str],
@@ -113,114 +237,52 @@ def render_stack(
     progress: bool = True,
     log: Any = None,
     preview: bool | dict[str, Any] = False,
+    threads: int | None = None,
 ) -> RenderSummary:
     """Renders K frames of `spp` samples with the named offsets into the directory `out`.
 
     Frames already in `out` (from an interrupted run of the same command) are skipped.
     `preview`: after each frame (and the reference), rewrite `out/preview/` (see
-    `shiftstack.preview`); a dict gives the filter's parameters for it.
+    `shiftstack.preview`); a dict gives the filter's parameters for it. `threads`: Mitsuba's
+    threads (None: all cores; 1: bitwise reproducible frames, see `MitsubaRenderer`).
     """
-    from .mitsuba.driver import MitsubaRenderer
-
-    log = log or (lambda msg: print(msg, file=sys.stderr))
-    frames = _check_int("frames", frames, 1, 4096)
-    spp = _check_int("spp", spp, 1, 1 << 20)
-    seed = _check_int("seed", seed, 0, (1 << 31) - 1)
-    if reference_spp is not None:
-        reference_spp = _check_int("reference_spp", reference_spp, 1, 1 << 24)
-    if offsets not in OFFSET_SEQUENCES:
-        raise ValueError(f"offsets must be one of {', '.join(OFFSET_SEQUENCES)}, got {offsets!r}")
-    out = Path(out)
-    t0 = time.perf_counter()
-    renderer = MitsubaRenderer(scene, width=width, height=height, variant=variant)
-    log(f"mitsuba variant {renderer.choice.variant} ({renderer.choice.reason})")
-    scene_name = renderer.scene_info["name"]
-    if renderer.scene_info["kind"] == "file":
-        scene_name = renderer.scene_info["path"]
-    plan = RenderPlan(scene_name, frames, spp, offsets, renderer.width, renderer.height, seed,
-                      reference_spp)
-    out.mkdir(parents=True, exist_ok=True)
-    prior = _existing(out, plan)
-    offs = make_offsets(offsets, frames)
-    done: dict[int, FrameEntry] = {}
-    if prior is not None:
-        by_file = {f.file: f for f in prior.frames}
-        for k in range(frames):
-            entry = by_file.get(frame_file_name(k))
-            if entry is not None and (out / entry.file).is_file():
-                done[k] = entry
-    summary = RenderSummary(out, renderer.choice.variant, renderer.choice.reason)
-    extra: dict[str, Any] = {
-        "renderer": renderer.info,
-        "scene": renderer.scene_info,
-        "render": asdict(plan),
-        "frames_planned": frames,
-    }
-    if prior is not None and isinstance(prior.extra.get("reference"), dict):
-        extra["reference"] = prior.extra["reference"]
-
-    def save_manifest() -> None:
-        entries = [done[k] for k in sorted(done)]
-        if entries:
-            write_manifest(out, Manifest(plan.width, plan.height, entries, extra=extra))
-
-    # A frame file renamed into place just before a kill, but not yet in the manifest, is
-    # complete (writes are atomic): adopt it rather than render it again.
-    for k in range(frames):
-        f = out / frame_file_name(k)
-        if k not in done and f.is_file():
-            try:
-                load_frame(f, plan.width, plan.height)
-            except StackFormatError:
-                continue
-            done[k] = _entry(k, offs[k], spp, renderer.seeds(seed, "frame", k, spp),
-                             renderer.choice.variant, None)
+    job = RenderJob(scene, out, frames=frames, spp=spp, offsets=offsets, width=width,
+                    height=height, seed=seed, variant=variant, reference_spp=reference_spp,
+                    log=log, threads=threads)
+    renderer, log = job.renderer, job.log
     kill_after = int(os.environ.get(_KILL_AFTER, "0") or 0)
-    ref_needed = reference_spp is not None and not _reference_done(out, extra, reference_spp)
-    todo = [k for k in range(frames) if k not in done]
-    summary.skipped = sorted(done)
-    if summary.skipped:
-        log(f"resuming: {len(summary.skipped)} of {frames} frames already rendered, skipped")
-    save_manifest()
-    bar = _progress(len(todo) + (frames if ref_needed else 0), progress)
+    bar = _progress(len(job.todo) + (len(job.reference_passes()) if job.ref_needed else 0),
+                    progress)
 
     def reference() -> None:
-        if reference_spp is None:
-            return
-        if not ref_needed:
-            summary.reference = "skipped"
+        if not job.ref_needed:
             return
         bar.set_description("reference")
-        _render_reference(renderer, out, offs, reference_spp, seed, bar)
-        extra["reference"] = {"file": REFERENCE_FILE, "spp": reference_spp, "offsets": offsets}
-        save_manifest()
-        summary.reference = "rendered"
+        passes = []
+        for k, n, seeds in job.reference_passes():
+            passes.append((k, renderer.render_color((job.offs[k, 0], job.offs[k, 1]), n, seeds)))
+            bar.update(1)
+        job.reference_finished(passes)
         bar.set_description("render")
 
     # With previews, the reference comes first, so that every preview is measured against it.
     if preview:
         reference()
-    for k in todo:
-        seeds = renderer.seeds(seed, "frame", k, spp)
+    for k in job.todo:
         t = time.perf_counter()
-        fr = renderer.render_frame((offs[k, 0], offs[k, 1]), spp, seeds)
-        write_frame(out / frame_file_name(k), fr.color, fr.albedo, fr.normal, fr.depth)
-        done[k] = _entry(k, offs[k], spp, seeds, renderer.choice.variant,
-                         time.perf_counter() - t)
-        save_manifest()
-        summary.rendered.append(k)
+        fr = renderer.render_frame((job.offs[k, 0], job.offs[k, 1]), job.spp, job.seeds(k))
+        job.frame_finished(k, fr, time.perf_counter() - t)
         bar.update(1)
         if preview:
-            _preview(out, preview, log)
-        if kill_after and len(summary.rendered) >= kill_after:
+            _preview(job.out, preview, log)
+        if kill_after and len(job.summary.rendered) >= kill_after:
             os.kill(os.getpid(), signal.SIGKILL)
     if not preview:
         reference()
-    elif not todo and ref_needed:
-        _preview(out, preview, log)
+    elif not job.todo and job.ref_needed:
+        _preview(job.out, preview, log)
     bar.close()
-    summary.seconds = time.perf_counter() - t0
-    return summary
+    return job.finish()
 
 
 def _preview(out: Path, preview: bool | dict[str, Any], log: Any) -> None:
@@ -250,22 +312,24 @@ def _reference_done(out: Path, extra: dict[str, Any], spp: int) -> bool:
             and (out / REFERENCE_FILE).is_file())
 
 
-def _render_reference(renderer: Any, out: Path, offs: np.ndarray, total: int,
-                      seed: int, bar: Any) -> None:
-    write_rgb(out / REFERENCE_FILE, _reference_image(renderer, offs, total, seed, bar))
+def _pass_mean(passes: list[tuple[int, np.ndarray]], total: int) -> np.ndarray:
+    """The sample-weighted HDR mean of (samples, image) passes, summed in the order given."""
+    acc = np.zeros(passes[0][1].shape, np.float64)
+    for n, img in passes:
+        acc += img.astype(np.float64) * n
+    return (acc / total).astype(np.float32)
 
 
 def _reference_image(renderer: Any, offs: np.ndarray, total: int, seed: int,
                      bar: Any) -> np.ndarray:
     """The HDR average over the offsets, `total` samples in all."""
-    acc = np.zeros((renderer.height, renderer.width, 3), np.float64)
+    passes = []
     for k, n in enumerate(reference_spp_split(total, len(offs))):
         if n > 0:
-            img = renderer.render_color((offs[k, 0], offs[k, 1]), n,
-                                        renderer.seeds(seed, "reference", k, n))
-            acc += img.astype(np.float64) * n
+            passes.append((n, renderer.render_color((offs[k, 0], offs[k, 1]), n,
+                                                    renderer.seeds(seed, "reference", k, n))))
         bar.update(1)
-    return (acc / total).astype(np.float32)
+    return _pass_mean(passes, total)
 
 
 def _progress(total: int, enabled: bool) -> Any:

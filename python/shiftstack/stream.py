@@ -172,6 +172,8 @@ def denoise_stack_dir(
     threads: int = 0,
     progress: bool = False,
     kernel: str = "auto",
+    cluster: Any = None,
+    transfer: str = "send",
     **params: Any,
 ) -> StripResult:
     """Denoises the stack directory `stack` strip by strip, never holding the whole stack.
@@ -179,13 +181,20 @@ def denoise_stack_dir(
     Writes, each optional: `out` (HDR EXR, R G B), `png` (tone-mapped result), `noisy_png`
     (the plain average, tone-mapped), `noisy_out` (the plain average, HDR EXR),
     `frames_out` (a folder of the filtered frames F_k, mode "shift"). With `reference` (an
-    EXR of R G B), reports PSNR and relMSE of the average and of the result. `tile_rows`: rows per strip (default: one 32-row band per
-    thread), rounded up to a multiple of 32. `params`: the filter's, as for `denoise`.
-    Outputs appear only when everything succeeded; a failure leaves earlier files intact.
+    EXR of R G B), reports PSNR and relMSE of the average and of the result. `tile_rows`:
+    rows per strip (default: one 32-row band per thread), rounded up to a multiple of 32.
+    `params`: the filter's, as for `denoise`. Outputs appear only when everything
+    succeeded; a failure leaves earlier files intact.
+
+    `cluster`: a `dask.distributed.Client`; strips become tasks, read by this process and
+    sent (`transfer="send"`) or read by the workers from the same path (`"shared"`). The
+    result is bitwise the local one.
     """
     p = validate_params(**{**_defaults(), **params})
     threads = _nonneg_int("threads", threads)
     kernel = check_kernel(kernel)
+    if transfer not in ("send", "shared"):
+        raise ValueError(f"transfer must be 'send' or 'shared', got {transfer!r}")
     if tile_rows is None:
         tile_rows = default_tile_rows(threads)
     if isinstance(tile_rows, bool) or not isinstance(tile_rows, (int, np.integer)) or tile_rows < 1:
@@ -195,13 +204,11 @@ def denoise_stack_dir(
         plan = _core.strips(files.height, int(tile_rows), p["radius"])
         ref = (RowReader(reference, ["R", "G", "B"], files.width, files.height, what="reference")
                if reference is not None else None)
-        try:
-            return _run(files, plan, ref, p, threads, kernel, progress, t0,
-                        out=out, png=png, noisy_png=noisy_png, noisy_out=noisy_out,
-                        frames_out=frames_out)
-        finally:
-            if ref is not None:
-                ref.close()
+        paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
+                 "frames_out": frames_out}
+        return _run(files, plan, ref, p, progress, t0, paths,
+                    source={"threads": threads, "kernel": kernel, "cluster": cluster,
+                            "transfer": transfer})
 
 
 def _defaults() -> dict[str, Any]:
@@ -210,8 +217,57 @@ def _defaults() -> dict[str, Any]:
     return dict(DEFAULTS)
 
 
+def _local_strips(files: StackFiles, plan: list[Any], strip_of: Any, p: dict[str, Any],
+                  average: bool, threads: int, kernel: str) -> Iterator[dict[str, Any]]:
+    """Filtered strips in order, computed here; a reader thread decodes the next strip
+    while the core filters this one."""
+    from .cluster import filter_strip
+
+    with ThreadPoolExecutor(1, thread_name_prefix="shiftstack-read") as pool:
+        pending: Future[Any] = pool.submit(files.read, *plan[0][1])
+        for i in range(len(plan)):
+            arrays = pending.result()
+            if i + 1 < len(plan):
+                pending = pool.submit(files.read, *plan[i + 1][1])
+            yield filter_strip(*arrays, files.offsets, strip_of(i), p, average, threads, kernel)
+            del arrays
+
+
+def _cluster_strips(client: Any, transfer: str, files: StackFiles, plan: list[Any],
+                    strip_of: Any, p: dict[str, Any], average: bool, keep_frames: bool
+                    ) -> Iterator[dict[str, Any]]:
+    """Filtered strips in order, computed by the cluster's workers, a bounded number in
+    flight (this process never holds more than that many strips)."""
+    from .cluster import filter_strip, filter_strip_from_files
+
+    window = max(2, len(client.scheduler_info(n_workers=-1).get("workers", {})) + 1)
+    token = os.urandom(4).hex()
+    futures: list[Any] = []
+
+    def submit(i: int) -> None:
+        key = f"strip-{i}-{token}"
+        if transfer == "shared":
+            futures.append(client.submit(filter_strip_from_files, str(files.dir.resolve()),
+                                         plan[i][1], strip_of(i), p, average, keep_frames,
+                                         key=key, pure=False, retries=1))
+        else:
+            arrays = client.scatter(list(files.read(*plan[i][1])))
+            futures.append(client.submit(filter_strip, *arrays, files.offsets, strip_of(i), p,
+                                         average, key=key, pure=False, retries=1))
+
+    for i in range(min(window, len(plan))):
+        submit(i)
+    for i in range(len(plan)):
+        res = futures[i].result()
+        futures[i].release()
+        futures[i] = None
+        if i + window < len(plan):
+            submit(i + window)
+        yield res
+
+
 def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str, Any],
-         threads: int, kernel: str, progress: bool, t0: float, **paths: Any) -> StripResult:
+         progress: bool, t0: float, paths: dict[str, Any], source: dict[str, Any]) -> StripResult:
     from .images import tonemap
 
     w, h, k = files.width, files.height, files.frames
@@ -222,53 +278,57 @@ def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str,
     nonfinite = nonfinite_aux = 0
     used_kernel = ""
     bar = _bar(progress, h)
+    want_average = bool(paths["noisy_png"] or paths["noisy_out"] or errors is not None)
+    keep_frames = bool(paths["frames_out"] and shift)
 
-    def fetch(i: int) -> tuple[Any, Any]:
-        (o0, o1), (i0, i1) = plan[i]
-        return files.read(i0, i1), (ref.read(o0, o1) if ref is not None else None)
+    def strip_of(i: int) -> tuple[int, int, int, int, float]:
+        (o0, o1), (i0, _) = plan[i]
+        return (i0, h, o0, o1, scale)
 
-    with _outputs() as outs, ThreadPoolExecutor(1, thread_name_prefix="shiftstack-read") as pool:
+    if source["cluster"] is None:
+        results = _local_strips(files, plan, strip_of, p, want_average, source["threads"],
+                                source["kernel"])
+    else:
+        results = _cluster_strips(source["cluster"], source["transfer"], files, plan, strip_of,
+                                  p, want_average, keep_frames)
+    rgb = lambda a: {"R": a[..., 0], "G": a[..., 1], "B": a[..., 2]}  # noqa: E731
+    with _outputs() as outs:
         hdr_out = outs.add(RowWriter(paths["out"], "RGB", w, h)) if paths["out"] else None
         png_out = outs.add(PngRowWriter(paths["png"], w, h)) if paths["png"] else None
         noisy_ldr = outs.add(PngRowWriter(paths["noisy_png"], w, h)) if paths["noisy_png"] else None
         noisy_hdr = outs.add(RowWriter(paths["noisy_out"], "RGB", w, h)) if paths["noisy_out"] else None
         frame_outs = []
-        if paths["frames_out"] and shift:
+        if keep_frames:
             folder = Path(paths["frames_out"])
             folder.mkdir(parents=True, exist_ok=True)
             frame_outs = [outs.add(RowWriter(folder / frame_file_name(j), "RGB", w, h))
                           for j in range(k)]
-        pending: Future[Any] = pool.submit(fetch, 0)
-        for i, ((o0, o1), (i0, _)) in enumerate(plan):
-            (color, albedo, normal, depth), ref_rows = pending.result()
-            if i + 1 < len(plan):
-                pending = pool.submit(fetch, i + 1)
-            res = _core.denoise(color, albedo, normal, depth, files.offsets, threads=threads,
-                                kernel=kernel, strip=(i0, h, o0, o1, scale), **p)
+        for i, res in enumerate(results):
+            o0, o1 = plan[i][0]
             nonfinite += int(res["nonfinite"])
             nonfinite_aux += int(res["nonfinite_aux"])
             used_kernel = str(res["kernel"])
             hdr = res["hdr"]
             if hdr_out is not None:
-                hdr_out.write({"R": hdr[..., 0], "G": hdr[..., 1], "B": hdr[..., 2]})
+                hdr_out.write(rgb(hdr))
             if png_out is not None:
                 png_out.write(res["ldr"])
             for j, fw in enumerate(frame_outs):
-                f = res["frames"][j]
-                fw.write({"R": f[..., 0], "G": f[..., 1], "B": f[..., 2]})
-            if noisy_ldr is not None or noisy_hdr is not None or errors is not None:
-                average, _ = _core.average(np.ascontiguousarray(color[:, o0 - i0:o1 - i0]))
+                fw.write(rgb(res["frames"][j]))
+            if want_average:
+                average = res["average"]
                 noisy = tonemap(average, p["tonemap"], p["exposure"])
                 if noisy_ldr is not None:
                     noisy_ldr.write(noisy)
                 if noisy_hdr is not None:
-                    noisy_hdr.write({"R": average[..., 0], "G": average[..., 1], "B": average[..., 2]})
-                if errors is not None:
-                    r = np.stack([ref_rows["R"], ref_rows["G"], ref_rows["B"]], axis=-1)
+                    noisy_hdr.write(rgb(average))
+                if errors is not None and ref is not None:
+                    rr = ref.read(o0, o1)
+                    r = np.stack([rr["R"], rr["G"], rr["B"]], axis=-1)
                     r_ldr = tonemap(r, p["tonemap"], p["exposure"])
                     errors["average"].add(noisy, r_ldr, average, r)
                     errors["denoised"].add(res["ldr"], r_ldr, hdr, r)
-            del color, albedo, normal, depth, res
+            del res
             if bar is not None:
                 bar.update(o1 - o0)
     if bar is not None:

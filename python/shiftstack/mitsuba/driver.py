@@ -50,13 +50,25 @@ class MitsubaRenderer:
     function of the `mitsuba` module returning a scene dict (called once the variant is set).
     width alone keeps the scene's aspect ratio; width and height override it (also for
     scenes that fix their film size).
+
+    threads: Mitsuba's worker threads for this process (None: all cores). With more than
+    one, the order in which threads add samples into the film varies from run to run, so
+    renders agree only to float rounding (a few values in a hundred differ in the last
+    bit); with 1 they are bitwise reproducible.
     """
 
     def __init__(self, scene: str | os.PathLike[str] | dict[str, Any] | Any, *,
                  width: int | None = None, height: int | None = None,
-                 variant: str = "auto") -> None:
+                 variant: str = "auto", threads: int | None = None) -> None:
         self.mi, self.choice = activate(choose_variant(variant))
         mi = self.mi
+        if threads is not None:
+            import drjit as dr
+
+            if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+                raise ValueError(f"threads must be an integer >= 1, got {threads!r}")
+            dr.set_thread_count(threads)
+        self.threads = threads
         if callable(scene):
             scene = scene(mi)
         self.scene_info = self._describe(scene)

@@ -1,0 +1,165 @@
+"""Scale-out on Dask: a LocalCluster of 2 worker processes on 127.0.0.1."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from conftest import synthetic_stack
+
+pytest.importorskip("dask.distributed")
+
+import shiftstack  # noqa: E402
+from shiftstack.cluster import connect, render_on_cluster  # noqa: E402
+from shiftstack.exr import read_channels  # noqa: E402
+from shiftstack.render import RenderJob, render_stack  # noqa: E402
+from shiftstack.stream import denoise_stack_dir  # noqa: E402
+
+SCENE = dict(frames=6, spp=4, width=40, reference_spp=24, seed=3, threads=1)
+
+
+def same_stack(a, b):
+    sa, sb = shiftstack.load_stack(a), shiftstack.load_stack(b)
+    for name in ("color", "albedo", "normal", "depth", "offsets"):
+        np.testing.assert_array_equal(getattr(sa, name), getattr(sb, name), err_msg=name)
+    if (a / "reference.exr").exists() or (b / "reference.exr").exists():
+        ra, rb = read_channels(a / "reference.exr"), read_channels(b / "reference.exr")
+        for c in "RGB":
+            np.testing.assert_array_equal(ra[c], rb[c])
+
+
+@pytest.fixture(scope="module")
+def client():
+    with connect("local:2") as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def local_render(tmp_path_factory):
+    d = tmp_path_factory.mktemp("local") / "stack"
+    render_stack("cornell", d, progress=False, log=lambda m: None, **SCENE)
+    return d
+
+
+@pytest.mark.render
+@pytest.mark.parametrize("transfer", ["shared", "send"])
+def test_cluster_render_equals_local_render_bitwise(tmp_path, client, local_render, transfer):
+    job = RenderJob("cornell", tmp_path / "stack", log=lambda m: None, **SCENE)
+    summary, failures = render_on_cluster(client, job, transfer=transfer, progress=False)
+    assert failures == [] and sorted(summary.rendered) == list(range(6))
+    assert summary.reference == "rendered"
+    same_stack(tmp_path / "stack", local_render)
+    assert not list((tmp_path / "stack").glob(".*tmp*"))
+    # Resume: nothing left to do.
+    job = RenderJob("cornell", tmp_path / "stack", log=lambda m: None, **SCENE)
+    summary, _ = render_on_cluster(client, job, transfer=transfer, progress=False)
+    assert summary.rendered == [] and len(summary.skipped) == 6 and summary.reference == "skipped"
+
+
+@pytest.mark.parametrize("transfer", ["shared", "send"])
+def test_cluster_denoise_equals_local_bitwise(tmp_path, client, transfer):
+    s = synthetic_stack(k=3, h=70, w=11, seed=8)
+    s.save(tmp_path / "s")
+    want = shiftstack.denoise(s, radius=2)
+    res = denoise_stack_dir(tmp_path / "s", out=tmp_path / "o.exr", frames_out=tmp_path / "f",
+                            noisy_out=tmp_path / "n.exr", tile_rows=32, radius=2,
+                            cluster=client, transfer=transfer)
+    assert res.strips == 3
+    ch = read_channels(tmp_path / "o.exr")
+    np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)
+    ch = read_channels(tmp_path / "f" / "frame_0002.exr")
+    np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.frames[2])
+    ch = read_channels(tmp_path / "n.exr")
+    np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), s.average())
+
+
+@pytest.mark.render
+@pytest.mark.slow
+def test_a_killed_worker_costs_only_its_frame(tmp_path, local_render):
+    # Own cluster: one of its workers is killed while it renders.
+    with connect("local:2") as c:
+        job = RenderJob("cornell", tmp_path / "stack", log=lambda m: None,
+                        **{**SCENE, "spp": 64, "reference_spp": None})
+        pids = c.run(os.getpid)
+        killed = {}
+
+        def killer():
+            deadline = time.monotonic() + 120
+            while time.monotonic() < deadline and not killed:
+                processing = c.processing()
+                for addr, keys in processing.items():
+                    if keys and addr in pids:
+                        os.kill(pids[addr], signal.SIGKILL)
+                        killed[addr] = keys
+                        return
+                time.sleep(0.05)
+
+        t = threading.Thread(target=killer)
+        t.start()
+        summary, failures = render_on_cluster(c, job, transfer="shared", progress=False)
+        t.join()
+    assert killed, "no worker was killed"
+    assert failures == [] and sorted(summary.rendered) == list(range(6))
+    ref = tmp_path / "ref"
+    render_stack("cornell", ref, progress=False, log=lambda m: None,
+                 **{**SCENE, "spp": 64, "reference_spp": None})
+    same_stack(tmp_path / "stack", ref)
+    assert not list((tmp_path / "stack").glob(".*tmp*"))
+
+
+@pytest.mark.render
+def test_a_failing_frame_is_reported_and_the_rest_finish(tmp_path, monkeypatch):
+    monkeypatch.setenv("SHIFTSTACK_TEST_FAIL_FRAME", "2")
+    with connect("local:2") as c:  # workers inherit the environment
+        job = RenderJob("cornell", tmp_path / "stack", log=lambda m: None,
+                        **{**SCENE, "reference_spp": None})
+        summary, failures = render_on_cluster(c, job, transfer="send", progress=False)
+    assert [f.frame for f in failures] == ["frame 2"]
+    assert "RenderError" in failures[0].error and "test fault" in failures[0].error
+    assert sorted(summary.rendered) == [0, 1, 3, 4, 5]
+    monkeypatch.delenv("SHIFTSTACK_TEST_FAIL_FRAME")
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "render", "cornell", "--frames", "6",
+                        "--spp", "4", "--width", "40", "--seed", "3", "--render-threads", "1",
+                        "--out", str(tmp_path / "stack"), "--cluster", "local:2",
+                        "--no-progress"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "1 frames rendered, 5 skipped" in r.stdout
+
+
+@pytest.mark.render
+def test_batch_renders_many_stacks_and_reports(tmp_path):
+    jobs = {"jobs": [
+        {"scene": "cornell", "out": "a", "frames": 3, "spp": 2, "width": 32,
+         "denoise": {"out": "denoised.exr", "png": "denoised.png", "radius": 2}},
+        {"scene": "grille", "out": "b", "frames": 2, "spp": 2, "width": 32},
+        {"scene": "missing.xml", "out": "c", "frames": 2},
+    ]}
+    (tmp_path / "jobs.json").write_text(json.dumps(jobs))
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "batch", str(tmp_path / "jobs.json"),
+                        "--cluster", "local:2", "--json", str(tmp_path / "summary.json"),
+                        "--no-progress"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 2, r.stderr  # one job could not start
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    by = {j["name"]: j for j in summary["jobs"]}
+    assert by["a"]["status"] == "done" and by["a"]["rendered"] == 3
+    assert by["b"]["status"] == "done" and by["b"]["rendered"] == 2
+    assert by["c"]["status"] == "refused" and "missing.xml" in by["c"]["error"]
+    assert (tmp_path / "a" / "denoised.png").is_file()
+    want = shiftstack.denoise(shiftstack.load_stack(tmp_path / "a"), radius=2)
+    ch = read_channels(tmp_path / "a" / "denoised.exr")
+    np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)
+    assert "refused" in r.stdout and "3 jobs, 1 with failures" in r.stdout
+
+
+def test_bad_cluster_specs_are_refused():
+    for spec in ("local:0", "local:x"):
+        with pytest.raises(ValueError, match="local:N"):
+            with connect(spec):
+                pass
