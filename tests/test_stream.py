@@ -120,7 +120,7 @@ def test_frames_are_checked_before_any_work(tmp_path):
     other = synthetic_stack(k=1, h=10, w=11, seed=1)
     other.save(tmp_path / "b")
     (tmp_path / "b" / "frame_0000.exr").replace(tmp_path / "a" / "frame_0001.exr")
-    with pytest.raises(StackFormatError, match=r"frame_0001.exr: frame is 11x10 pixels, expected 12x10"):
+    with pytest.raises(StackFormatError, match=r"frame_0001.exr: frame is 11x10 pixels, the manifest says 12x10"):
         denoise_stack_dir(tmp_path / "a", out=tmp_path / "o.exr")
     assert not (tmp_path / "o.exr").exists()
     small.save(tmp_path / "c")

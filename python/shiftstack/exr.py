@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import os
+import contextlib
+import sys
+import tempfile
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,38 +26,128 @@ __all__ = [
 ]
 
 
-def read_channels(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
+_STDERR_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _library_messages() -> Iterator[list[str]]:
+    """Captures what the OpenEXR library prints on file descriptors 1 and 2 while the block
+    runs (it reports damaged files there, besides raising or not), so that our one-line
+    errors can quote it and the terminal gets no stray lines."""
+    lines: list[str] = []
+    with _STDERR_LOCK, tempfile.TemporaryFile(mode="w+b") as sink:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (AttributeError, ValueError):
+                pass
+        saved = [os.dup(1), os.dup(2)]
+        os.dup2(sink.fileno(), 1)
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lines
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)
+            sink.seek(0)
+            text = sink.read(64 * 1024).decode("utf-8", "replace")
+            lines.extend(line.strip() for line in text.splitlines() if line.strip())
+
+
+def _why(e: BaseException | None, lines: list[str]) -> str:
+    """The most specific reason: the library's message where it printed one (a progress
+    bar drawn meanwhile by another thread may be among the lines: skip it)."""
+    said = ([ln for ln in lines if "EXR_ERR" in ln]
+            or [ln for ln in lines if not ln.startswith("Warning:") and "\r" not in ln])
+    if said:
+        return _one_line(Exception(said[0].split(": ", 1)[-1]))
+    return _one_line(e) if e is not None else "unknown error"
+
+
+#: The most pixels one part of a file may claim before its pixels are read (a 16K x 16K
+#: image); larger headers are refused without allocating for them.
+MAX_PIXELS = 1 << 28
+
+
+def read_channels(path: str | os.PathLike[str], expected: tuple[int, int] | None = None,
+                  what: str = "image", expected_from: str = "expected") -> dict[str, np.ndarray]:
     """Every float channel of an EXR file as float32 (H, W) arrays (half is widened); see
-    `read_all_channels` for multi-part files. A file that cannot be read raises
-    `StackFormatError` naming it."""
-    return read_all_channels(path)[0]
+    `read_all_channels` for multi-part files and `expected`. A file that cannot be read
+    raises `StackFormatError` naming it."""
+    return read_all_channels(path, expected, what, expected_from)[0]
 
 
-def read_all_channels(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+def _check_header(path: Path, expected: tuple[int, int] | None, what: str,
+                  expected_from: str = "expected") -> list[list[str]]:
+    """Reads the header only, and refuses sizes that are not `expected` (width, height) or
+    exceed `MAX_PIXELS`: a damaged or hostile header must not make us allocate for it.
+    Returns the channel names of each part."""
+    import OpenEXR
+
+    try:
+        with _library_messages() as said, OpenEXR.File(str(path), header_only=True) as f:
+            windows = [p.header.get("dataWindow") for p in f.parts]
+            listed = [list(p.header.get("channels", [])) for p in f.parts]
+    except Exception as e:
+        raise StackFormatError(f"{path}: not a readable OpenEXR file ({_why(e, said)})") from None
+    if not windows:
+        raise StackFormatError(f"{path}: not a readable OpenEXR file (no parts)")
+    for dw in windows:
+        try:
+            (x0, y0), (x1, y1) = (int(v) for v in dw[0]), (int(v) for v in dw[1])
+        except (TypeError, ValueError, IndexError):
+            raise StackFormatError(f"{path}: no valid data window in the header") from None
+        w, h = x1 - x0 + 1, y1 - y0 + 1
+        if w <= 0 or h <= 0:
+            raise StackFormatError(f"{path}: the header claims an empty {w}x{h} image")
+        if expected is not None and (w, h) != tuple(expected):
+            raise StackFormatError(f"{path}: {what} is {w}x{h} pixels, {expected_from} "
+                                   f"{expected[0]}x{expected[1]}")
+        if w * h > MAX_PIXELS:
+            raise StackFormatError(f"{path}: the header claims {w}x{h} pixels, more than the "
+                                   f"{MAX_PIXELS} supported")
+    return listed
+
+
+def read_all_channels(path: str | os.PathLike[str], expected: tuple[int, int] | None = None,
+                      what: str = "image", expected_from: str = "expected"
+                      ) -> tuple[dict[str, np.ndarray], dict[str, object]]:
     """Every channel of every part, as float32 (H, W) arrays, and the first part's header.
 
     In a multi-part file a channel is named `<part>.<channel>` unless its name already
-    starts with the part's name (renderers write both forms).
+    starts with the part's name (renderers write both forms). The header is checked
+    before any pixel is read: every part must be `expected` = (width, height) where given,
+    and at most `MAX_PIXELS`.
     """
     import OpenEXR
 
     path = Path(path)
     if not path.is_file():
         raise StackFormatError(f"{path}: file not found")
+    listed = _check_header(path, expected, what, expected_from)
     out: dict[str, np.ndarray] = {}
+    said: list[str] = []
     try:
-        with OpenEXR.File(str(path), separate_channels=True) as f:
+        with _library_messages() as said, OpenEXR.File(str(path), separate_channels=True) as f:
             parts = f.parts
             header = dict(parts[0].header) if parts else {}
+            got = 0
             for part in parts:
                 pname = part.name() if len(parts) > 1 else ""
                 for name, ch in part.channels.items():
                     full = name if not pname or name.startswith(pname + ".") else f"{pname}.{name}"
                     out[full] = ch.pixels
+                    got += ch.pixels is not None
     except StackFormatError:
         raise
     except Exception as e:
-        raise StackFormatError(f"{path}: not a readable OpenEXR file ({_one_line(e)})") from None
+        raise StackFormatError(f"{path}: not a readable OpenEXR file ({_why(e, said)})") from None
+    # The library reports damaged pixel data by printing and leaving channels out.
+    if got < sum(len(c) for c in listed):
+        raise StackFormatError(f"{path}: the pixel data cannot be read, the file is truncated "
+                               f"or damaged ({_why(None, said)})")
     clean = {}
     for name, pixels in out.items():
         if pixels is None or getattr(pixels, "ndim", 0) != 2 or pixels.dtype.kind != "f":
@@ -119,7 +214,8 @@ class RowReader:
     """
 
     def __init__(self, path: str | os.PathLike[str], channels: tuple[str, ...] | list[str],
-                 width: int, height: int, what: str = "frame") -> None:
+                 width: int, height: int, what: str = "frame",
+                 expected_from: str = "expected") -> None:
         self.path = Path(path)
         self.channels = list(channels)
         if not self.path.is_file():
@@ -140,9 +236,8 @@ class RowReader:
                 f"{', '.join(missing)} (the file has {', '.join(sorted(have)) or 'no channels'})"
             )
         if size != (width, height):
-            raise StackFormatError(
-                f"{self.path}: {what} is {size[0]}x{size[1]} pixels, expected {width}x{height}"
-            )
+            raise StackFormatError(f"{self.path}: {what} is {size[0]}x{size[1]} pixels, "
+                                   f"{expected_from} {width}x{height}")
         self.width, self.height = width, height
 
     def _open(self) -> Any:
@@ -157,11 +252,14 @@ class RowReader:
         if not 0 <= y0 < y1 <= self.height:
             raise ValueError(f"rows {y0}..{y1} are outside 0..{self.height}")
         f = self._open()
+        said: list[str] = []
         try:
-            data = f.channels(self.channels, _float_type(), self._y_min + y0, self._y_min + y1 - 1)
+            with _library_messages() as said:
+                data = f.channels(self.channels, _float_type(), self._y_min + y0,
+                                  self._y_min + y1 - 1)
         except Exception as e:
             raise StackFormatError(
-                f"{self.path}: cannot read rows {y0}..{y1} ({_one_line(e)}; the file may be "
+                f"{self.path}: cannot read rows {y0}..{y1} ({_why(e, said)}; the file may be "
                 "truncated or damaged)"
             ) from None
         finally:

@@ -183,7 +183,7 @@ def frame_path(d: Path, name: str) -> Path:
 
 def load_frame(path: Path, width: int, height: int) -> dict[str, np.ndarray]:
     """One frame file as color/albedo/normal (H, W, 3) and depth (H, W), checked."""
-    ch = read_channels(path)
+    ch = read_channels(path, (width, height), "frame", "the manifest says")
     missing = [c for names in FRAME_CHANNELS.values() for c in names if c not in ch]
     if missing:
         raise StackFormatError(

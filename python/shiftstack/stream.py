@@ -80,7 +80,7 @@ class StackFiles:
         try:
             for f in m.frames:
                 self._readers.append(RowReader(frame_path(self.dir, f.file), _CHANNELS,
-                                               m.width, m.height))
+                                               m.width, m.height, "frame", "the manifest says"))
         except BaseException:
             self.close()
             raise
