@@ -44,9 +44,14 @@ def _shifted(a, dy, dx):
     return b, valid
 
 
+COLOR_MAX = float(np.float32(1e18))  # the core compares in f32
+
+
 def _prepare(color, albedo, normal, depth, z_max):
     c = np.array(color, np.float64)
-    bad = ~np.isfinite(c).all(axis=-1)
+    # A sample is usable where every channel is finite and |c| <= COLOR_MAX (1e18).
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(c) <= COLOR_MAX).all(axis=-1)
     c[bad] = 0.0
     alb = np.array(albedo, np.float64)
     nrm = np.array(normal, np.float64)

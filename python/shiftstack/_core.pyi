@@ -8,6 +8,7 @@ import numpy.typing as npt
 WEIGHT_MIN: float
 MAX_RADIUS: int
 BAND_ROWS: int
+COLOR_MAX: float
 
 class Progress:
     def __init__(self) -> None: ...

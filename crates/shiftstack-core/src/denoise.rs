@@ -4,7 +4,7 @@ use crate::error::Result;
 use crate::exec::Exec;
 use std::ops::Range;
 
-use crate::features::depth_scale;
+use crate::features::{depth_scale, usable};
 use crate::filter::filter_rows;
 use crate::params::{FilterParams, Mode};
 use crate::reconstruct::{mean_hdr, mean_tonemapped};
@@ -68,7 +68,8 @@ pub fn denoise_rows(
     })
 }
 
-/// The plain HDR average of the frames of `stack` (non-finite samples as black), and how
+/// The plain HDR average of the frames of `stack` (non-finite samples, see
+/// [`crate::features::COLOR_MAX`], as black), and how
 /// many samples were non-finite: the brute-force image the filter is compared with.
 pub fn average(stack: &StackView) -> (Vec<f32>, usize) {
     let n = stack.frame_pixels();
@@ -76,7 +77,7 @@ pub fn average(stack: &StackView) -> (Vec<f32>, usize) {
     let mut bad = 0;
     for frame in stack.color.chunks_exact(n * 3) {
         for (acc, c) in sum.chunks_exact_mut(3).zip(frame.chunks_exact(3)) {
-            if c.iter().all(|v| v.is_finite()) {
+            if c.iter().all(|v| usable(*v)) {
                 for ch in 0..3 {
                     acc[ch] += f64::from(c[ch]);
                 }

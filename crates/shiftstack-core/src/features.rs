@@ -12,6 +12,19 @@ use crate::stack::StackView;
 /// Values past the end of every plane: the kernel reads at most this far beyond a window row.
 pub const PAD: usize = 16;
 
+/// The largest colour magnitude taken as a sample. A channel beyond it (or NaN, or
+/// infinite) makes the sample non-finite: black, and counted. Radiance that large is a
+/// renderer's failure, and it keeps every sum of weighted colours (at most K (2r+1)^2 terms
+/// of weight <= 1) and every squared difference far from f32 overflow, so that no
+/// infinity or NaN can reach the output.
+pub const COLOR_MAX: f32 = 1e18;
+
+/// Whether a colour value is a usable sample (false for NaN, +-Inf and |c| > COLOR_MAX).
+#[inline(always)]
+pub fn usable(c: f32) -> bool {
+    c.abs() <= COLOR_MAX
+}
+
 /// Plane indices.
 pub const GR: usize = 0;
 pub const GG: usize = 1;
@@ -172,7 +185,7 @@ fn sample(
     bad_aux: &mut usize,
 ) -> (Sample, bool) {
     let mut color = rgb_at(stack.color, i);
-    let bad = !color.iter().all(|v| v.is_finite());
+    let bad = !color.iter().all(|v| usable(*v));
     if bad {
         color = [0.0; 3];
     }
@@ -294,7 +307,7 @@ pub fn fill_average(
             let mut bad = 0usize;
             for x in 0..w {
                 let (r, gr, b) = (col[3 * x], col[3 * x + 1], col[3 * x + 2]);
-                let ok = r.is_finite() & gr.is_finite() & b.is_finite();
+                let ok = usable(r) & usable(gr) & usable(b);
                 bad += usize::from(!ok);
                 let (r, gr, b) = if ok { (r, gr, b) } else { (0.0, 0.0, 0.0) };
                 c_r[x] += r;

@@ -283,6 +283,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(depth_max, m)?)?;
     m.add_function(wrap_pyfunction!(strips, m)?)?;
     m.add("BAND_ROWS", core::BAND_ROWS)?;
+    m.add("COLOR_MAX", core::COLOR_MAX)?;
     m.add("WEIGHT_MIN", core::WEIGHT_MIN)?;
     m.add("MAX_RADIUS", core::params::MAX_RADIUS)?;
     Ok(())
