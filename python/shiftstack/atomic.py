@@ -12,7 +12,35 @@ import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-__all__ = ["atomic_path", "write_atomic", "write_text_atomic"]
+__all__ = ["atomic_path", "write_atomic", "write_text_atomic", "temporary_for",
+           "remove_stale_temporaries"]
+
+
+def temporary_for(target: str | os.PathLike[str]) -> tuple[int, Path]:
+    """A new temporary file beside `target` (an open descriptor and its path), named
+    `.STEM.XXXXXXXX.tmpSUFFIX`: hidden, and keeping the suffix some writers choose the
+    format by."""
+    target = Path(target)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}", dir=target.parent
+    )
+    return fd, Path(tmp)
+
+
+def remove_stale_temporaries(target: str | os.PathLike[str]) -> int:
+    """Removes the temporary files that writers of `target` killed mid-write left beside
+    it (never `target` itself); returns how many. Two processes must not write the same
+    target at once anyway, so a temporary file found at the start of a write is litter."""
+    import glob
+
+    target = Path(target)
+    pattern = f".{glob.escape(target.stem)}.*.tmp{glob.escape(target.suffix)}"
+    n = 0
+    for tmp in target.parent.glob(pattern):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+            n += 1
+    return n
 
 
 @contextlib.contextmanager
@@ -21,12 +49,8 @@ def atomic_path(target: str | os.PathLike[str]) -> Iterator[Path]:
 
     The temporary name keeps the target's suffix, since some writers choose the format by it.
     """
-    target = Path(target)
-    fd, tmp = tempfile.mkstemp(
-        prefix=f".{target.stem}.", suffix=f".tmp{target.suffix}", dir=target.parent
-    )
+    fd, tmp_path = temporary_for(target)
     os.close(fd)
-    tmp_path = Path(tmp)
     try:
         yield tmp_path
         os.replace(tmp_path, target)

@@ -212,11 +212,13 @@ def _submit_job(client: Any, job: Any, transfer: str, name: str) -> dict[Any, tu
     return futures
 
 
-def _remove_stale_temporaries(d: Path) -> None:
+def _remove_stale_temporaries(job: Any) -> None:
     """Temporary files of workers killed mid-write (never a finished frame)."""
-    for tmp in d.glob(".frame_*.tmp.exr"):
-        with contextlib.suppress(OSError):
-            tmp.unlink()
+    from .atomic import remove_stale_temporaries
+    from .stackdir import frame_file_name
+
+    for k in range(job.frames):
+        remove_stale_temporaries(job.out / frame_file_name(k))
 
 
 def _collect(client: Any, jobs: dict[str, tuple[Any, dict[Any, tuple[str, Any]]]], bar: Any,
@@ -265,7 +267,7 @@ def render_on_cluster(client: Any, job: Any, *, transfer: str = "shared", progre
         failures = _collect(client, {name: (job, futs)}, bar, job.log)
     finally:
         bar.close()
-        _remove_stale_temporaries(job.out)
+        _remove_stale_temporaries(job)
     return job.finish(), failures
 
 
@@ -373,7 +375,7 @@ def run_batch(client: Any, jobs: list[BatchJob], *, transfer: str = "shared",
     finally:
         bar.close()
         for job, _ in planned.values():
-            _remove_stale_temporaries(job.out)
+            _remove_stale_temporaries(job)
     for bj in jobs:
         row: dict[str, Any] = {"name": bj.name, "out": bj.out}
         ref = next((e for b, e in refused if b is bj), None)

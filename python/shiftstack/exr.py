@@ -285,18 +285,16 @@ class RowWriter:
 
     def __init__(self, path: str | os.PathLike[str], channels: tuple[str, ...] | list[str],
                  width: int, height: int) -> None:
-        import tempfile
-
         import Imath
         import OpenEXR
+
+        from .atomic import temporary_for
 
         self.path = Path(path)
         self.channels = list(channels)
         self.width, self.height, self.rows_written = width, height, 0
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=f".tmp{self.path.suffix}",
-                                   dir=self.path.parent)
+        fd, self._tmp = temporary_for(self.path)
         os.close(fd)
-        self._tmp = Path(tmp)
         header = OpenEXR.Header(width, height)
         header["compression"] = Imath.Compression(Imath.Compression.ZIP_COMPRESSION)
         header["channels"] = {c: Imath.Channel(_float_type()) for c in self.channels}

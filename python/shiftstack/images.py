@@ -53,13 +53,11 @@ class PngRowWriter:
     """
 
     def __init__(self, path: str | os.PathLike[str], width: int, height: int) -> None:
-        import tempfile
+        from .atomic import temporary_for
 
         self.path = Path(path)
         self.width, self.height, self.rows_written = width, height, 0
-        fd, tmp = tempfile.mkstemp(prefix=f".{self.path.stem}.", suffix=".tmp.png",
-                                   dir=self.path.parent)
-        self._tmp = Path(tmp)
+        fd, self._tmp = temporary_for(self.path)
         self._f = os.fdopen(fd, "wb")
         self._z = zlib.compressobj(6)
         ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)

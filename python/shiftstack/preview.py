@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import write_text_atomic
+from .atomic import remove_stale_temporaries, write_text_atomic
 from .errors import ShiftstackError, StackFormatError
 from .stackdir import MANIFEST, read_manifest, stack_dir
 
@@ -92,6 +92,7 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
     m = read_manifest(d)
     pv = d / PREVIEW_DIR
     pv.mkdir(exist_ok=True)
+    remove_stale_temporaries(pv / PROGRESS_FILE)
     ref = d / REFERENCE_FILE
     ref_ok = ref.is_file()
     files = {"average": pv / "average.exr", "filtered": pv / "filtered.exr"}

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .atomic import remove_stale_temporaries
 from .errors import ShiftstackError, StackFormatError
 from .exr import write_rgb
 from .stack import OFFSET_SEQUENCES, make_offsets
@@ -136,6 +137,9 @@ class RenderJob:
         self.plan = plan = RenderPlan(scene_name, self.frames, self.spp, offsets, renderer.width,
                                       renderer.height, self.seed, reference_spp)
         out.mkdir(parents=True, exist_ok=True)
+        # What a killed render left half-written (finished files are complete: atomic).
+        for name in [MANIFEST, REFERENCE_FILE, *(frame_file_name(k) for k in range(self.frames))]:
+            remove_stale_temporaries(out / name)
         prior = _existing(out, plan)
         self.offs = offs = make_offsets(offsets, self.frames)
         self.done: dict[int, FrameEntry] = {}

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from . import _core
+from .atomic import remove_stale_temporaries
 from .denoise import _nonneg_int, check_kernel, validate_params
 from .exr import RowReader, RowWriter
 from .images import PngRowWriter
@@ -292,6 +293,12 @@ def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str,
         results = _cluster_strips(source["cluster"], source["transfer"], files, plan, strip_of,
                                   p, want_average, keep_frames)
     rgb = lambda a: {"R": a[..., 0], "G": a[..., 1], "B": a[..., 2]}  # noqa: E731
+    targets = [Path(paths[k]) for k in ("out", "png", "noisy_png", "noisy_out") if paths[k]]
+    if keep_frames:
+        targets += [Path(paths["frames_out"]) / frame_file_name(j) for j in range(k)]
+    for t in targets:
+        if t.parent.is_dir():
+            remove_stale_temporaries(t)
     with _outputs() as outs:
         hdr_out = outs.add(RowWriter(paths["out"], "RGB", w, h)) if paths["out"] else None
         png_out = outs.add(PngRowWriter(paths["png"], w, h)) if paths["png"] else None
