@@ -9,7 +9,7 @@ OUT_BENCH ?= out/bench.json
 DEMO_SCENE ?= grille
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build demo test test-rust test-python bench bench-ooc bench-rust llvm browser clean help
+.PHONY: all venv build demo test test-rust test-python bench bench-ooc bench-rust llvm browser cycles clean help
 
 all: demo
 
@@ -44,7 +44,7 @@ demo: build
 test-rust:
 	cargo test -p shiftstack-core --release --quiet
 
-test-python: build browser
+test-python: build browser cycles
 	$(PY) -m pytest -q
 
 test: test-rust test-python
@@ -64,6 +64,17 @@ bench-rust:
 llvm:
 	apt-get update -qq && apt-get install -y -qq libllvm19
 
+# Blender as a Python module for `--renderer cycles`, in its own environment: bpy pins
+# numpy 1.26 and needs CPython 3.11. Where it cannot be installed, the Cycles tests skip.
+BPY_VENV := .venv-blender
+cycles: $(BPY_VENV)/.deps
+
+$(BPY_VENV)/.deps:
+	@if python3.11 -c "" 2>/dev/null; then \
+		python3.11 -m venv $(BPY_VENV) && $(BPY_VENV)/bin/python -m pip install --quiet bpy==5.0.1 \
+		&& touch $@ || echo "note: bpy could not be installed: the Cycles tests will be skipped"; \
+	else echo "note: no python3.11 for bpy: the Cycles tests will be skipped"; fi
+
 # Debian's Chromium and its driver, for the viewer's browser test; skipped (the test then
 # says why) where they are missing and apt-get cannot run.
 browser:
@@ -74,4 +85,4 @@ browser:
 	else echo "note: no chromium/chromedriver and no apt-get as root: the browser test will be skipped"; fi
 
 clean:
-	rm -rf $(VENV) target out python/shiftstack/_core*.so
+	rm -rf $(VENV) $(BPY_VENV) target out python/shiftstack/_core*.so

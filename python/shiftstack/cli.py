@@ -90,11 +90,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    r = sub.add_parser("render", help="render a shifted stack with Mitsuba 3",
+    r = sub.add_parser("render", help="render a shifted stack with Mitsuba 3 or Blender Cycles",
                        description="Render K sub-pixel-shifted frames (with depth, normal and "
                                    "albedo) into a stack directory. Finished frames are kept "
                                    "if the render is killed; the same command resumes.")
-    r.add_argument("scene", help=f"Mitsuba XML file or built-in scene ({', '.join(BUILTIN_SCENES)})")
+    r.add_argument("scene", help=f"Mitsuba XML file, built-in scene ({', '.join(BUILTIN_SCENES)}), "
+                                 "or Blender .blend file")
     r.add_argument("--frames", "-k", type=_positive_int, default=16,
                    help="frames K (default: %(default)s)")
     r.add_argument("--spp", type=_positive_int, default=4,
@@ -109,8 +110,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--variant", choices=VARIANTS, default="auto",
                    help="Mitsuba variant; auto picks llvm_ad_rgb where LLVM 19+ is found "
                         "(default: %(default)s)")
+    r.add_argument("--renderer", choices=("auto", "mitsuba", "cycles"), default="auto",
+                   help="auto: Blender Cycles (through bpy) for a .blend file, Mitsuba 3 "
+                        "otherwise (default: %(default)s)")
     r.add_argument("--render-threads", type=_positive_int, default=None,
-                   help="Mitsuba threads per process (default: all cores); 1 makes frames "
+                   help="renderer threads per process (default: all cores); 1 makes frames "
                         "bitwise reproducible")
     r.add_argument("--reference-spp", type=_positive_int, default=None,
                    help="also render reference.exr with this many samples in total, spread "
@@ -272,7 +276,8 @@ def cmd_render(a: argparse.Namespace) -> int:
 
     kwargs = dict(frames=a.frames, spp=a.spp, offsets=a.offsets, width=a.width,
                   height=a.height, seed=a.seed, variant=a.variant,
-                  reference_spp=a.reference_spp, threads=a.render_threads)
+                  reference_spp=a.reference_spp, threads=a.render_threads,
+                  renderer=a.renderer)
     failures: list[Any] = []
     if a.cluster:
         from .cluster import connect, render_on_cluster

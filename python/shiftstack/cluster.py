@@ -91,13 +91,15 @@ _RENDERERS: dict[tuple[Any, ...], Any] = {}
 
 def _renderer(spec: dict[str, Any]) -> Any:
     """The worker's renderer for a scene, loaded once per process."""
-    from .mitsuba.driver import MitsubaRenderer
+    from .render import make_renderer
 
-    key = (spec["scene"], spec["width"], spec["height"], spec["variant"], spec["threads"])
+    key = (spec["renderer"], spec["scene"], spec["width"], spec["height"], spec["variant"],
+           spec["threads"])
     if key not in _RENDERERS:
-        _RENDERERS[key] = MitsubaRenderer(spec["scene"], width=spec["width"],
-                                          height=spec["height"], variant=spec["variant"],
-                                          threads=spec["threads"])
+        variant = spec["variant"] if spec["renderer"] == "mitsuba" else "auto"
+        _RENDERERS[key] = make_renderer(spec["renderer"], spec["scene"], width=spec["width"],
+                                        height=spec["height"], variant=variant,
+                                        threads=spec["threads"])
     return _RENDERERS[key]
 
 
@@ -182,8 +184,8 @@ def _spec(job: Any) -> dict[str, Any]:
     if Path(scene).is_file():
         scene = str(Path(scene).resolve())  # workers resolve it against their own folder
     r = job.renderer
-    return {"scene": scene, "width": r.width, "height": r.height, "variant": r.choice.variant,
-            "threads": r.threads}
+    return {"renderer": job.renderer_name, "scene": scene, "width": r.width, "height": r.height,
+            "variant": r.choice.variant, "threads": r.threads}
 
 
 def _check_transfer(transfer: str) -> str:

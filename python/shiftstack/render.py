@@ -29,8 +29,8 @@ from .stackdir import (
     write_manifest,
 )
 
-__all__ = ["RenderJob", "RenderPlan", "RenderSummary", "render_stack", "render_reference",
-           "REFERENCE_FILE"]
+__all__ = ["RENDERERS", "RenderJob", "RenderPlan", "RenderSummary", "make_renderer",
+           "render_stack", "render_reference", "renderer_for", "REFERENCE_FILE"]
 
 REFERENCE_FILE = "reference.exr"
 # Test hook: the render SIGKILLs itself after writing this many frames, like a crash.
@@ -113,9 +113,7 @@ class RenderJob:
                  offsets: str = "hammersley", width: int | None = None,
                  height: int | None = None, seed: int = 0, variant: str = "auto",
                  reference_spp: int | None = None, log: Any = None,
-                 threads: int | None = None) -> None:
-        from .mitsuba.driver import MitsubaRenderer
-
+                 threads: int | None = None, renderer: str = "auto") -> None:
         self.log = log or (lambda msg: print(msg, file=sys.stderr))
         self.frames = _check_int("frames", frames, 1, 4096)
         self.spp = _check_int("spp", spp, 1, 1 << 20)
@@ -128,9 +126,10 @@ class RenderJob:
         self.scene = scene
         self.out = out = Path(out)
         self.t0 = time.perf_counter()
-        self.renderer = renderer = MitsubaRenderer(scene, width=width, height=height,
-                                                   variant=variant, threads=threads)
-        self.log(f"mitsuba variant {renderer.choice.variant} ({renderer.choice.reason})")
+        self.renderer_name = renderer_for(scene, renderer)
+        self.renderer = renderer = make_renderer(self.renderer_name, scene, width=width,
+                                                 height=height, variant=variant, threads=threads)
+        self.log(f"{self.renderer_name} variant {renderer.choice.variant} ({renderer.choice.reason})")
         scene_name = renderer.scene_info["name"]
         if renderer.scene_info["kind"] == "file":
             scene_name = renderer.scene_info["path"]
@@ -226,6 +225,28 @@ class RenderJob:
         return self.summary
 
 
+RENDERERS = ("auto", "mitsuba", "cycles")
+
+
+def renderer_for(scene: Any, renderer: str) -> str:
+    """The renderer to use: as asked, or for "auto" Cycles for a .blend file, else Mitsuba."""
+    if renderer not in RENDERERS:
+        raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, got {renderer!r}")
+    if renderer != "auto":
+        return renderer
+    return "cycles" if str(scene).lower().endswith(".blend") else "mitsuba"
+
+
+def make_renderer(name: str, scene: Any, **kwargs: Any) -> Any:
+    if name == "cycles":
+        from .cycles import CyclesRenderer
+
+        return CyclesRenderer(scene, **kwargs)
+    from .mitsuba.driver import MitsubaRenderer
+
+    return MitsubaRenderer(scene, **kwargs)
+
+
 def render_stack(
     scene: Any,
     out: str | os.PathLike[str],
@@ -242,6 +263,7 @@ def render_stack(
     log: Any = None,
     preview: bool | dict[str, Any] = False,
     threads: int | None = None,
+    renderer: str = "auto",
 ) -> RenderSummary:
     """Renders K frames of `spp` samples with the named offsets into the directory `out`.
 
@@ -252,7 +274,7 @@ def render_stack(
     """
     job = RenderJob(scene, out, frames=frames, spp=spp, offsets=offsets, width=width,
                     height=height, seed=seed, variant=variant, reference_spp=reference_spp,
-                    log=log, threads=threads)
+                    log=log, threads=threads, renderer=renderer)
     renderer, log = job.renderer, job.log
     kill_after = int(os.environ.get(_KILL_AFTER, "0") or 0)
     bar = _progress(len(job.todo) + (len(job.reference_passes()) if job.ref_needed else 0),

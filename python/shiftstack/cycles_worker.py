@@ -1,0 +1,98 @@
+"""The Blender side of `--renderer cycles`: run by a Python that has `bpy` (Blender as a
+module), as a script, importing nothing of shiftstack (that Python may have other numpy
+and OpenEXR versions than shiftstack's own).
+
+Protocol: one JSON object per line on stdin, one JSON reply per line on the original
+stdout (Blender's own messages are sent to stderr):
+  {"cmd": "open", "blend": PATH, "width": W|null, "height": H|null, "threads": N|null}
+  {"cmd": "render", "shift": [SX, SY], "spp": N, "seed": S, "out": EXR_PATH}
+Replies: {"ok": true, ...} or {"ok": false, "error": "..."}.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import traceback
+
+
+def _open(bpy, msg):
+    bpy.ops.wm.open_mainfile(filepath=msg["blend"])
+    sc = bpy.context.scene
+    if sc.camera is None:
+        raise ValueError("the scene has no camera")
+    sc.render.engine = "CYCLES"
+    sc.cycles.device = "CPU"
+    sc.cycles.use_denoising = False
+    sc.cycles.use_animated_seed = False
+    if msg.get("threads"):
+        sc.render.threads_mode = "FIXED"
+        sc.render.threads = int(msg["threads"])
+    w0, h0 = sc.render.resolution_x, sc.render.resolution_y
+    width, height = msg.get("width"), msg.get("height")
+    if width and not height:
+        height = max(1, round(h0 * width / w0))
+    sc.render.resolution_x, sc.render.resolution_y = width or w0, height or h0
+    sc.render.resolution_percentage = 100
+    sc.render.pixel_aspect_x = sc.render.pixel_aspect_y = 1.0
+    settings = sc.render.image_settings
+    if hasattr(settings, "media_type"):  # Blender 5 groups the formats by media type
+        settings.media_type = "MULTI_LAYER_IMAGE"
+    else:
+        settings.file_format = "OPEN_EXR_MULTILAYER"
+    settings.color_depth = "32"
+    settings.exr_codec = "ZIP"
+    layer = bpy.context.view_layer
+    layer.use_pass_z = True
+    layer.cycles.denoising_store_passes = True
+    cam = sc.camera.data
+    return {"width": sc.render.resolution_x, "height": sc.render.resolution_y,
+            "version": bpy.app.version_string, "base_shift": [cam.shift_x, cam.shift_y],
+            "view_layer": layer.name}
+
+
+def _render(bpy, msg, base):
+    sc = bpy.context.scene
+    cam = sc.camera.data
+    cam.shift_x = base[0] + float(msg["shift"][0])
+    cam.shift_y = base[1] + float(msg["shift"][1])
+    sc.cycles.samples = int(msg["spp"])
+    sc.cycles.seed = int(msg["seed"])
+    sc.render.filepath = msg["out"]
+    bpy.ops.render.render(write_still=True)
+    return {}
+
+
+def main() -> None:
+    # This file sits next to shiftstack's `cycles.py`, which would shadow Blender's own
+    # `cycles` add-on: the script's folder must not be on the path.
+    here = os.path.dirname(os.path.abspath(__file__))
+    sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != here]
+    proto = os.fdopen(os.dup(1), "w", buffering=1)
+    os.dup2(2, 1)  # Blender prints progress on stdout: keep it off the protocol
+    try:
+        import bpy
+    except ImportError as e:
+        proto.write(json.dumps({"ok": False, "error": f"no bpy in {sys.executable}: {e}"}) + "\n")
+        return
+    base = [0.0, 0.0]
+    for line in sys.stdin:
+        try:
+            msg = json.loads(line)
+            if msg["cmd"] == "open":
+                reply = _open(bpy, msg)
+                base = reply["base_shift"]
+            elif msg["cmd"] == "render":
+                reply = _render(bpy, msg, base)
+            else:
+                raise ValueError(f"unknown command {msg['cmd']!r}")
+            proto.write(json.dumps({"ok": True, **reply}) + "\n")
+        except Exception as e:  # reported to the parent, which raises RenderError
+            detail = " ".join(str(e).split()) or type(e).__name__
+            proto.write(json.dumps({"ok": False, "error": detail,
+                                    "trace": traceback.format_exc(limit=3)}) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,104 @@
+"""Blender Cycles as a second renderer (through the optional `bpy` package): a tiny scene
+built here, rendered into a stack, and the offset convention checked against Mitsuba's."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import shiftstack
+from shiftstack.cycles import bpy_python
+
+BPY = bpy_python()
+pytestmark = [
+    pytest.mark.skipif(BPY is None, reason="no Python with bpy (Blender as a module): `make "
+                                           "cycles` creates .venv-blender with it (CPython 3.11)"),
+    pytest.mark.slow,
+]
+
+# A camera looking down -Z at an emissive quadrant (x > 0, y < 0 in the world, the
+# bottom-right of the image) on a black background, and a grey floor for the AOVs.
+MAKE_SCENE = textwrap.dedent("""
+    import sys, bpy
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sc = bpy.context.scene
+    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+    sc.collection.objects.link(cam)
+    sc.camera = cam
+    cam.location = (0.0, 0.0, 5.0)
+    cam.data.lens = 50
+    sc.render.resolution_x = sc.render.resolution_y = 32
+    world = bpy.data.worlds.new("w")
+    world.use_nodes = True
+    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0, 0, 0, 1)
+    sc.world = world
+    mat = bpy.data.materials.new("light")
+    mat.use_nodes = True
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    bsdf.inputs["Base Color"].default_value = (0.5, 0.5, 0.5, 1)
+    bsdf.inputs["Emission Color"].default_value = (1, 1, 1, 1)
+    bsdf.inputs["Emission Strength"].default_value = 1.0
+    bpy.ops.mesh.primitive_plane_add(size=10, location=(5.0, -5.0, 0.0))
+    bpy.context.active_object.data.materials.append(mat)
+    bpy.ops.wm.save_as_mainfile(filepath=sys.argv[1])
+""")
+
+RENDER_SHIFTS = textwrap.dedent("""
+    import sys, json, numpy as np
+    from shiftstack.cycles import CyclesRenderer
+    r = CyclesRenderer(sys.argv[1], threads=1)
+    out = {}
+    for name, off in {"x+": (0.5, 0.0), "x-": (-0.5, 0.0), "y+": (0.0, 0.5), "y-": (0.0, -0.5)}.items():
+        c = r.render_color(off, 64, [1])
+        out[name] = [float(c[20, 15].mean()), float(c[15, 20].mean())]
+    print(json.dumps(out))
+""")
+
+
+@pytest.fixture(scope="module")
+def blend(tmp_path_factory):
+    p = tmp_path_factory.mktemp("blend") / "quadrant.blend"
+    r = subprocess.run([BPY, "-c", MAKE_SCENE, str(p)], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and p.is_file(), r.stderr[-2000:]
+    return p
+
+
+def test_offsets_move_the_image_the_documented_way(blend):
+    r = subprocess.run([sys.executable, "-c", RENDER_SHIFTS, str(blend)], capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    v = json.loads(r.stdout.strip().splitlines()[-1])
+    # Pixel (x=15, y=20) is left of the vertical edge at x = 16: a shift to +x shows it
+    # half of the bright side. Pixel (x=20, y=15) is above the horizontal edge at y = 16:
+    # a shift to +y (down) does the same.
+    assert v["x+"][0] > 0.3 and v["x-"][0] < 0.05, v
+    assert v["y+"][1] > 0.3 and v["y-"][1] < 0.05, v
+
+
+def test_render_a_stack_with_cycles(tmp_path, blend):
+    d = tmp_path / "stack"
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "render", str(blend), "--frames", "4",
+                        "--spp", "4", "--width", "24", "--out", str(d), "--render-threads", "1",
+                        "--no-progress"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "4 frames rendered" in r.stdout and "cycles-cpu" in r.stdout
+    s = shiftstack.load_stack(d)
+    assert s.frames == 4 and (s.height, s.width) == (24, 24)
+    m = json.loads((d / "stack.json").read_text())
+    assert m["renderer"]["name"] == "cycles"
+    assert len({f["seed"] for f in m["frames"]}) == 4
+    assert np.isfinite(s.color).all() and np.isfinite(s.albedo).all()
+    hit = np.isfinite(s.depth)
+    assert hit.any() and (~hit).any()  # the plane, and the background as misses
+    # Cycles' denoising albedo of an emissive surface includes its emission (0.5 + 1).
+    assert (s.albedo[hit] > 0.3).all() and np.median(s.albedo[~hit]) == 0.0  # edges: partial
+    assert np.median(np.linalg.norm(s.normal[hit], axis=-1)) == pytest.approx(1.0, abs=1e-3)
+    assert not np.array_equal(s.color[0], s.color[1])
+    res = shiftstack.denoise(s)
+    assert np.isfinite(res.hdr).all()
