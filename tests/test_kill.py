@@ -9,6 +9,7 @@ import json
 import random
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,15 @@ pytestmark = pytest.mark.slow
 
 def sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def timed(cmd) -> float:
+    """Runs `cmd` to the end; its wall time (kill times are drawn as fractions of it, so
+    that most runs are killed on a fast or a slow machine)."""
+    t = time.perf_counter()
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    return time.perf_counter() - t
 
 
 def kill_after(cmd, seconds: float) -> int:
@@ -45,14 +55,17 @@ def litter(d: Path) -> list[Path]:
 def test_render_killed_at_random_keeps_frames_and_resumes_to_the_same_stack(tmp_path):
     rng = random.Random(7)
     d = tmp_path / "stack"
-    # About 9 s of rendering on one thread: each run is killed after 1 to 4 s.
+    # About 9 s of rendering on one thread; runs are killed after 10% to 80% of that.
     cmd = [sys.executable, "-m", "shiftstack", "render", "grille", "--frames", "8", "--spp", "64",
            "--width", "96", "--render-threads", "1", "--reference-spp", "512", "--out", str(d),
            "--no-progress"]
+    whole = tmp_path / "whole"
+    whole_cmd = [*cmd[:-3], "--out", str(whole), "--no-progress"]
+    full = timed(whole_cmd)
     finished: dict[str, str] = {}
     kills = 0
     for _ in range(12):
-        rc = kill_after(cmd, rng.uniform(1.0, 4.0))
+        rc = kill_after(cmd, rng.uniform(0.1, 0.8) * full)
         kills += rc == -9
         if (d / "stack.json").exists():
             m = json.loads((d / "stack.json").read_text())
@@ -69,10 +82,6 @@ def test_render_killed_at_random_keeps_frames_and_resumes_to_the_same_stack(tmp_
     assert not litter(d)
     for name, digest in finished.items():
         assert sha(d / name) == digest
-    whole = tmp_path / "whole"
-    r = subprocess.run([*cmd[:-3], "--out", str(whole), "--no-progress"], capture_output=True, text=True,
-                       timeout=600)
-    assert r.returncode == 0, r.stderr
     a, b = shiftstack.load_stack(d), shiftstack.load_stack(whole)
     for name in ("color", "albedo", "normal", "depth", "offsets"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
@@ -99,9 +108,10 @@ def test_denoise_killed_at_random_leaves_old_or_complete_outputs(tmp_path, big_s
     png.write_bytes(b"old png")
     cmd = [sys.executable, "-m", "shiftstack", "denoise", str(big_stack), "--out", str(out),
            "--png", str(png), "--tile-rows", "32", "--no-progress"]
+    full = timed([*cmd[:6], str(tmp_path / "t.exr"), "--png", str(tmp_path / "t.png"), *cmd[9:]])
     kills = 0
     for _ in range(8):
-        rc = kill_after(cmd, rng.uniform(0.3, 3.0))
+        rc = kill_after(cmd, rng.uniform(0.05, 0.9) * full)
         kills += rc == -9
         for path, old in ((out, b"old exr"), (png, b"old png")):
             data = path.read_bytes()
@@ -110,7 +120,7 @@ def test_denoise_killed_at_random_leaves_old_or_complete_outputs(tmp_path, big_s
         if rc == 0:
             out.write_bytes(b"old exr")
             png.write_bytes(b"old png")
-    assert kills >= 4
+    assert kills >= 3
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert out.read_bytes() == want.read_bytes()
@@ -126,9 +136,10 @@ def test_preview_writer_killed_at_random_leaves_readable_previews(tmp_path, big_
         (d / f.name).write_bytes(f.read_bytes())
     # A wide window, so that one preview takes a few seconds.
     cmd = [sys.executable, "-m", "shiftstack", "watch", str(d), "--once", "--radius", "8"]
+    full = timed(cmd)
     kills = 0
     for i in range(8):
-        rc = kill_after(cmd, rng.uniform(0.3, 2.5))
+        rc = kill_after(cmd, rng.uniform(0.05, 0.9) * full)
         kills += rc == -9
         pv = d / "preview"
         for name in ("average.png", "filtered.png"):

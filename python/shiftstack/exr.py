@@ -47,6 +47,14 @@ def _library_messages() -> Iterator[list[str]]:
         try:
             yield lines
         finally:
+            # What the library buffered (in Python's streams, which its bindings may print
+            # to, or in C's stdio) must land in the sink now, not on the terminal later.
+            for stream in (sys.stdout, sys.stderr):
+                try:
+                    stream.flush()
+                except (AttributeError, ValueError):
+                    pass
+            _flush_c_stdio()
             os.dup2(saved[0], 1)
             os.dup2(saved[1], 2)
             for fd in saved:
@@ -54,6 +62,16 @@ def _library_messages() -> Iterator[list[str]]:
             sink.seek(0)
             text = sink.read(64 * 1024).decode("utf-8", "replace")
             lines.extend(line.strip() for line in text.splitlines() if line.strip())
+
+
+def _flush_c_stdio() -> None:
+    """fflush(NULL): C's stdio buffers (where C++ streams write too) are flushed."""
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
 
 
 def _why(e: BaseException | None, lines: list[str]) -> str:

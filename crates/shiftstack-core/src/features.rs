@@ -260,12 +260,47 @@ pub fn fill_frames(
     }
 }
 
+/// [`fill_average`] compiled for the vector unit of `isa` (run-time dispatch, as for the
+/// kernel); every path gives the same bits (elementwise arithmetic, same order).
+pub fn fill_average_isa(
+    isa: crate::simd::Isa,
+    planes: &mut Planes,
+    stack: &StackView,
+    params: &FilterParams,
+    scale: f32,
+    rows: std::ops::Range<usize>,
+    counted: std::ops::Range<usize>,
+) {
+    use crate::simd::Isa;
+    match isa {
+        // SAFETY: `Isa::available` only offers instruction sets this CPU has.
+        #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+        Isa::Avx2 => unsafe { fill_average_avx2(planes, stack, params, scale, rows, counted) },
+        #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+        Isa::Avx512 => unsafe { fill_average_avx512(planes, stack, params, scale, rows, counted) },
+        _ => fill_average(planes, stack, params, scale, rows, counted),
+    }
+}
+
+#[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn fill_average_avx2(planes: &mut Planes, stack: &StackView, params: &FilterParams, scale: f32, rows: std::ops::Range<usize>, counted: std::ops::Range<usize>) {
+    fill_average(planes, stack, params, scale, rows, counted)
+}
+
+#[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+#[target_feature(enable = "avx512f")]
+unsafe fn fill_average_avx512(planes: &mut Planes, stack: &StackView, params: &FilterParams, scale: f32, rows: std::ops::Range<usize>, counted: std::ops::Range<usize>) {
+    fill_average(planes, stack, params, scale, rows, counted)
+}
+
 /// Rows `rows` of the frame average, with the spread penalty, for mode `NoShift`.
 ///
 /// Row by row, frame by frame, in branch-free loops over x: this mode filters one image,
 /// so preparing K frames is most of its cost. The replacement rules are those of `sample`,
 /// written out per row so that the loop vectorises (both are checked against the numpy
 /// reference with non-finite input).
+#[inline(always)]
 pub fn fill_average(
     planes: &mut Planes,
     stack: &StackView,
@@ -336,16 +371,21 @@ pub fn fill_average(
                 planes.nonfinite_aux += bad_aux;
             }
         }
-        // s(q) = max over frame pairs of the squared guide distance, for all x at once.
+        // s(q) = max over frame pairs of the squared guide distance, for all x at once:
+        // channel slices of exact length and a plain comparison (the guides hold no NaN)
+        // let the loop vectorise without bounds checks or NaN-aware max sequences.
         spread.fill(0.0);
+        let channel = |f: usize, c: usize| &guides[(3 * f + c) * w..(3 * f + c + 1) * w];
         for i in 0..k {
+            let (ir, ig, ib) = (channel(i, 0), channel(i, 1), channel(i, 2));
             for j in i + 1..k {
-                let (gi, gj) = (&guides[3 * i * w..3 * (i + 1) * w], &guides[3 * j * w..3 * (j + 1) * w]);
-                for x in 0..w {
-                    let dr = gi[x] - gj[x];
-                    let dg = gi[w + x] - gj[w + x];
-                    let db = gi[2 * w + x] - gj[2 * w + x];
-                    spread[x] = spread[x].max(dr * dr + dg * dg + db * db);
+                let (jr, jg, jb) = (channel(j, 0), channel(j, 1), channel(j, 2));
+                for (x, s) in spread.iter_mut().enumerate().take(w) {
+                    let dr = ir[x] - jr[x];
+                    let dg = ig[x] - jg[x];
+                    let db = ib[x] - jb[x];
+                    let d = dr * dr + dg * dg + db * db;
+                    *s = if d > *s { d } else { *s };
                 }
             }
         }

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use crate::error::{Error, Result};
 use crate::exec::Exec;
-use crate::features::{depth_scale, fill_average, fill_frames, Planes};
+use crate::features::{depth_scale, fill_average_isa, fill_frames, Planes};
 use crate::kernel::Kernel;
 use crate::params::{FilterParams, Mode};
 use crate::stack::StackView;
@@ -67,6 +67,10 @@ pub fn filter_rows(
         return Err(crate::error::param("depth_scale", format!("must be finite and > 0, got {depth_scale}")));
     }
     let path = exec.kernel_path();
+    let prep_isa = match path {
+        crate::kernel::KernelPath::Fast(isa) => isa,
+        crate::kernel::KernelPath::Reference => crate::simd::Isa::Baseline,
+    };
     let (frames, kernel) = match mode {
         Mode::Shift => (stack.frames, Kernel::new(stack.frames, stack.offsets, params)),
         Mode::NoShift => (1, Kernel::new(1, &[[0.0, 0.0]], params)),
@@ -104,7 +108,7 @@ pub fn filter_rows(
         let rows = input_rows(&band, params.radius, h);
         match mode {
             Mode::Shift => fill_frames(planes, stack, params, depth_scale, rows, y0..y1),
-            Mode::NoShift => fill_average(planes, stack, params, depth_scale, rows, y0..y1),
+            Mode::NoShift => fill_average_isa(prep_isa, planes, stack, params, depth_scale, rows, y0..y1),
         }
         nonfinite.fetch_add(planes.nonfinite, Ordering::Relaxed);
         nonfinite_aux.fetch_add(planes.nonfinite_aux, Ordering::Relaxed);

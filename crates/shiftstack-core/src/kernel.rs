@@ -202,6 +202,25 @@ impl Kernel {
         }
     }
 
+    /// One weight (METHOD.md section 2) from the spatial exponent and the two samples'
+    /// features; 0 where a factor cuts it off or it is below `WEIGHT_MIN`. `pen`: the
+    /// neighbour's spread penalty (mode `NoShift`; 0 otherwise).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn weight(&self, sp: f32, ca: [f32; 3], cg: [f32; 3], cn: [f32; 3], cz: f32, qa: [f32; 3], qg: [f32; 3], qn: [f32; 3], qz: f32, pen: f32, inv_zmax: f32, inv_nmax: f32) -> f32 {
+        let e = sp + self.inv_2ktex2 * dist2(ca, qa) + self.inv_2kcol2 * dist2(cg, qg) + pen;
+        let fz = 1.0 - (cz - qz).abs() * inv_zmax;
+        let fnrm = 1.0 - dist2(cn, qn).sqrt() * inv_nmax;
+        // sqrt(a) * sqrt(b) as sqrt(a * b): one square root fewer per weight.
+        let wl = exp_neg(-e.min(EXPONENT_MAX)) * (fz.max(0.0) * fnrm.max(0.0)).sqrt();
+        let keep = (e <= EXPONENT_MAX) & (fz > 0.0) & (fnrm > 0.0) & (wl >= WEIGHT_MIN);
+        if keep {
+            wl
+        } else {
+            0.0
+        }
+    }
+
     /// The weights of the chunk at `off` of a window row against centre `c`; lanes outside
     /// `first..last` (offsets relative to the chunk) are 0.
     #[inline(always)]
@@ -214,22 +233,56 @@ impl Kernel {
         let qpen = if PENALTY { lanes(row.pen) } else { [0.0; LANES] };
         let mut w = [0.0_f32; LANES];
         for l in 0..LANES {
-            let dtex = dist2(c.a, [qar[l], qag[l], qab[l]]);
-            let dcol = dist2(c.g, [qgr[l], qgg[l], qgb[l]]);
-            let mut e = sp[l] + self.inv_2ktex2 * dtex + self.inv_2kcol2 * dcol;
-            if PENALTY {
-                e += qpen[l];
-            }
-            let fz = 1.0 - (c.z - qz[l]).abs() * c.inv_zmax;
-            let fnrm = 1.0 - dist2(c.n, [qnx[l], qny[l], qnz[l]]).sqrt() * c.inv_nmax;
-            // sqrt(a) * sqrt(b) as sqrt(a * b): one square root fewer per weight.
-            let wl = exp_neg(-e.min(EXPONENT_MAX)) * (fz.max(0.0) * fnrm.max(0.0)).sqrt();
+            let wl = self.weight(sp[l], c.a, c.g, c.n, c.z, [qar[l], qag[l], qab[l]], [qgr[l], qgg[l], qgb[l]], [qnx[l], qny[l], qnz[l]], qz[l], qpen[l], c.inv_zmax, c.inv_nmax);
             // 32-bit lane tests: 64-bit ones cost two vector compares per chunk.
             let lane = l as u32;
-            let keep = (lane >= first) & (lane < last) & (e <= EXPONENT_MAX) & (fz > 0.0) & (fnrm > 0.0) & (wl >= WEIGHT_MIN);
-            w[l] = if keep { wl } else { 0.0 };
+            w[l] = if (lane >= first) & (lane < last) { wl } else { 0.0 };
         }
         w
+    }
+
+    /// One frame (mode `NoShift`, or a stack of one frame): `LANES` neighbouring centres of
+    /// row `y` at once, from `x0`, one centre per lane, so that no lane idles on a window
+    /// row shorter than a vector (7 samples for r = 3). The centres' windows must lie inside
+    /// the image horizontally (`radius <= x0`, `x0 + LANES + radius <= width`).
+    #[inline(always)]
+    fn centres_1frame<const PENALTY: bool>(&self, pl: &Planes, x0: usize, y: usize, height: usize, dst: &mut [f32]) {
+        debug_assert!(self.frames == 1 && x0 >= self.radius && x0 + LANES + self.radius <= pl.width);
+        let r = self.radius;
+        let at = |p: usize, i: usize| -> [f32; LANES] {
+            let s = pl.plane(p);
+            assert!(i + LANES <= s.len());
+            // SAFETY: `i + LANES <= s.len()` was just checked.
+            unsafe { *(s.as_ptr().add(i) as *const [f32; LANES]) }
+        };
+        let ci = pl.index(x0, y, 0);
+        let (cg, ca, cn) = ([at(GR, ci), at(GG, ci), at(GB, ci)], [at(AR, ci), at(AG, ci), at(AB, ci)], [at(NX, ci), at(NY, ci), at(NZ, ci)]);
+        let (cz, cc) = (at(Z, ci), [at(CR, ci), at(CG, ci), at(CB, ci)]);
+        let (inv_zmax, inv_nmax) = (1.0 / self.z_max, 1.0 / self.n_max);
+        let mut acc = Acc::default();
+        let (y0, y1) = (y.saturating_sub(r), (y + r).min(height - 1));
+        for qy in y0..=y1 {
+            let sp_row = &self.spatial[(qy + r - y) * self.row_stride..][..self.diameter];
+            for (ix, &sp) in sp_row.iter().enumerate() {
+                let qi = pl.index(x0 + ix - r, qy, 0);
+                let (qg, qa, qn) = ([at(GR, qi), at(GG, qi), at(GB, qi)], [at(AR, qi), at(AG, qi), at(AB, qi)], [at(NX, qi), at(NY, qi), at(NZ, qi)]);
+                let (qz, qc) = (at(Z, qi), [at(CR, qi), at(CG, qi), at(CB, qi)]);
+                let qpen = if PENALTY { at(PEN, qi) } else { [0.0; LANES] };
+                for l in 0..LANES {
+                    let lane3 = |v: &[[f32; LANES]; 3]| [v[0][l], v[1][l], v[2][l]];
+                    let w = self.weight(sp, lane3(&ca), lane3(&cg), lane3(&cn), cz[l], lane3(&qa), lane3(&qg), lane3(&qn), qz[l], qpen[l], inv_zmax, inv_nmax);
+                    acc.w[l] += w;
+                    acc.r[l] += w * qc[0][l];
+                    acc.g[l] += w * qc[1][l];
+                    acc.b[l] += w * qc[2][l];
+                }
+            }
+        }
+        for (l, px) in dst.chunks_exact_mut(3).take(LANES).enumerate() {
+            let den = acc.w[l];
+            let rgb = if den > 0.0 { [acc.r[l] / den, acc.g[l] / den, acc.b[l] / den] } else { [cc[0][l], cc[1][l], cc[2][l]] };
+            px.copy_from_slice(&rgb);
+        }
     }
 
     #[inline(always)]
@@ -347,6 +400,22 @@ impl Kernel {
 
     #[inline(always)]
     fn row_fast<const PENALTY: bool>(&self, pl: &Planes, k: usize, y: usize, height: usize, dst: &mut [f32]) {
+        let (w, r) = (pl.width, self.radius);
+        let mut x = 0;
+        if self.frames == 1 {
+            // Pixels near the left and right borders (clipped windows) one by one, the rest
+            // `LANES` centres at a time.
+            while x < w {
+                if x >= r && x + LANES + r <= w {
+                    self.centres_1frame::<PENALTY>(pl, x, y, height, &mut dst[3 * x..3 * (x + LANES)]);
+                    x += LANES;
+                } else {
+                    dst[3 * x..3 * x + 3].copy_from_slice(&self.pixel_fast::<PENALTY>(pl, k, x, y, height));
+                    x += 1;
+                }
+            }
+            return;
+        }
         for (x, px) in dst.chunks_exact_mut(3).enumerate() {
             px.copy_from_slice(&self.pixel_fast::<PENALTY>(pl, k, x, y, height));
         }

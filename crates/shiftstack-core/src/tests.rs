@@ -425,3 +425,29 @@ fn a_strip_without_its_halo_is_refused() {
     assert!(denoise_rows(&view, Mode::Shift, &p, f32::NAN, 13..27, &Exec::SERIAL).is_err());
     assert!(strip.view().strip_of(25, 40).is_err());
 }
+
+#[test]
+fn one_frame_rows_many_centres_at_once_match_the_reference() {
+    // Wide enough for whole chunks of centres between the borders (w >= LANES + 2r), and
+    // widths that leave a remainder; mode NoShift and a one-frame stack in mode Shift.
+    for (k, w, radius) in [(4, 60, 3), (3, 41, 2), (1, 37, 5), (2, 23, 3)] {
+        let mut s = synthetic(k, 13, w, 100 + w as u64);
+        s.color[3 * (6 * w + 20)] = f32::NAN;
+        let p = FilterParams { radius, ..params_wide() };
+        for mode in [Mode::NoShift, Mode::Shift] {
+            if mode == Mode::Shift && k != 1 {
+                continue;
+            }
+            let want = denoise(&s.view(), mode, &p, &with_path(KernelPath::Reference)).unwrap();
+            let base = denoise(&s.view(), mode, &p, &with_path(KernelPath::Fast(Isa::Baseline))).unwrap();
+            close(&base.hdr, &want.hdr, 1e-5);
+            for isa in Isa::available() {
+                let got = denoise(&s.view(), mode, &p, &with_path(KernelPath::Fast(isa))).unwrap();
+                assert_eq!(got.hdr, base.hdr, "{mode:?} {isa:?} w={w}");
+            }
+            let par = denoise(&s.view(), mode, &p, &Exec::with_threads(2)).unwrap();
+            let ser = denoise(&s.view(), mode, &p, &Exec::SERIAL).unwrap();
+            assert_eq!(par.hdr, ser.hdr);
+        }
+    }
+}
