@@ -140,7 +140,7 @@ class RenderJob:
         for name in [MANIFEST, REFERENCE_FILE, *(frame_file_name(k) for k in range(self.frames))]:
             remove_stale_temporaries(out / name)
         prior = _existing(out, plan)
-        self.offs = offs = make_offsets(offsets, self.frames)
+        self.offs = make_offsets(offsets, self.frames)
         self.done: dict[int, FrameEntry] = {}
         if prior is not None:
             by_file = {f.file: f for f in prior.frames}
