@@ -5,24 +5,30 @@ use crate::error::Result;
 use crate::exec::Exec;
 use crate::tonemap::Tonemap;
 
-/// Mean over the K frames of `frames` (K, H*W*3) after `map`, one output row at a time.
+/// Mean over the K frames of `frames` (K, H*W*3) after `map`, one output row at a time:
+/// each frame's row is mapped into a buffer (a loop that vectorises), then added in f64,
+/// frame by frame in order.
 fn mean_of_frames(
     frames: &[f32],
     k: usize,
     row_len: usize,
     exec: &Exec,
-    map: impl Fn(f32) -> f32 + Sync + Send,
+    map: impl Fn(&[f32], &mut [f32]) + Sync + Send,
 ) -> Result<Vec<f32>> {
     let n = frames.len() / k;
     let mut out = vec![0.0_f32; n];
     exec.for_each_row(&mut out, row_len, |row, dst| {
         let start = row * row_len;
-        for (i, v) in dst.iter_mut().enumerate() {
-            let mut sum = 0.0_f64;
-            for f in 0..k {
-                sum += f64::from(map(frames[f * n + start + i]));
+        let mut mapped = vec![0.0_f32; dst.len()];
+        let mut sum = vec![0.0_f64; dst.len()];
+        for f in 0..k {
+            map(&frames[f * n + start..][..dst.len()], &mut mapped);
+            for (s, &v) in sum.iter_mut().zip(&mapped) {
+                *s += f64::from(v);
             }
-            *v = (sum / k as f64) as f32;
+        }
+        for (d, s) in dst.iter_mut().zip(&sum) {
+            *d = (s / k as f64) as f32;
         }
     })?;
     Ok(out)
@@ -36,10 +42,10 @@ pub fn mean_tonemapped(
     tonemap: &Tonemap,
     exec: &Exec,
 ) -> Result<Vec<f32>> {
-    mean_of_frames(frames, k, width * 3, exec, |c| tonemap.channel(c))
+    mean_of_frames(frames, k, width * 3, exec, |src, dst| tonemap.map_slice(src, dst))
 }
 
 /// `(1/K) sum_k F_k`: the HDR output.
 pub fn mean_hdr(frames: &[f32], k: usize, width: usize, exec: &Exec) -> Result<Vec<f32>> {
-    mean_of_frames(frames, k, width * 3, exec, |c| c)
+    mean_of_frames(frames, k, width * 3, exec, |src, dst| dst.copy_from_slice(src))
 }
