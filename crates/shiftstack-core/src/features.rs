@@ -221,13 +221,14 @@ fn guide_of(color: [f32; 3], params: &FilterParams) -> [f32; 3] {
 /// `sum += v` where v is finite, elementwise; returns how many values were not.
 #[inline(always)]
 fn add_finite(sum: &mut [f32], values: &[f32]) -> usize {
-    let mut bad = 0usize;
+    // A 32-bit counter: a 64-bit one splits every vector of the loop in two.
+    let mut bad = 0u32;
     for (s, &v) in sum.iter_mut().zip(values) {
         let ok = v.is_finite();
-        bad += usize::from(!ok);
+        bad += u32::from(!ok);
         *s += if ok { v } else { 0.0 };
     }
-    bad
+    bad as usize
 }
 
 /// Rows `rows` of every frame, for the 3D window of mode `Shift`. Non-finite values are
@@ -339,19 +340,24 @@ pub fn fill_average(
             let g_all = &mut guides[3 * j * w..3 * (j + 1) * w];
             let (g_r, rest) = g_all.split_at_mut(w);
             let (g_g, g_b) = rest.split_at_mut(w);
-            let mut bad = 0usize;
-            for x in 0..w {
-                let (r, gr, b) = (col[3 * x], col[3 * x + 1], col[3 * x + 2]);
+            // Zipped iterators (no indices, so no bounds checks) and a 32-bit counter keep
+            // this loop in whole vectors.
+            let mut bad = 0u32;
+            let sums3 = c_r.iter_mut().zip(c_g.iter_mut()).zip(c_b.iter_mut());
+            let guides3 = g_r.iter_mut().zip(g_g.iter_mut()).zip(g_b.iter_mut());
+            for (px, (((sr, sg), sb), ((dr, dg), db))) in col.chunks_exact(3).zip(sums3.zip(guides3)) {
+                let (r, gr, b) = (px[0], px[1], px[2]);
                 let ok = usable(r) & usable(gr) & usable(b);
-                bad += usize::from(!ok);
+                bad += u32::from(!ok);
                 let (r, gr, b) = if ok { (r, gr, b) } else { (0.0, 0.0, 0.0) };
-                c_r[x] += r;
-                c_g[x] += gr;
-                c_b[x] += b;
-                g_r[x] = r;
-                g_g[x] = gr;
-                g_b[x] = b;
+                *sr += r;
+                *sg += gr;
+                *sb += b;
+                *dr = r;
+                *dg = gr;
+                *db = b;
             }
+            let bad = bad as usize;
             let bad_aux = add_finite(s_a, alb) + add_finite(s_n, nrm);
             for (sum, &d) in s_z.iter_mut().zip(dep) {
                 *sum += normalise_depth(d, scale, params.z_max);
