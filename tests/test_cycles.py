@@ -102,3 +102,16 @@ def test_render_a_stack_with_cycles(tmp_path, blend):
     assert not np.array_equal(s.color[0], s.color[1])
     res = shiftstack.denoise(s)
     assert np.isfinite(res.hdr).all()
+
+
+def test_cycles_on_a_cluster_equals_a_local_cycles_render(tmp_path, blend):
+    pytest.importorskip("dask.distributed")
+    base = [sys.executable, "-m", "shiftstack", "render", str(blend), "--frames", "3", "--spp", "4",
+            "--width", "20", "--render-threads", "1", "--no-progress"]
+    for name, extra in (("local", []), ("cluster", ["--cluster", "local:2", "--transfer", "send"])):
+        r = subprocess.run([*base, "--out", str(tmp_path / name), *extra], capture_output=True,
+                           text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+    a, b = shiftstack.load_stack(tmp_path / "local"), shiftstack.load_stack(tmp_path / "cluster")
+    for name in ("color", "albedo", "normal", "depth"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
