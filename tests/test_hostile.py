@@ -225,10 +225,8 @@ def test_atheris_finds_nothing_in_the_loaders(tmp_path, frame_bytes):
     corpus.mkdir()
     (corpus / "frame.exr").write_bytes(frame_bytes)
     (tmp_path / "mcorpus").mkdir()
-    m = json.loads((REPO / "tests" / "data" / "manifest.json").read_text()) \
-        if (REPO / "tests" / "data" / "manifest.json").exists() else {
-            "version": 1, "width": 8, "height": 6,
-            "frames": [{"file": "frame_0000.exr", "offset": [0.0, 0.0]}]}
+    m = {"version": 1, "width": 8, "height": 6,
+         "frames": [{"file": "frame_0000.exr", "offset": [0.0, 0.0]}]}
     (tmp_path / "mcorpus" / "m.json").write_text(json.dumps(m))
     for target, c, runs in (("frame", corpus, 4000), ("manifest", tmp_path / "mcorpus", 20000)):
         r = subprocess.run([sys.executable, str(REPO / "fuzz" / "fuzz_frame.py"), target, str(c),

@@ -90,12 +90,10 @@ def test_depth_scale_comes_from_every_frame_and_strip(tmp_path):
     s.depth[2, 2 * BAND + 1, 4] = 50.0  # the largest depth: last frame, last strip
     s.depth[0, 5, 5] = np.inf
     s.save(tmp_path / "s")
-    with StackFiles(tmp_path / "s") as f:
-        assert f.depth_scale(BAND) == 50.0
+    assert StackFiles(tmp_path / "s").depth_scale(BAND) == 50.0
     s.depth[:] = np.inf
     s.save(tmp_path / "misses")
-    with StackFiles(tmp_path / "misses") as f:
-        assert f.depth_scale(BAND) == 1.0
+    assert StackFiles(tmp_path / "misses").depth_scale(BAND) == 1.0
 
 
 def test_a_failure_leaves_earlier_outputs_and_no_temporary_files(tmp_path, tall):

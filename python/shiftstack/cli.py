@@ -1,4 +1,5 @@
-"""The `shiftstack` command line: render, denoise, info, bench.
+"""The `shiftstack` command line: render, denoise, watch, view, batch, import, info, bench,
+eval.
 
 Exit status: 0 on success, 2 on bad usage or bad input (one line on stderr), 1 on an
 internal error. A failed command leaves earlier outputs intact (every write is atomic and

@@ -34,7 +34,7 @@ import numpy as np
 from .errors import DependencyError, RenderError, ShiftstackError
 
 __all__ = ["TRANSFERS", "connect", "render_on_cluster", "BatchJob", "run_batch",
-           "filter_strip", "FrameFailure"]
+           "filter_strip_from_files", "FrameFailure"]
 
 TRANSFERS = ("shared", "send")
 #: Retries of a task that raised, before its frame is reported as failed.
@@ -130,35 +130,13 @@ def render_pass_task(spec: dict[str, Any], k: int, offset: tuple[float, float], 
     return k, _renderer(spec).render_color(offset, n, seeds)
 
 
-def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, depth: np.ndarray,
-                 offsets: np.ndarray, strip: tuple[int, int, int, int, float],
-                 params: dict[str, Any], average: bool, threads: int = 0,
-                 kernel: str = "auto") -> dict[str, Any]:
-    """The filter of one strip (and the plain average of its output rows): the unit of work
-    of out-of-core denoising, here or on a worker."""
-    from . import _core
-
-    # Arrays that crossed the network may arrive unaligned in their message buffer, which
-    # the core refuses: copy those (and only those) into aligned, contiguous memory.
-    color, albedo, normal, depth = (np.require(a, np.float32, ["C", "A"])
-                                    for a in (color, albedo, normal, depth))
-    offsets = np.require(offsets, np.float64, ["C", "A"])
-    res = _core.denoise(color, albedo, normal, depth, offsets, threads=threads, kernel=kernel,
-                        strip=strip, **params)
-    if average:
-        i0, _, o0, o1, _ = strip
-        res["average"] = _core.average(np.ascontiguousarray(color[:, o0 - i0:o1 - i0]))[0]
-    return res
-
-
 def filter_strip_from_files(stack: str, rows: tuple[int, int], strip: tuple[int, int, int, int, float],
                             params: dict[str, Any], average: bool, keep_frames: bool) -> dict[str, Any]:
     """`filter_strip` on rows read by the worker from a stack directory it can see."""
-    from .stream import StackFiles
+    from .stream import StackFiles, filter_strip
 
-    with StackFiles(stack) as files:
-        color, albedo, normal, depth = files.read(*rows)
-        res = filter_strip(color, albedo, normal, depth, files.offsets, strip, params, average)
+    files = StackFiles(stack)
+    res = filter_strip(*files.read(*rows), files.offsets, strip, params, average)
     if not keep_frames:
         res["frames"] = None
     return res

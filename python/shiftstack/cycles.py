@@ -110,7 +110,7 @@ class CyclesRenderer:
 
     def _render(self, offset: tuple[float, float], spp: int, seed: int) -> dict[str, np.ndarray]:
         from .exr import read_all_channels
-        from .importers import _frame, detect_layout
+        from .importers import detect_layout, layout_arrays
 
         side = max(self.width, self.height)
         out = self._tmp / "frame.exr"
@@ -120,7 +120,7 @@ class CyclesRenderer:
         if not out.is_file():
             raise RenderError(f"{self.scene_info['name']}: Cycles wrote no {out.name}")
         ch, _ = read_all_channels(out, (self.width, self.height))
-        fr = _frame(ch, detect_layout(set(ch), "cycles", str(out)), str(out))
+        fr = layout_arrays(ch, detect_layout(set(ch), "cycles", str(out)), str(out))
         out.unlink()
         return fr
 

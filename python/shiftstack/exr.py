@@ -26,7 +26,7 @@ __all__ = [
 ]
 
 
-_STDERR_LOCK = threading.Lock()
+_FD_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
@@ -35,7 +35,7 @@ def _library_messages() -> Iterator[list[str]]:
     runs (it reports damaged files there, besides raising or not), so that our one-line
     errors can quote it and the terminal gets no stray lines."""
     lines: list[str] = []
-    with _STDERR_LOCK, tempfile.TemporaryFile(mode="w+b") as sink:
+    with _FD_LOCK, tempfile.TemporaryFile(mode="w+b") as sink:
         for stream in (sys.stdout, sys.stderr):
             try:
                 stream.flush()
@@ -266,15 +266,16 @@ class RowReader:
         except Exception as e:
             raise StackFormatError(f"{self.path}: not a readable OpenEXR file ({_one_line(e)})") from None
 
-    def read(self, y0: int, y1: int) -> dict[str, np.ndarray]:
+    def read(self, y0: int, y1: int, channels: list[str] | None = None) -> dict[str, np.ndarray]:
+        """Rows y0..y1 of `channels` (default: all the reader's)."""
+        names = self.channels if channels is None else channels
         if not 0 <= y0 < y1 <= self.height:
             raise ValueError(f"rows {y0}..{y1} are outside 0..{self.height}")
         f = self._open()
         said: list[str] = []
         try:
             with _library_messages() as said:
-                data = f.channels(self.channels, _float_type(), self._y_min + y0,
-                                  self._y_min + y1 - 1)
+                data = f.channels(names, _float_type(), self._y_min + y0, self._y_min + y1 - 1)
         except Exception as e:
             raise StackFormatError(
                 f"{self.path}: cannot read rows {y0}..{y1} ({_why(e, said)}; the file may be "
@@ -284,16 +285,13 @@ class RowReader:
             f.close()
         rows = y1 - y0
         out = {}
-        for name, raw in zip(self.channels, data):
+        for name, raw in zip(names, data):
             a = np.frombuffer(raw, dtype=np.float32)
             if a.size != rows * self.width:
                 raise StackFormatError(f"{self.path}: channel {name!r} gave {a.size} values for "
                                        f"{rows} rows of {self.width}")
             out[name] = a.reshape(rows, self.width)
         return out
-
-    def close(self) -> None:
-        """Nothing to release (the file is open only during a read); kept for symmetry."""
 
 
 class RowWriter:

@@ -30,7 +30,7 @@ from .exr import read_all_channels
 from .stack import OFFSET_SEQUENCES, make_offsets
 from .stackdir import FrameEntry, Manifest, frame_file_name, write_frame, write_manifest
 
-__all__ = ["LAYOUTS", "Layout", "detect_layout", "import_frames", "read_offsets_file"]
+__all__ = ["LAYOUTS", "Layout", "detect_layout", "import_frames", "layout_arrays", "read_offsets_file"]
 
 LAYOUTS = ("auto", "shiftstack", "cycles", "pbrt", "mitsuba")
 #: Cycles' background depth is 1e10; anything this far is a miss.
@@ -132,7 +132,9 @@ def detect_layout(names: set[str], layout: str, where: str) -> Layout:
                            f"layout (expected {expected}); the file has {have}")
 
 
-def _frame(ch: dict[str, np.ndarray], lay: Layout, where: str) -> dict[str, np.ndarray]:
+def layout_arrays(ch: dict[str, np.ndarray], lay: Layout, where: str) -> dict[str, np.ndarray]:
+    """The colour, albedo, normal and depth arrays (and metadata) of a file's channels in
+    layout `lay`, with the layout's conversions (pbrt's |P|, Cycles' background depth)."""
     shapes = {ch[c].shape for c in lay.color + lay.albedo + lay.normal + lay.depth}
     if len(shapes) != 1:
         raise StackFormatError(f"{where}: channels of different sizes {sorted(shapes)}")
@@ -206,7 +208,7 @@ def import_frames(files: list[str], out: str | os.PathLike[str], *, layout: str 
     for f in files:
         ch, header = read_all_channels(f)
         lay = detect_layout(set(ch), layout, str(f))
-        frames.append(_frame(ch, lay, str(f)))
+        frames.append(layout_arrays(ch, lay, str(f)))
         headers.append(header)
         layouts.append(lay)
     shape = frames[0]["color"].shape[:2]

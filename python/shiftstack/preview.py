@@ -85,6 +85,7 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
                    tile_rows: int | None = None, **params: Any) -> dict[str, Any]:
     """Filters the frames a stack has so far and rewrites its previews; returns the new
     progress record (also written to `preview/progress.json`)."""
+    from .exr import RowReader
     from .stream import denoise_stack_dir
 
     d = stack_dir(path)
@@ -98,20 +99,17 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
     files = {"average": pv / "average.exr", "filtered": pv / "filtered.exr"}
     t0 = time.perf_counter()
     note = None
-    try:
-        res = denoise_stack_dir(d, out=files["filtered"], png=pv / "filtered.png",
-                                noisy_png=pv / "average.png", noisy_out=files["average"],
-                                reference=ref if ref_ok else None, threads=threads,
-                                tile_rows=tile_rows, **params)
-    except StackFormatError as e:
-        if not ref_ok or REFERENCE_FILE not in str(e):
-            raise
-        # A reference that does not fit the stack must not stop the previews.
-        note = f"reference not used: {e}"
-        ref_ok = False
-        res = denoise_stack_dir(d, out=files["filtered"], png=pv / "filtered.png",
-                                noisy_png=pv / "average.png", noisy_out=files["average"],
-                                threads=threads, tile_rows=tile_rows, **params)
+    if ref_ok:
+        # A reference that does not fit the stack must not stop the previews: its header is
+        # checked here (no pixels read), and it is left out with a note.
+        try:
+            RowReader(ref, ["R", "G", "B"], m.width, m.height, what="reference")
+        except StackFormatError as e:
+            note, ref_ok = f"reference not used: {e}", False
+    res = denoise_stack_dir(d, out=files["filtered"], png=pv / "filtered.png",
+                            noisy_png=pv / "average.png", noisy_out=files["average"],
+                            reference=ref if ref_ok else None, threads=threads,
+                            tile_rows=tile_rows, **params)
     metrics = None
     if res.metrics is not None:
         metrics = {"average": dict(res.metrics["average"]),

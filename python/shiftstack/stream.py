@@ -25,13 +25,13 @@ import numpy as np
 
 from . import _core
 from .atomic import remove_stale_temporaries
-from .denoise import _nonneg_int, check_kernel, validate_params
+from .denoise import DEFAULTS, _nonneg_int, check_kernel, validate_params
 from .exr import RowReader, RowWriter
 from .images import PngRowWriter
 from .metrics import StripErrors
 from .stackdir import FRAME_CHANNELS, Manifest, frame_file_name, frame_path, read_manifest, stack_dir
 
-__all__ = ["StripResult", "StackFiles", "check_reference", "default_tile_rows", "denoise_stack_dir"]
+__all__ = ["StripResult", "StackFiles", "default_tile_rows", "denoise_stack_dir", "filter_strip"]
 
 _CHANNELS = tuple(c for names in FRAME_CHANNELS.values() for c in names)
 
@@ -77,14 +77,8 @@ class StackFiles:
         m = self.manifest
         self.width, self.height, self.frames = m.width, m.height, len(m.frames)
         self.offsets = np.array([f.offset for f in m.frames], dtype=np.float64)
-        self._readers: list[RowReader] = []
-        try:
-            for f in m.frames:
-                self._readers.append(RowReader(frame_path(self.dir, f.file), _CHANNELS,
-                                               m.width, m.height, "frame", "the manifest says"))
-        except BaseException:
-            self.close()
-            raise
+        self._readers = [RowReader(frame_path(self.dir, f.file), _CHANNELS, m.width, m.height,
+                                   "frame", "the manifest says") for f in m.frames]
 
     def read(self, y0: int, y1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Rows y0..y1 of every frame: color, albedo, normal (K, n, W, 3), depth (K, n, W)."""
@@ -103,27 +97,13 @@ class StackFiles:
     def depth_scale(self, rows: int) -> float:
         """The stack-wide depth normalisation (the largest finite, positive depth; 1 where
         every pixel is a miss), from the depth channels read `rows` rows at a time."""
+        z = FRAME_CHANNELS["depth"][0]
         best = 0.0
         for reader in self._readers:
-            z = RowReader(reader.path, ["Z"], self.width, self.height)
-            try:
-                for y0 in range(0, self.height, rows):
-                    part = z.read(y0, min(self.height, y0 + rows))["Z"]
-                    best = max(best, _core.depth_max(np.ascontiguousarray(part)))
-            finally:
-                z.close()
+            for y0 in range(0, self.height, rows):
+                part = reader.read(y0, min(self.height, y0 + rows), [z])[z]
+                best = max(best, _core.depth_max(np.ascontiguousarray(part)))
         return best if best > 0 else 1.0
-
-    def close(self) -> None:
-        for r in self._readers:
-            r.close()
-        self._readers = []
-
-    def __enter__(self) -> StackFiles:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 class _Outputs:
@@ -191,7 +171,7 @@ def denoise_stack_dir(
     sent (`transfer="send"`) or read by the workers from the same path (`"shared"`). The
     result is bitwise the local one.
     """
-    p = validate_params(**{**_defaults(), **params})
+    p = validate_params(**{**DEFAULTS, **params})
     threads = _nonneg_int("threads", threads)
     kernel = check_kernel(kernel)
     if transfer not in ("send", "shared"):
@@ -201,29 +181,40 @@ def denoise_stack_dir(
     if isinstance(tile_rows, bool) or not isinstance(tile_rows, (int, np.integer)) or tile_rows < 1:
         raise ValueError(f"tile_rows must be an integer >= 1, got {tile_rows!r}")
     t0 = time.perf_counter()
-    with StackFiles(stack) as files:
-        plan = _core.strips(files.height, int(tile_rows), p["radius"])
-        ref = (RowReader(reference, ["R", "G", "B"], files.width, files.height, what="reference")
-               if reference is not None else None)
-        paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
-                 "frames_out": frames_out}
-        return _run(files, plan, ref, p, progress, t0, paths,
-                    source={"threads": threads, "kernel": kernel, "cluster": cluster,
-                            "transfer": transfer})
+    files = StackFiles(stack)
+    plan = _core.strips(files.height, int(tile_rows), p["radius"])
+    ref = (RowReader(reference, ["R", "G", "B"], files.width, files.height, what="reference")
+           if reference is not None else None)
+    paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
+             "frames_out": frames_out}
+    return _run(files, plan, ref, p, progress, t0, paths,
+                source={"threads": threads, "kernel": kernel, "cluster": cluster,
+                        "transfer": transfer})
 
 
-def _defaults() -> dict[str, Any]:
-    from .denoise import DEFAULTS
-
-    return dict(DEFAULTS)
+def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, depth: np.ndarray,
+                 offsets: np.ndarray, strip: tuple[int, int, int, int, float],
+                 params: dict[str, Any], average: bool, threads: int = 0,
+                 kernel: str = "auto") -> dict[str, Any]:
+    """The filter of one strip (and the plain average of its output rows): the unit of work
+    of out-of-core denoising, here or on a cluster's worker."""
+    # Arrays that crossed the network may arrive unaligned in their message buffer, which
+    # the core refuses: copy those (and only those) into aligned, contiguous memory.
+    color, albedo, normal, depth = (np.require(a, np.float32, ["C", "A"])
+                                    for a in (color, albedo, normal, depth))
+    offsets = np.require(offsets, np.float64, ["C", "A"])
+    res = _core.denoise(color, albedo, normal, depth, offsets, threads=threads, kernel=kernel,
+                        strip=strip, **params)
+    if average:
+        i0, _, o0, o1, _ = strip
+        res["average"] = _core.average(np.ascontiguousarray(color[:, o0 - i0:o1 - i0]))[0]
+    return res
 
 
 def _local_strips(files: StackFiles, plan: list[Any], strip_of: Any, p: dict[str, Any],
                   average: bool, threads: int, kernel: str) -> Iterator[dict[str, Any]]:
     """Filtered strips in order, computed here; a reader thread decodes the next strip
     while the core filters this one."""
-    from .cluster import filter_strip
-
     with ThreadPoolExecutor(1, thread_name_prefix="shiftstack-read") as pool:
         pending: Future[Any] = pool.submit(files.read, *plan[0][1])
         for i in range(len(plan)):
@@ -239,7 +230,7 @@ def _cluster_strips(client: Any, transfer: str, files: StackFiles, plan: list[An
                     ) -> Iterator[dict[str, Any]]:
     """Filtered strips in order, computed by the cluster's workers, a bounded number in
     flight (this process never holds more than that many strips)."""
-    from .cluster import filter_strip, filter_strip_from_files
+    from .cluster import filter_strip_from_files
 
     window = max(2, len(client.scheduler_info(n_workers=-1).get("workers", {})) + 1)
     token = os.urandom(4).hex()
@@ -355,9 +346,4 @@ def _bar(progress: bool, rows: int) -> Any:
     from tqdm import tqdm
 
     return tqdm(total=rows, unit="row", desc="denoise", file=sys.stderr, dynamic_ncols=True)
-
-
-def check_reference(path: str | os.PathLike[str], width: int, height: int) -> None:
-    """Raises `StackFormatError` unless `path` is an EXR of R, G, B of the given size."""
-    RowReader(path, ["R", "G", "B"], width, height, what="reference").close()
 

@@ -135,13 +135,19 @@ impl Planes {
     }
 }
 
-/// The largest finite, positive depth of all frames; 1 where every pixel is a miss.
-pub fn depth_scale(depth: &[f32]) -> f32 {
-    let m = depth
+/// The largest finite, positive depth of `depth`; 0 where every pixel is a miss. Maxima of
+/// parts combine (out-of-core filtering scans the stack strip by strip).
+pub fn depth_max(depth: &[f32]) -> f32 {
+    depth
         .iter()
         .copied()
         .filter(|d| d.is_finite() && *d > 0.0)
-        .fold(0.0_f32, f32::max);
+        .fold(0.0_f32, f32::max)
+}
+
+/// The stack's depth normalisation: [`depth_max`], or 1 where every pixel is a miss.
+pub fn depth_scale(depth: &[f32]) -> f32 {
+    let m = depth_max(depth);
     if m > 0.0 {
         m
     } else {
@@ -426,5 +432,6 @@ mod tests {
             assert_eq!(normalise_depth(miss, 4.0, 0.1), 1.1);
         }
         assert_eq!(depth_scale(&[0.0, f32::INFINITY]), 1.0);
+        assert_eq!(depth_max(&[0.0, f32::INFINITY]), 0.0);
     }
 }

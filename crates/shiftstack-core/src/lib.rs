@@ -20,7 +20,7 @@ pub mod tiles;
 pub mod tonemap;
 
 pub use denoise::{average, denoise, denoise_rows, Denoised};
-pub use features::{depth_scale, COLOR_MAX};
+pub use features::{depth_max, depth_scale, COLOR_MAX};
 pub use filter::{input_rows, BAND_ROWS};
 pub use error::{Error, Result};
 pub use exec::{Exec, Progress};

@@ -246,10 +246,7 @@ fn denoise<'py>(
 #[pyfunction]
 fn depth_max(py: Python<'_>, depth: numpy::PyReadonlyArrayDyn<'_, f32>) -> PyResult<f32> {
     let z = slice("depth", &depth)?;
-    let m = py.detach(|| core::depth_scale(z));
-    // depth_scale answers 1 for "no hit"; a strip must say "none" so that maxima combine.
-    let any = py.detach(|| z.iter().any(|d| d.is_finite() && *d > 0.0));
-    Ok(if any { m } else { 0.0 })
+    Ok(py.detach(|| core::depth_max(z)))
 }
 
 /// strips(height, tile_rows, radius) -> [((out_start, out_end), (in_start, in_end)), ...]:
