@@ -39,7 +39,10 @@ demo: build
 		--reference-spp 1024 --out $(OUT)/stack
 	$(VENV)/bin/shiftstack denoise $(OUT)/stack --out $(OUT)/denoised.exr \
 		--png $(OUT)/denoised.png --noisy-png $(OUT)/noisy.png
-	@echo "wrote $(OUT)/noisy.png (plain average), $(OUT)/denoised.png, $(OUT)/denoised.exr"
+	$(VENV)/bin/shiftstack denoise $(OUT)/stack --mode shift --out $(OUT)/denoised-shift.exr \
+		--png $(OUT)/denoised-shift.png
+	@echo "wrote $(OUT)/noisy.png (plain average), $(OUT)/denoised.png and .exr (mode adaptive)," \
+		"$(OUT)/denoised-shift.png and .exr (the paper's filter)"
 
 test-rust:
 	cargo test -p shiftstack-core --release --quiet

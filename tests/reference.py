@@ -136,3 +136,118 @@ def reference_denoise(color, albedo, normal, depth, offsets, *, mode="shift", ra
         hdr = np.where(den[..., None] > 0, num / den[..., None], ca)
     return {"frames": None, "hdr": hdr, "ldr": tonemap(hdr, tonemap_op, exposure),
             "nonfinite": nonfinite, "nonfinite_aux": aux_bad}
+
+
+# ---------------------------------------------------------------------------------------
+# mode "adaptive" (README "The adaptive mode"): written from that text, float64, loops over
+# window offsets, vectorised over pixels.
+
+ADAPTIVE = {"search_radius": 7, "patch_radius": 1, "k_c": (0.45, 1.0), "k_f": 0.6,
+            "alpha": 1.0, "tau": 1e-3, "albedo_floor": 0.02, "select_radius": 3}
+
+
+def _clamped(a, dy, dx):
+    """b[y, x] = a[clamp(y + dy), clamp(x + dx)]."""
+    h, w = a.shape[:2]
+    ys = np.clip(np.arange(h) + dy, 0, h - 1)
+    xs = np.clip(np.arange(w) + dx, 0, w - 1)
+    return a[ys][:, xs]
+
+
+def _box(a, radius):
+    """Mean over the (2 radius + 1)^2 window, positions clamped to the image."""
+    out = np.zeros_like(a)
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            out += _clamped(a, dy, dx)
+    return out / (2 * radius + 1) ** 2
+
+
+def _mean_and_variance(x):
+    """Per pixel mean over frames and the variance of that mean (sample variance / K)."""
+    k = x.shape[0]
+    m = x.mean(axis=0)
+    v = ((x - m) ** 2).sum(axis=0) / (k * (k - 1))
+    return m, v
+
+
+def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="srgb",
+                       exposure=1.0, demodulate=True, feature_variance=True, select=True,
+                       noise="pixel", features="mean", **overrides):
+    """The shipped mode with every switch on its default; the switches turn one idea off
+    each, for the ablation study (scripts/ablation_adaptive.py): `demodulate=False` filters
+    colour, not colour / albedo; `feature_variance=False` ignores the features' spread;
+    `select=False` keeps the first candidate everywhere; `noise="global"` normalises colour
+    distances by the image's mean variance instead of each pixel's; `features="first"` takes
+    the features of frame 0 instead of the frames' mean; `noise="smoothed"` averages the
+    variance over a (2 variance_radius + 1)^2 box; `spatial_sigma` multiplies the weights by
+    a Gaussian of the offset (the shipped window is flat)."""
+    p = {**ADAPTIVE, **overrides}
+    if features == "first":
+        albedo = np.repeat(np.asarray(albedo)[:1], len(albedo), axis=0)
+        normal = np.repeat(np.asarray(normal)[:1], len(normal), axis=0)
+        depth = np.repeat(np.asarray(depth)[:1], len(depth), axis=0)
+    c, alb, nrm, z, nonfinite, aux_bad = _prepare(color, albedo, normal, depth, z_max)
+    K, H, W, _ = c.shape
+    mu = c.mean(axis=0)
+    if K < 2:  # no spread to measure the noise by: the average is the answer
+        return {"hdr": mu, "ldr": tonemap(mu, tonemap_op, exposure), "nonfinite": nonfinite,
+                "nonfinite_aux": aux_bad, "choice": None}
+    _, v = _mean_and_variance(c)
+    feats = []
+    for f in (alb, nrm, z[..., None]):
+        m, fv = _mean_and_variance(f)
+        fv = fv.mean(axis=-1) if feature_variance else np.zeros((H, W))
+        gy = np.gradient(m, axis=0) if H > 1 else 0 * m
+        gx = np.gradient(m, axis=1) if W > 1 else 0 * m
+        g2 = (gx ** 2 + gy ** 2).mean(axis=-1)
+        inv = 1.0 / (p["k_f"] ** 2 * np.maximum(p["tau"], np.maximum(fv, g2)))
+        feats.append((m, fv, inv))
+    s = np.maximum(feats[0][0], p["albedo_floor"]) if demodulate else np.ones_like(mu)
+    e, ve = mu / s, v / s ** 2
+    if noise == "global":
+        ve = np.broadcast_to(ve.mean(axis=(0, 1)), ve.shape)
+    elif noise == "smoothed":
+        ve = _box(ve, p.get("variance_radius", 1))
+    scales = list(p["k_c"]) + [None]  # None: the features-only candidate
+    num = np.zeros((len(scales), H, W, 3))
+    den = np.zeros((len(scales), H, W))
+    R, f, alpha = p["search_radius"], p["patch_radius"], p["alpha"]
+    for dy in range(-R, R + 1):
+        for dx in range(-R, R + 1):
+            eq, vq = _clamped(e, dy, dx), _clamped(ve, dy, dx)
+            inside = _shifted(np.ones((H, W)), dy, dx)[1]
+            phi = np.zeros((H, W))
+            for m, fv, inv in feats:
+                mq, fvq = _clamped(m, dy, dx), _clamped(fv, dy, dx)
+                d = ((m - mq) ** 2).mean(axis=-1) - (fv + np.minimum(fv, fvq))
+                phi = np.maximum(phi, d * inv)
+            wf = np.exp(-phi)
+            for i, kc in enumerate(scales):
+                if kc is None:
+                    w = wf
+                else:
+                    t = ((e - eq) ** 2 - alpha * (ve + np.minimum(ve, vq))) / (1e-10 + kc * kc * (ve + vq))
+                    dc = _box(t.mean(axis=-1), f)
+                    w = np.minimum(np.exp(-np.maximum(dc, 0.0)), wf)
+                if p.get("spatial_sigma"):
+                    w = w * np.exp(-(dx * dx + dy * dy) / (2 * p["spatial_sigma"] ** 2))
+                w = np.where(inside, w, 0.0)
+                num[i] += w[..., None] * eq
+                den[i] += w
+    cands = [s * num[i] / den[i][..., None] for i in range(len(scales))]
+    if not select:
+        hdr = cands[0]
+        return {"hdr": hdr, "ldr": tonemap(hdr, tonemap_op, exposure), "nonfinite": nonfinite,
+                "nonfinite_aux": aux_bad, "choice": None}
+    # SURE of each candidate (the centre weight is 1, so dF/dmu = 1 / sum of weights),
+    # and of the unfiltered average; relative to the first candidate's luminance.
+    sure = [((x - mu) ** 2 - v + 2 * v / den[i][..., None]).sum(axis=-1) for i, x in enumerate(cands)]
+    sure.append(v.sum(axis=-1))
+    cands.append(mu)
+    norm = cands[0].mean(axis=-1) ** 2 + 1e-2
+    score = np.stack([_box(x / norm, p["select_radius"]) for x in sure])
+    choice = np.argmin(score, axis=0)
+    hdr = np.take_along_axis(np.stack(cands), choice[None, ..., None], 0)[0]
+    return {"hdr": hdr, "ldr": tonemap(hdr, tonemap_op, exposure), "nonfinite": nonfinite,
+            "nonfinite_aux": aux_bad, "choice": choice}

@@ -32,7 +32,8 @@ def test_denoise_writes_exr_and_pngs_equal_to_the_api(tmp_path, stack_dir):
     s, d = stack_dir
     out = tmp_path / "den.exr"
     r = run("denoise", d, "--out", out, "--png", tmp_path / "den.png",
-            "--noisy-png", tmp_path / "noisy.png", "--radius", "2", "--k-col", "0.5")
+            "--noisy-png", tmp_path / "noisy.png", "--mode", "shift", "--radius", "2",
+            "--k-col", "0.5")
     assert r.returncode == 0, r.stderr
     want = shiftstack.denoise(s, radius=2, k_col=0.5)
     ch = read_channels(out)
@@ -47,9 +48,12 @@ def test_denoise_writes_exr_and_pngs_equal_to_the_api(tmp_path, stack_dir):
 def test_denoise_noshift_and_frames_out(tmp_path, stack_dir):
     _, d = stack_dir
     assert main(["denoise", str(d), "--out", str(tmp_path / "a.exr"), "--mode", "noshift"]) == 0
-    assert main(["denoise", str(d), "--out", str(tmp_path / "b.exr"),
+    assert main(["denoise", str(d), "--out", str(tmp_path / "b.exr"), "--mode", "shift",
                  "--frames-out", str(tmp_path / "frames")]) == 0
     assert len(list((tmp_path / "frames").glob("*.exr"))) == 3
+    # the default mode, adaptive, has no filtered frames: refused, not silently skipped
+    r = run("denoise", d, "--out", tmp_path / "c.exr", "--frames-out", tmp_path / "f2")
+    assert r.returncode == 2 and "mode shift" in r.stderr and not (tmp_path / "c.exr").exists()
 
 
 def test_info(stack_dir):

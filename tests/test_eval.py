@@ -39,6 +39,24 @@ def test_every_method_is_present_or_skipped_with_a_reason(study):
 
 
 @pytest.mark.render
+def test_adaptive_never_makes_an_image_worse_than_the_average(study):
+    """The issue's rule: on every scene and budget of the quick study, mode adaptive is at
+    least as good as the plain average by every metric."""
+    _, res = study
+    higher = {"psnr", "ssim"}
+    checked = 0
+    for scene in res["scenes"]:
+        for n in (16, 64):
+            rows = {r["method"]: r for r in res["rows"] if r["spp"] == n and r["scene"] == scene}
+            avg, ada = rows["average"], rows["adaptive"]
+            for key in ("psnr", "ssim", "flip", "relmse", "relmse_trim", "smape"):
+                better = ada[key] >= avg[key] if key in higher else ada[key] <= avg[key]
+                assert better, (scene, n, key, ada[key], avg[key])
+                checked += 1
+    assert checked == 2 * 2 * 6
+
+
+@pytest.mark.render
 def test_every_number_is_finite(study):
     _, res = study
     for r in res["rows"]:
@@ -78,10 +96,10 @@ def test_rerun_reuses_the_cache(study, tmp_path):
     from shiftstack.evaluation.runner import run_eval
 
     out, res = study
-    cache = out / "cache" / "cornell" / "w48"
+    cache = out / "cache" / "cornell" / "w96"
     before = {p: p.stat().st_mtime_ns for p in cache.rglob("*.exr")}
     assert len(before) > 8
-    cfg = EvalConfig(name="test", width=48, budgets=[16], frames=[4], reference_spp=256,
+    cfg = EvalConfig(name="test", width=96, budgets=[16], frames=[4], reference_spp=1024,
                      methods=["average"], crop=16, shared_scenes=False)
     run_eval(["cornell"], out, cfg, progress=False, log=lambda m: None)
     after = {p: p.stat().st_mtime_ns for p in cache.rglob("*.exr")}

@@ -107,7 +107,7 @@ def test_denoise_killed_at_random_leaves_old_or_complete_outputs(tmp_path, big_s
     out.write_bytes(b"old exr")
     png.write_bytes(b"old png")
     cmd = [sys.executable, "-m", "shiftstack", "denoise", str(big_stack), "--out", str(out),
-           "--png", str(png), "--tile-rows", "32", "--no-progress"]
+           "--png", str(png), "--tile-rows", "32", "--no-progress", "--mode", "shift"]
     full = timed([*cmd[:6], str(tmp_path / "t.exr"), "--png", str(tmp_path / "t.png"), *cmd[9:]])
     kills = 0
     for _ in range(8):
@@ -135,7 +135,8 @@ def test_preview_writer_killed_at_random_leaves_readable_previews(tmp_path, big_
     for f in big_stack.iterdir():
         (d / f.name).write_bytes(f.read_bytes())
     # A wide window, so that one preview takes a few seconds.
-    cmd = [sys.executable, "-m", "shiftstack", "watch", str(d), "--once", "--radius", "8"]
+    cmd = [sys.executable, "-m", "shiftstack", "watch", str(d), "--once", "--mode", "shift",
+           "--radius", "8"]
     full = timed(cmd)
     kills = 0
     for i in range(8):

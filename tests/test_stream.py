@@ -34,7 +34,7 @@ def tall(tmp_path_factory):
     return shiftstack.load_stack(d), d
 
 
-@pytest.mark.parametrize("mode", ["shift", "noshift"])
+@pytest.mark.parametrize("mode", ["shift", "noshift", "adaptive"])
 @pytest.mark.parametrize("tile_rows,radius", [(1, 3), (BAND, 3), (50, 2), (10_000, 3), (BAND, 40)])
 def test_strips_equal_the_in_memory_result_bitwise(tmp_path, tall, mode, tile_rows, radius):
     # tile 1 and 50 are rounded up to whole bands; radius 40 is a halo larger than a strip.

@@ -56,14 +56,20 @@ def _positive_float(text: str) -> float:
 
 
 def _add_filter_args(p: argparse.ArgumentParser) -> None:
-    from .denoise import COLOR_SPACES, DEFAULTS, MODES, TONEMAPS
+    from .denoise import CLI_MODE, COLOR_SPACES, DEFAULTS, MODES, TONEMAPS
 
-    g = p.add_argument_group("filter parameters (defaults: the paper's)")
-    g.add_argument("--mode", choices=MODES, default=DEFAULTS["mode"],
-                   help="shift: 3D window over the shifted frames; noshift: 2D filter of the "
-                        "frame average with the spread weight (default: %(default)s)")
+    g = p.add_argument_group("filter parameters (defaults: the paper's, but --mode)")
+    g.add_argument("--mode", choices=MODES, default=CLI_MODE,
+                   help="adaptive: beyond the paper, noise-aware non-local means on the "
+                        "albedo-demodulated average, filter chosen per pixel; shift: the "
+                        "paper's 3D window over the shifted frames; noshift: the paper's 2D "
+                        "filter of the frame average with the spread weight "
+                        "(default: %(default)s)")
     g.add_argument("--radius", type=_nonneg_int, default=DEFAULTS["radius"],
-                   help="window radius r in pixels (default: %(default)s)")
+                   help="window radius r in pixels of shift and noshift (default: %(default)s)")
+    g.add_argument("--search-radius", dest="search_radius", type=_nonneg_int,
+                   default=DEFAULTS["search_radius"],
+                   help="window radius of mode adaptive (default: %(default)s)")
     g.add_argument("--sigma", type=_positive_float, default=None,
                    help="spatial standard deviation in pixels (default: (2r + 1) / 4)")
     for name in ("k_tex", "k_col", "z_max", "n_max", "k_s"):
@@ -257,7 +263,8 @@ def _add_cluster_args(p: argparse.ArgumentParser, what: str, default: str | None
 def _filter_params(a: argparse.Namespace) -> dict[str, Any]:
     """The filter parameters of `_add_filter_args`, as keyword arguments."""
     return {k: getattr(a, k) for k in ("mode", "radius", "sigma", "k_tex", "k_col", "z_max",
-                                        "n_max", "k_s", "tonemap", "exposure", "color_space")}
+                                        "n_max", "k_s", "tonemap", "exposure", "color_space",
+                                        "search_radius")}
 
 
 def _check_writable(path: str | None) -> None:
@@ -339,6 +346,9 @@ def cmd_denoise(a: argparse.Namespace) -> int:
 
     for p in (a.out, a.png, a.noisy_png):
         _check_writable(p)
+    if a.frames_out and a.mode != "shift":
+        raise UsageError(f"--frames-out writes the filtered frames F_k of mode shift; mode "
+                         f"{a.mode} has none (add --mode shift)")
     if a.frames_out and Path(a.frames_out).exists() and not Path(a.frames_out).is_dir():
         raise UsageError(f"{a.frames_out}: exists and is not a folder")
     reference = None

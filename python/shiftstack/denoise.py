@@ -13,9 +13,14 @@ import numpy as np
 from . import _core
 from .stack import Stack
 
-__all__ = ["Result", "denoise", "kernels", "MODES", "TONEMAPS", "COLOR_SPACES", "DEFAULTS"]
+__all__ = ["Result", "denoise", "kernels", "MODES", "CLI_MODE", "TONEMAPS", "COLOR_SPACES",
+           "DEFAULTS"]
 
-MODES = ("shift", "noshift")
+MODES = ("shift", "noshift", "adaptive")
+#: The mode the command line runs when none is named: "adaptive", which beat the paper's
+#: filter and Open Image Denoise in the evaluation (README). `denoise()` and `DEFAULTS`
+#: keep the paper's "shift", the reference for every comparison.
+CLI_MODE = "adaptive"
 TONEMAPS = ("srgb", "reinhard", "aces")
 COLOR_SPACES = ("hdr", "tonemapped")
 #: The paper's parameters (METHOD.md section 2); `sigma=None` means (2 * radius + 1) / 4.
@@ -31,6 +36,7 @@ DEFAULTS: dict[str, Any] = {
     "tonemap": "srgb",
     "exposure": 1.0,
     "color_space": "hdr",
+    "search_radius": 7,
 }
 
 
@@ -54,6 +60,9 @@ class Result:
     seconds: float = 0.0
     #: The weight loop that ran ("reference", "baseline", "avx2", "avx512").
     kernel: str = ""
+    #: Mode "adaptive": (H, W) uint8, per pixel the candidate taken (0, 1: colour scales
+    #: 0.45 and 1.0; 2: features only; 3: the unfiltered average).
+    choice: np.ndarray | None = None
 
 
 def kernels() -> tuple[list[str], str]:
@@ -88,7 +97,7 @@ def _nonneg_int(name: str, value: Any) -> int:
 
 def validate_params(*, mode: str, radius: int, sigma: float | None, k_tex: float,
                     k_col: float, z_max: float, n_max: float, k_s: float, tonemap: str,
-                    exposure: float, color_space: str) -> dict[str, Any]:
+                    exposure: float, color_space: str, search_radius: int = 7) -> dict[str, Any]:
     """The filter's parameters checked and normalised, as keyword arguments of the core."""
     return {
         "mode": _choice("mode", mode, MODES),
@@ -102,6 +111,7 @@ def validate_params(*, mode: str, radius: int, sigma: float | None, k_tex: float
         "tonemap": _choice("tonemap", tonemap, TONEMAPS),
         "exposure": _positive("exposure", exposure),
         "color_space": _choice("color_space", color_space, COLOR_SPACES),
+        "search_radius": _nonneg_int("search_radius", search_radius),
     }
 
 
@@ -127,12 +137,17 @@ def denoise(
     threads: int = 0,
     progress: bool = False,
     kernel: str = "auto",
+    search_radius: int = 7,
 ) -> Result:
     """Filters `stack` with the method of Nikerova, Frolov and Voloboy.
 
     mode "shift": every frame through the 3D-window cross-bilateral filter, then
     LDR = mean_k T(F_k) and HDR = mean_k F_k. Mode "noshift": the 2D filter of the frame
-    average with the spread weight (the offsets are not used). `threads`: 0 = all cores,
+    average with the spread weight (the offsets are not used). Mode "adaptive" (beyond the
+    paper, README "The adaptive mode"): variance-aware non-local means on the albedo-
+    demodulated HDR average, the candidate filter (or the plain average) chosen per pixel
+    by its estimated error; `search_radius` is its window radius, and `choice` in the
+    result says per pixel which candidate was taken. `threads`: 0 = all cores,
     1 = serial; the result is bitwise the same for any value. `progress`: show a progress
     bar on stderr. `kernel`: the weight loop's implementation, "auto" (the fastest this CPU
     runs), "reference" (the plain loop), or an instruction set ("baseline", "avx2",
@@ -142,7 +157,8 @@ def denoise(
         raise ValueError(f"stack must be a shiftstack.Stack, got {type(stack).__name__}")
     params = validate_params(mode=mode, radius=radius, sigma=sigma, k_tex=k_tex, k_col=k_col,
                              z_max=z_max, n_max=n_max, k_s=k_s, tonemap=tonemap,
-                             exposure=exposure, color_space=color_space)
+                             exposure=exposure, color_space=color_space,
+                             search_radius=search_radius)
     threads = _nonneg_int("threads", threads)
     kernel = check_kernel(kernel)
     t0 = time.perf_counter()
@@ -161,6 +177,7 @@ def denoise(
         params=params,
         seconds=time.perf_counter() - t0,
         kernel=str(out["kernel"]),
+        choice=out.get("choice"),
     )
 
 

@@ -182,7 +182,8 @@ def denoise_stack_dir(
         raise ValueError(f"tile_rows must be an integer >= 1, got {tile_rows!r}")
     t0 = time.perf_counter()
     files = StackFiles(stack)
-    plan = _core.strips(files.height, int(tile_rows), p["radius"])
+    plan = _core.strips(files.height, int(tile_rows),
+                        _core.halo(p["mode"], p["radius"], p["search_radius"]))
     ref = (RowReader(reference, ["R", "G", "B"], files.width, files.height, what="reference")
            if reference is not None else None)
     paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,

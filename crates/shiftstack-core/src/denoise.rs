@@ -4,6 +4,7 @@ use crate::error::Result;
 use crate::exec::Exec;
 use std::ops::Range;
 
+use crate::adaptive::adaptive_rows;
 use crate::features::{depth_scale, usable};
 use crate::filter::filter_rows;
 use crate::params::{FilterParams, Mode};
@@ -25,6 +26,8 @@ pub struct Denoised {
     pub nonfinite_aux: usize,
     /// The largest finite depth of the stack, which depths were normalised by.
     pub depth_scale: f32,
+    /// Mode `Adaptive`: per pixel, the candidate taken (see [`crate::adaptive::AdaptiveOut`]).
+    pub choice: Option<Vec<u8>>,
 }
 
 /// Denoises a stack with the paper's filter in the given mode.
@@ -48,6 +51,19 @@ pub fn denoise_rows(
     out: Range<usize>,
     exec: &Exec,
 ) -> Result<Denoised> {
+    if mode == Mode::Adaptive {
+        params.validate()?;
+        let a = adaptive_rows(stack, &params.adaptive, params.z_max, &params.tonemap, depth_scale, out, exec)?;
+        return Ok(Denoised {
+            frames: None,
+            hdr: a.hdr,
+            ldr: a.ldr,
+            nonfinite: a.nonfinite,
+            nonfinite_aux: a.nonfinite_aux,
+            depth_scale,
+            choice: Some(a.choice),
+        });
+    }
     let f = filter_rows(stack, mode, params, depth_scale, out, exec)?;
     let w = stack.width;
     let ldr = mean_tonemapped(&f.data, f.frames, w, &params.tonemap, exec)?;
@@ -56,7 +72,7 @@ pub fn denoise_rows(
             let hdr = mean_hdr(&f.data, f.frames, w, exec)?;
             (Some(f.data), hdr)
         }
-        Mode::NoShift => (None, f.data),
+        _ => (None, f.data),
     };
     Ok(Denoised {
         frames,
@@ -65,6 +81,7 @@ pub fn denoise_rows(
         nonfinite: f.nonfinite,
         nonfinite_aux: f.nonfinite_aux,
         depth_scale: f.depth_scale,
+        choice: None,
     })
 }
 

@@ -55,6 +55,9 @@ pub fn filter_rows(
     exec: &Exec,
 ) -> Result<Filtered> {
     params.validate()?;
+    if mode == Mode::Adaptive {
+        return Err(crate::error::param("mode", "filter_rows runs the paper's filters; mode adaptive has no filtered frames (use denoise)"));
+    }
     let (h, w) = (stack.image_height, stack.width);
     let need = input_rows(&out, params.radius, h);
     if out.is_empty() || out.end > h || need.start < stack.first_row || need.end > stack.rows().end {
@@ -73,7 +76,7 @@ pub fn filter_rows(
     };
     let (frames, kernel) = match mode {
         Mode::Shift => (stack.frames, Kernel::new(stack.frames, stack.offsets, params)),
-        Mode::NoShift => (1, Kernel::new(1, &[[0.0, 0.0]], params)),
+        Mode::NoShift | Mode::Adaptive => (1, Kernel::new(1, &[[0.0, 0.0]], params)),
     };
     let rows = out.len();
     // Bands: image rows cut at multiples of BAND_ROWS, clipped to `out`.
@@ -108,7 +111,7 @@ pub fn filter_rows(
         let rows = input_rows(&band, params.radius, h);
         match mode {
             Mode::Shift => fill_frames(planes, stack, params, depth_scale, rows, y0..y1),
-            Mode::NoShift => fill_average_isa(prep_isa, planes, stack, params, depth_scale, rows, y0..y1),
+            Mode::NoShift | Mode::Adaptive => fill_average_isa(prep_isa, planes, stack, params, depth_scale, rows, y0..y1),
         }
         nonfinite.fetch_add(planes.nonfinite, Ordering::Relaxed);
         nonfinite_aux.fetch_add(planes.nonfinite_aux, Ordering::Relaxed);
@@ -117,7 +120,7 @@ pub fn filter_rows(
                 kernel.band(path, planes, y0..y1, h, scratch, &mut outputs);
                 (0..frames * (y1 - y0)).for_each(|_| exec.step());
             }
-            Mode::NoShift => {
+            Mode::NoShift | Mode::Adaptive => {
                 for (i, row) in outputs[0].chunks_exact_mut(w * 3).enumerate() {
                     kernel.row(path, true, planes, 0, y0 + i, h, row);
                     exec.step();

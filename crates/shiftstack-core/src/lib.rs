@@ -5,6 +5,7 @@
 //!
 //! The crate has no Python in it; `shiftstack-py` binds it. Entry point: [`denoise`].
 
+pub mod adaptive;
 pub mod denoise;
 pub mod error;
 pub mod exec;
@@ -26,6 +27,7 @@ pub use error::{Error, Result};
 pub use exec::{Exec, Progress};
 pub use kernel::{KernelPath, WEIGHT_MIN};
 pub use simd::Isa;
+pub use adaptive::AdaptiveParams;
 pub use params::{ColorSpace, FilterParams, Mode};
 pub use stack::StackView;
 pub use tonemap::{Operator, Tonemap};

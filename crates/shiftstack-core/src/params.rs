@@ -1,6 +1,7 @@
 //! Filter parameters (METHOD.md section 2) with the paper's defaults, validated once.
 
 use crate::error::{param, Result};
+use crate::adaptive::AdaptiveParams;
 use crate::tonemap::Tonemap;
 
 /// Largest window radius accepted: the window then has 201 x 201 pixels per frame.
@@ -14,6 +15,9 @@ pub enum Mode {
     /// The limiting case without shifts: a 2D filter of the frame average with the spread
     /// weight (section 4).
     NoShift,
+    /// Beyond the paper: variance-aware non-local means on the albedo-demodulated HDR
+    /// average, candidates chosen per pixel by their estimated error (see `adaptive`).
+    Adaptive,
 }
 
 impl Mode {
@@ -21,9 +25,10 @@ impl Mode {
         match name {
             "shift" => Ok(Self::Shift),
             "noshift" => Ok(Self::NoShift),
+            "adaptive" => Ok(Self::Adaptive),
             other => Err(param(
                 "mode",
-                format!("unknown mode {other:?}; expected \"shift\" or \"noshift\""),
+                format!("unknown mode {other:?}; expected \"shift\", \"noshift\" or \"adaptive\""),
             )),
         }
     }
@@ -66,6 +71,9 @@ pub struct FilterParams {
     pub k_s: f32,
     pub color_space: ColorSpace,
     pub tonemap: Tonemap,
+    /// Parameters of mode `Adaptive` (the others above, but z_max and the tone mapping,
+    /// do not apply to it).
+    pub adaptive: AdaptiveParams,
 }
 
 impl Default for FilterParams {
@@ -80,6 +88,7 @@ impl Default for FilterParams {
             k_s: 0.1,
             color_space: ColorSpace::Hdr,
             tonemap: Tonemap::default(),
+            adaptive: AdaptiveParams::default(),
         }
     }
 }
@@ -110,7 +119,15 @@ impl FilterParams {
         positive("n_max", self.n_max)?;
         positive("k_s", self.k_s)?;
         positive("exposure", self.tonemap.exposure)?;
-        Ok(())
+        self.adaptive.validate()
+    }
+
+    /// Rows either side of an output row that mode `mode` reads.
+    pub fn halo(&self, mode: Mode) -> usize {
+        match mode {
+            Mode::Adaptive => self.adaptive.halo(),
+            _ => self.radius,
+        }
     }
 
     /// The spatial standard deviation actually used.

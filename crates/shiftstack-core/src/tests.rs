@@ -364,7 +364,7 @@ fn denoise_in_strips(s: &Owned, mode: Mode, p: &FilterParams, outputs: &[std::op
     let mut frames = vec![Vec::new(); s.k];
     let mut last = None;
     for out in outputs {
-        let input = input_rows(out, p.radius, s.h);
+        let input = input_rows(out, p.halo(mode), s.h);
         let strip = s.rows(input.clone());
         let view = strip.view().strip_of(input.start, s.h).unwrap();
         let r = denoise_rows(&view, mode, p, scale, out.clone(), &Exec::with_threads(2)).unwrap();
@@ -448,6 +448,92 @@ fn one_frame_rows_many_centres_at_once_match_the_reference() {
             let par = denoise(&s.view(), mode, &p, &Exec::with_threads(2)).unwrap();
             let ser = denoise(&s.view(), mode, &p, &Exec::SERIAL).unwrap();
             assert_eq!(par.hdr, ser.hdr);
+        }
+    }
+}
+
+fn adaptive_small() -> FilterParams {
+    FilterParams {
+        adaptive: AdaptiveParams { search_radius: 3, select_radius: 2, ..Default::default() },
+        ..Default::default()
+    }
+}
+
+#[test]
+fn adaptive_is_bitwise_the_same_for_threads_instruction_sets_and_strips() {
+    let mut s = synthetic(4, 45, 19, 100);
+    s.color[3 * (7 * s.w + 3)] = f32::NAN;
+    s.albedo[3 * (30 * s.w + 4)] = f32::INFINITY;
+    let p = adaptive_small();
+    let base = denoise(&s.view(), Mode::Adaptive, &p, &Exec::SERIAL).unwrap();
+    assert_eq!((base.nonfinite, base.nonfinite_aux), (1, 1));
+    assert!(base.hdr.iter().all(|v| v.is_finite()));
+    for threads in [2, 3, 0] {
+        let r = denoise(&s.view(), Mode::Adaptive, &p, &Exec::with_threads(threads)).unwrap();
+        assert_eq!(r.hdr, base.hdr, "{threads} threads");
+        assert_eq!(r.choice, base.choice);
+    }
+    for isa in Isa::available() {
+        let r = denoise(&s.view(), Mode::Adaptive, &p, &with_path(KernelPath::Fast(isa))).unwrap();
+        assert_eq!(r.hdr, base.hdr, "{isa:?}");
+    }
+    // No band alignment is needed: every pixel's sums run in one fixed order.
+    for cuts in [vec![0..45], vec![0..3, 3..17, 17..45], vec![0..1, 1..44, 44..45]] {
+        let (strips, _) = denoise_in_strips(&s, Mode::Adaptive, &p, &cuts);
+        assert_eq!(strips.hdr, base.hdr, "{cuts:?}");
+        assert_eq!((strips.nonfinite, strips.nonfinite_aux), (1, 1));
+    }
+}
+
+#[test]
+fn adaptive_keeps_a_constant_stack_constant() {
+    let mut s = synthetic(3, 12, 14, 101);
+    s.color.iter_mut().for_each(|c| *c = 0.37);
+    let r = denoise(&s.view(), Mode::Adaptive, &adaptive_small(), &Exec::SERIAL).unwrap();
+    close(&r.hdr, &vec![0.37; r.hdr.len()], 1e-6);
+}
+
+#[test]
+fn adaptive_on_one_frame_is_the_average() {
+    let s = synthetic(1, 9, 11, 102);
+    let r = denoise(&s.view(), Mode::Adaptive, &adaptive_small(), &Exec::SERIAL).unwrap();
+    assert_eq!(r.hdr, average(&s.view()).0);
+    assert!(r.choice.unwrap().iter().all(|c| *c as usize == adaptive::CANDIDATES - 1));
+}
+
+#[test]
+fn adaptive_refuses_a_strip_without_its_halo_and_bad_parameters() {
+    let s = synthetic(2, 40, 8, 103);
+    let p = adaptive_small(); // halo 3 + 1 + 2 = 6
+    assert_eq!(p.halo(Mode::Adaptive), 6);
+    let strip = s.rows(10..30);
+    let view = strip.view().strip_of(10, 40).unwrap();
+    let e = denoise_rows(&view, Mode::Adaptive, &p, 1.0, 12..20, &Exec::SERIAL).unwrap_err();
+    assert!(e.to_string().contains("needs input rows 6..26"), "{e}");
+    assert!(denoise_rows(&view, Mode::Adaptive, &p, 1.0, 16..24, &Exec::SERIAL).is_ok());
+    let bad = [
+        AdaptiveParams { search_radius: params::MAX_RADIUS + 1, ..Default::default() },
+        AdaptiveParams { patch_radius: 21, ..Default::default() },
+        AdaptiveParams { k_c: [0.45, 0.0], ..Default::default() },
+        AdaptiveParams { k_f: f32::NAN, ..Default::default() },
+        AdaptiveParams { alpha: -1.0, ..Default::default() },
+        AdaptiveParams { albedo_floor: 0.0, ..Default::default() },
+    ];
+    for a in bad {
+        let p = FilterParams { adaptive: a, ..Default::default() };
+        assert!(denoise(&s.view(), Mode::Adaptive, &p, &Exec::SERIAL).is_err(), "{a:?}");
+    }
+    assert!(filter::filter(&s.view(), Mode::Adaptive, &p, &Exec::SERIAL).is_err());
+}
+
+#[test]
+fn adaptive_handles_single_rows_and_columns() {
+    for (h, w) in [(1, 15), (14, 1), (1, 1), (2, 2)] {
+        let s = synthetic(3, h, w, 104);
+        for p in [adaptive_small(), FilterParams::default()] {
+            let r = denoise(&s.view(), Mode::Adaptive, &p, &Exec::with_threads(2)).unwrap();
+            assert_eq!(r.hdr.len(), h * w * 3);
+            assert!(r.hdr.iter().all(|v| v.is_finite()), "{h}x{w}");
         }
     }
 }

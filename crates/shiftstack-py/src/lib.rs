@@ -155,7 +155,7 @@ fn average<'py>(
 #[pyo3(signature = (color, albedo, normal, depth, offsets, *, mode = "shift", radius = 3,
     sigma = None, k_tex = 0.002, k_col = 0.1, z_max = 0.1, n_max = 0.1, k_s = 0.1,
     tonemap = "srgb", exposure = 1.0, color_space = "hdr", threads = 0, progress = None,
-    kernel = "auto", strip = None))]
+    kernel = "auto", strip = None, search_radius = 7))]
 #[allow(clippy::too_many_arguments)]
 fn denoise<'py>(
     py: Python<'py>,
@@ -179,6 +179,7 @@ fn denoise<'py>(
     progress: Option<PyRef<'py, Progress>>,
     kernel: &str,
     strip: Option<(usize, usize, usize, usize, f32)>,
+    search_radius: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
     let path = core::KernelPath::parse(kernel).ok_or_else(|| {
         PyValueError::new_err(format!(
@@ -196,6 +197,7 @@ fn denoise<'py>(
         k_s,
         color_space: core::ColorSpace::parse(color_space).map_err(value_error)?,
         tonemap: tonemap_of(tonemap, exposure)?,
+        adaptive: core::AdaptiveParams { search_radius, ..Default::default() },
     };
     let d = dims_of(&color)?;
     let offs = offsets_f32(&offsets, d.k)?;
@@ -237,8 +239,27 @@ fn denoise<'py>(
     out.set_item("nonfinite", result.nonfinite)?;
     out.set_item("nonfinite_aux", result.nonfinite_aux)?;
     out.set_item("depth_scale", result.depth_scale)?;
+    let choice = match result.choice {
+        Some(c) => Some(PyArray1::from_vec(py, c).reshape([rows, d.w])?),
+        None => None,
+    };
+    out.set_item("choice", choice)?;
     out.set_item("kernel", exec.kernel_path().name())?;
     Ok(out)
+}
+
+/// halo(mode, radius, search_radius) -> rows either side of an output row that the mode
+/// reads (what an out-of-core strip must hold around its rows).
+#[pyfunction]
+#[pyo3(signature = (mode, radius = 3, search_radius = 7))]
+fn halo(mode: &str, radius: usize, search_radius: usize) -> PyResult<usize> {
+    let mode = core::Mode::parse(mode).map_err(value_error)?;
+    let params = core::FilterParams {
+        radius,
+        adaptive: core::AdaptiveParams { search_radius, ..Default::default() },
+        ..Default::default()
+    };
+    Ok(params.halo(mode))
 }
 
 /// depth_max(depth float32 array) -> the largest finite, positive value, 0.0 where none:
@@ -279,6 +300,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(kernels, m)?)?;
     m.add_function(wrap_pyfunction!(depth_max, m)?)?;
     m.add_function(wrap_pyfunction!(strips, m)?)?;
+    m.add_function(wrap_pyfunction!(halo, m)?)?;
     m.add("BAND_ROWS", core::BAND_ROWS)?;
     m.add("COLOR_MAX", core::COLOR_MAX)?;
     m.add("WEIGHT_MIN", core::WEIGHT_MIN)?;

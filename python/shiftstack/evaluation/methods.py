@@ -114,6 +114,15 @@ def _noshift(inp: Inputs) -> Output:
     return _timed(run, _spp(inp.unshifted))
 
 
+def _adaptive(inp: Inputs) -> Output:
+    def run():
+        r = denoise(inp.shifted, mode="adaptive")
+        return r.ldr, r.hdr
+    return _timed(run, _spp(inp.shifted),
+                  note="beyond the paper: noise-aware NL-means on the albedo-demodulated "
+                       "average, filter chosen per pixel by SURE")
+
+
 def _bilateral_1(inp: Inputs) -> Output:
     def run():
         r = denoise(averaged_stack(inp.shifted, inp.average()), radius=inp.radius)
@@ -212,6 +221,7 @@ def _surface_blur(inp: Inputs) -> Output:
 
 METHODS: dict[str, Callable[[Inputs], Output | Skipped]] = {
     "average": _average,
+    "adaptive": _adaptive,
     "shift": _shift,
     "shift-hdr": _shift_hdr,
     "noshift": _noshift,

@@ -24,6 +24,8 @@ FIGURES = [
     ("Figure 3: average, no-shift, shift, reference", ["average", "noshift", "shift", "reference"]),
     ("Figure 4: NL-means, surface blur, OIDN, shift, reference",
      ["nlmeans", "surface-blur", "oidn", "shift", "reference"]),
+    ("Beyond the paper: average, OIDN, shift, adaptive, reference",
+     ["average", "oidn", "shift", "adaptive", "reference"]),
 ]
 
 
