@@ -16,6 +16,9 @@ def test_bench_reports_every_configuration(tmp_path):
     shift = [(r["frames"], r["radius"]) for r in res.rows if r["mode"] == "shift"]
     noshift = [(r["frames"], r["radius"]) for r in res.rows if r["mode"] == "noshift"]
     assert shift == [(1, 1), (1, 2), (4, 1), (4, 2)] and noshift == [(4, 1), (4, 2)]
+    adaptive = [r for r in res.rows if r["mode"] == "adaptive"]
+    assert [r["frames"] for r in adaptive] == [4]  # not K = 1: no spread to filter by
+    assert adaptive[0]["shift_ratio"] is None  # no shift row with r = 3 to compare with
     for r in res.rows:
         assert r["seconds"] > 0 and math.isfinite(r["weights_per_s"]) and r["oidn_ratio"] is None
     assert [p["kernel"] for p in res.paths][0] == "reference"
@@ -23,4 +26,4 @@ def test_bench_reports_every_configuration(tmp_path):
     assert res.thread_scaling[0]["threads"] == 1
     write_json(res, tmp_path / "b.json")
     data = json.loads((tmp_path / "b.json").read_text())
-    assert data["kernel"] == res.kernel and len(data["rows"]) == 6
+    assert data["kernel"] == res.kernel and len(data["rows"]) == 7

@@ -161,6 +161,23 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
                        "peak_fraction": w / t * FLOPS_PER_WEIGHT / peak if peak else None}
                 res.rows.append(row)
                 log(_fmt_row(row))
+    # Mode adaptive: its own window (search radius 7, three candidate weights per
+    # neighbour); its cost hardly depends on K. Compared with shift at r = 3, same K.
+    for k in cfg.frames:
+        if k < 2:
+            continue
+        t = _best(lambda: _core.denoise(big[k].color, big[k].albedo, big[k].normal,
+                                        big[k].depth, big[k].offsets, mode="adaptive"),
+                  cfg.repeats)
+        shift = next((r["seconds"] for r in res.rows
+                      if r["mode"] == "shift" and r["frames"] == k and r["radius"] == 3), None)
+        w = 3 * 15 * 15 * n * n
+        row = {"mode": "adaptive", "frames": k, "radius": 7, "seconds": t, "mpix_per_s": mp / t,
+               "weights_per_s": w / t,
+               "oidn_ratio": t / res.oidn_seconds if res.oidn_seconds else None,
+               "peak_fraction": None, "shift_ratio": t / shift if shift else None}
+        res.rows.append(row)
+        log(_fmt_row(row) + (f" {row['shift_ratio']:.2f}x shift r=3" if shift else ""))
     # The plain reference kernel on a crop, scaled to the full size by pixel count.
     c = cfg.crop
     crop = synthetic_stack(16, c, c, seed=99)
@@ -195,7 +212,7 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
 def _fmt_row(row: dict[str, Any]) -> str:
     ratio = f"{row['oidn_ratio']:6.2f}x OIDN" if row["oidn_ratio"] else ""
     peak = f"{100 * row['peak_fraction']:5.1f}% of peak" if row["peak_fraction"] else ""
-    return (f"  {row['mode']:7s} K={row['frames']:<2d} r={row['radius']}: {row['seconds']:8.3f} s "
+    return (f"  {row['mode']:8s} K={row['frames']:<2d} r={row['radius']}: {row['seconds']:8.3f} s "
             f"{row['mpix_per_s']:7.3f} MP/s {row['weights_per_s'] / 1e9:6.3f} Gw/s {ratio} {peak}")
 
 
