@@ -227,7 +227,8 @@ def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="s
                 if kc is None:
                     w = wf
                 else:
-                    t = ((e - eq) ** 2 - alpha * (ve + np.minimum(ve, vq))) / (1e-10 + kc * kc * (ve + vq))
+                    t = ((e - eq) ** 2 - alpha * (ve + np.minimum(ve, vq))) / (
+                        kc * kc * np.maximum(ve + vq, 1e-10))
                     dc = _box(t.mean(axis=-1), f)
                     w = np.minimum(np.exp(-np.maximum(dc, 0.0)), wf)
                 if p.get("spatial_sigma"):

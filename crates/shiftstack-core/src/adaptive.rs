@@ -73,7 +73,7 @@ pub const CANDIDATES: usize = 4;
 
 /// Relative-error normaliser: (luminance^2 + this).
 const REL_EPS: f32 = 1e-2;
-/// Keeps a colour distance's denominator above 0 where the variance is 0.
+/// Floor of a colour distance's variance sum, so that it is never 0.
 const VAR_EPS: f32 = 1e-10;
 /// exp(-87) is the smallest weight kept normal; larger distances weigh exp(-87) ~ 2e-38.
 const MAX_DIST: f32 = 87.0;
@@ -123,6 +123,7 @@ struct Prepared {
     rows: usize,
     width: usize,
     pad: usize,
+    /// Row-major, then plane: row y's NPL planes are contiguous (one task per row fills them).
     data: Vec<f32>,
 }
 
@@ -134,14 +135,8 @@ impl Prepared {
     /// Plane `p` of image row `y`, padding included.
     fn row(&self, p: usize, y: usize) -> &[f32] {
         let s = self.stride();
-        let at = (p * self.rows + (y - self.first_row)) * s;
+        let at = ((y - self.first_row) * NPL + p) * s;
         &self.data[at..at + s]
-    }
-
-    fn row_mut(&mut self, p: usize, y: usize) -> &mut [f32] {
-        let s = self.stride();
-        let at = (p * self.rows + (y - self.first_row)) * s;
-        &mut self.data[at..at + s]
     }
 }
 
@@ -164,108 +159,130 @@ fn mean_var(values: &[f64]) -> (f64, f64) {
     (m, if values.len() > 1 { ss / (k * (k - 1.0)) } else { 0.0 })
 }
 
-/// Means, variances and demodulation of every row of the view; counts replaced values of
-/// rows `counted`.
-fn prepare(stack: &StackView, p: &AdaptiveParams, z_max: f32, depth_scale: f32, counted: &Range<usize>) -> (Prepared, usize, usize) {
-    let (w, rows) = (stack.width, stack.height);
-    let pad = p.search_radius + p.patch_radius;
-    let mut pr = Prepared { first_row: stack.first_row, rows, width: w, pad, data: vec![0.0; NPL * rows * (w + 2 * pad)] };
-    let k = stack.frames;
+/// Fills the planes of image row y (all but INV) from the frames; returns the replaced
+/// colour samples and albedo/normal values.
+fn prepare_row(stack: &StackView, p: &AdaptiveParams, z_max: f32, depth_scale: f32, y: usize, stride: usize, pad: usize, planes: &mut [f32]) -> (usize, usize) {
+    let (w, k) = (stack.width, stack.frames);
     let (mut bad, mut bad_aux) = (0, 0);
     let mut vals = vec![0.0_f64; k];
     let mut col = vec![[0.0_f64; 3]; k];
-    for y in stack.rows() {
-        let count = counted.contains(&y);
-        for x in 0..w {
-            let mut out = [0.0_f32; NPL];
-            for j in 0..k {
-                let i = stack.pixel(j, x, y);
-                let c = &stack.color[i * 3..i * 3 + 3];
-                let ok = c.iter().all(|v| usable(*v));
-                if !ok && count {
-                    bad += 1;
-                }
-                col[j] = if ok { [c[0] as f64, c[1] as f64, c[2] as f64] } else { [0.0; 3] };
-            }
-            let mut fv = [0.0_f64; 3];
-            for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
-                for ch in 0..3 {
-                    for (j, v) in vals.iter_mut().enumerate() {
-                        let a = buf[stack.pixel(j, x, y) * 3 + ch];
-                        if !a.is_finite() && count {
-                            bad_aux += 1;
-                        }
-                        *v = if a.is_finite() { a as f64 } else { 0.0 };
-                    }
-                    let (m, var) = mean_var(&vals);
-                    out[FEAT + 3 * f + ch] = m as f32;
-                    fv[f] += var / 3.0;
-                }
-            }
-            for (j, v) in vals.iter_mut().enumerate() {
-                *v = normalise_depth(stack.depth[stack.pixel(j, x, y)], depth_scale, z_max) as f64;
-            }
-            let (m, var) = mean_var(&vals);
-            out[FEAT + 6] = m as f32;
-            fv[2] = var;
+    for x in 0..w {
+        let mut out = [0.0_f32; NPL];
+        for j in 0..k {
+            let i = stack.pixel(j, x, y);
+            let c = &stack.color[i * 3..i * 3 + 3];
+            let ok = c.iter().all(|v| usable(*v));
+            bad += usize::from(!ok);
+            col[j] = if ok { [c[0] as f64, c[1] as f64, c[2] as f64] } else { [0.0; 3] };
+        }
+        let mut fv = [0.0_f64; 3];
+        for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
             for ch in 0..3 {
-                for (v, c) in vals.iter_mut().zip(&col) {
-                    *v = c[ch];
+                for (j, v) in vals.iter_mut().enumerate() {
+                    let a = buf[stack.pixel(j, x, y) * 3 + ch];
+                    bad_aux += usize::from(!a.is_finite());
+                    *v = if a.is_finite() { a as f64 } else { 0.0 };
                 }
                 let (m, var) = mean_var(&vals);
-                let s = out[FEAT + ch].max(p.albedo_floor) as f64;
-                out[MU + ch] = m as f32;
-                out[V + ch] = var as f32;
-                out[S + ch] = s as f32;
-                out[E + ch] = (m / s) as f32;
-                out[VE + ch] = (var / (s * s)) as f32;
-            }
-            for f in 0..3 {
-                out[FV + f] = fv[f] as f32;
-            }
-            for (pl, v) in out.iter().enumerate() {
-                pr.row_mut(pl, y)[pad + x] = *v;
+                out[FEAT + 3 * f + ch] = m as f32;
+                fv[f] += var / 3.0;
             }
         }
-    }
-    feature_normalisers(&mut pr, stack.image_height, p);
-    for y in stack.rows() {
-        for pl in 0..NPL {
-            let row = pr.row_mut(pl, y);
-            let (first, last) = (row[pad], row[pad + w - 1]);
-            row[..pad].fill(first);
-            row[pad + w..].fill(last);
+        for (j, v) in vals.iter_mut().enumerate() {
+            *v = normalise_depth(stack.depth[stack.pixel(j, x, y)], depth_scale, z_max) as f64;
+        }
+        let (m, var) = mean_var(&vals);
+        out[FEAT + 6] = m as f32;
+        fv[2] = var;
+        for ch in 0..3 {
+            for (v, c) in vals.iter_mut().zip(&col) {
+                *v = c[ch];
+            }
+            let (m, var) = mean_var(&vals);
+            let s = out[FEAT + ch].max(p.albedo_floor) as f64;
+            out[MU + ch] = m as f32;
+            out[V + ch] = var as f32;
+            out[S + ch] = s as f32;
+            out[E + ch] = (m / s) as f32;
+            out[VE + ch] = (var / (s * s)) as f32;
+        }
+        for f in 0..3 {
+            out[FV + f] = fv[f] as f32;
+        }
+        for (pl, v) in out.iter().enumerate() {
+            planes[pl * stride + pad + x] = *v;
         }
     }
-    (pr, bad, bad_aux)
+    (bad, bad_aux)
 }
 
-/// INV planes: 1 / (k_f^2 max(tau, variance, squared gradient)), gradients by central
-/// differences (one-sided at the image's borders, as numpy.gradient; at a strip's border
-/// that is not the image's, one-sided too: those rows are halo, never output).
-fn feature_normalisers(pr: &mut Prepared, image_height: usize, p: &AdaptiveParams) {
+/// Copies a plane row's first and last values into its padding.
+fn replicate_edges(row: &mut [f32], pad: usize, w: usize) {
+    let (first, last) = (row[pad], row[pad + w - 1]);
+    row[..pad].fill(first);
+    row[pad + w..].fill(last);
+}
+
+/// Means, variances and demodulation of every row of the view, one task per row; counts
+/// replaced values of rows `counted`.
+fn prepare(stack: &StackView, p: &AdaptiveParams, z_max: f32, depth_scale: f32, counted: &Range<usize>, exec: &Exec) -> Result<(Prepared, usize, usize)> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let (w, rows) = (stack.width, stack.height);
+    let pad = p.search_radius + p.patch_radius;
+    let stride = w + 2 * pad;
+    let mut pr = Prepared { first_row: stack.first_row, rows, width: w, pad, data: vec![0.0; NPL * rows * stride] };
+    let (bad, bad_aux) = (AtomicUsize::new(0), AtomicUsize::new(0));
+    exec.for_each_row(&mut pr.data, NPL * stride, |i, planes| {
+        let y = stack.first_row + i;
+        let (b, a) = prepare_row(stack, p, z_max, depth_scale, y, stride, pad, planes);
+        if counted.contains(&y) {
+            bad.fetch_add(b, Ordering::Relaxed);
+            bad_aux.fetch_add(a, Ordering::Relaxed);
+        }
+        for pl in 0..NPL {
+            replicate_edges(&mut planes[pl * stride..(pl + 1) * stride], pad, w);
+        }
+    })?;
+    // INV needs the neighbouring rows' means: computed from the finished planes, then stored.
+    let mut inv = vec![0.0_f32; rows * 3 * w];
+    let image_height = stack.image_height;
+    {
+        let pr = &pr;
+        exec.for_each_row(&mut inv, 3 * w, |i, out| feature_normalisers(pr, image_height, p, pr.first_row + i, out))?;
+    }
+    for (i, src) in inv.chunks_exact(3 * w).enumerate() {
+        for f in 0..3 {
+            let at = (i * NPL + INV + f) * stride;
+            let row = &mut pr.data[at..at + stride];
+            row[pad..pad + w].copy_from_slice(&src[f * w..(f + 1) * w]);
+            replicate_edges(row, pad, w);
+        }
+    }
+    Ok((pr, bad.into_inner(), bad_aux.into_inner()))
+}
+
+/// Row y's INV values, 3 x W: 1 / (k_f^2 max(tau, variance, squared gradient)), gradients
+/// by central differences (one-sided at the image's borders, as numpy.gradient; at a
+/// strip's border that is not the image's, one-sided too: those rows are halo, never output).
+fn feature_normalisers(pr: &Prepared, image_height: usize, p: &AdaptiveParams, y: usize, out: &mut [f32]) {
     let (w, pad) = (pr.width, pr.pad);
     let rows = pr.first_row..pr.first_row + pr.rows;
     let k2 = p.k_f * p.k_f;
-    for y in rows.clone() {
-        let (up, down) = (y.saturating_sub(1).max(rows.start), (y + 1).min(rows.end - 1).min(image_height - 1));
-        let dy_scale = if down - up == 2 { 0.5 } else { 1.0 };
-        for (f, (plane, n)) in FEATURES.into_iter().enumerate() {
-            let mut inv = vec![0.0_f32; w];
-            for (x, slot) in inv.iter_mut().enumerate() {
-                let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
-                let dx_scale = if r - l == 2 { 0.5 } else { 1.0 };
-                let mut g2 = 0.0_f32;
-                for ch in plane..plane + n {
-                    let gx = if r > l { (pr.row(ch, y)[pad + r] - pr.row(ch, y)[pad + l]) * dx_scale } else { 0.0 };
-                    let gy = if down > up { (pr.row(ch, down)[pad + x] - pr.row(ch, up)[pad + x]) * dy_scale } else { 0.0 };
-                    g2 += gx * gx + gy * gy;
-                }
-                let g2 = g2 / n as f32;
-                let fv = pr.row(FV + f, y)[pad + x];
-                *slot = 1.0 / (k2 * p.tau.max(fv.max(g2)));
+    let (up, down) = (y.saturating_sub(1).max(rows.start), (y + 1).min(rows.end - 1).min(image_height - 1));
+    let dy_scale = if down - up == 2 { 0.5 } else { 1.0 };
+    for (f, (plane, n)) in FEATURES.into_iter().enumerate() {
+        for x in 0..w {
+            let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            let dx_scale = if r - l == 2 { 0.5 } else { 1.0 };
+            let mut g2 = 0.0_f32;
+            for ch in plane..plane + n {
+                let gx = if r > l { (pr.row(ch, y)[pad + r] - pr.row(ch, y)[pad + l]) * dx_scale } else { 0.0 };
+                let gy = if down > up { (pr.row(ch, down)[pad + x] - pr.row(ch, up)[pad + x]) * dy_scale } else { 0.0 };
+                g2 += gx * gx + gy * gy;
             }
-            pr.row_mut(INV + f, y)[pad..pad + w].copy_from_slice(&inv);
+            let g2 = g2 / n as f32;
+            let fv = pr.row(FV + f, y)[pad + x];
+            out[f * w + x] = 1.0 / (k2 * p.tau.max(fv.max(g2)));
         }
     }
 }
@@ -273,17 +290,15 @@ fn feature_normalisers(pr: &mut Prepared, image_height: usize, p: &AdaptiveParam
 /// Sums of one band: for candidates 0..3, numerator RGB and denominator; rows x 12 x W.
 const SUMS: usize = 12;
 
-/// The colour term of one row for offset (dy, dx), both scales, written into `t0`, `t1`
-/// (W + 2f values: the row's W values with f replicated at either end, for the patch).
+/// The colour term of one row for offset (dy, dx), before its scale k_c^2, written into
+/// `t` (W + 2f values: the row's W values with f replicated at either end, for the patch).
 #[inline(always)]
-fn colour_terms(pr: &Prepared, p: &AdaptiveParams, y: usize, yq: usize, dx: isize, t0: &mut [f32], t1: &mut [f32]) {
+fn colour_terms(pr: &Prepared, p: &AdaptiveParams, y: usize, yq: usize, dx: isize, t: &mut [f32]) {
     let (w, pad, f) = (pr.width, pr.pad, p.patch_radius);
     let qs = (pad as isize + dx) as usize;
-    let (s0, s1) = (p.k_c[0] * p.k_c[0], p.k_c[1] * p.k_c[1]);
     let alpha = p.alpha;
-    let (a0, a1) = (&mut t0[f..f + w], &mut t1[f..f + w]);
+    let a0 = &mut t[f..f + w];
     a0.fill(0.0);
-    a1.fill(0.0);
     for ch in 0..3 {
         let ep = &pr.row(E + ch, y)[pad..pad + w];
         let vp = &pr.row(VE + ch, y)[pad..pad + w];
@@ -292,28 +307,21 @@ fn colour_terms(pr: &Prepared, p: &AdaptiveParams, y: usize, yq: usize, dx: isiz
         for i in 0..w {
             let d = ep[i] - eq[i];
             let a = d * d - alpha * (vp[i] + vp[i].min(vq[i]));
-            let b = vp[i] + vq[i];
-            a0[i] += a / (VAR_EPS + s0 * b);
-            a1[i] += a / (VAR_EPS + s1 * b);
+            a0[i] += a / (vp[i] + vq[i]).max(VAR_EPS);
         }
     }
-    for i in 0..w {
-        a0[i] /= 3.0;
-        a1[i] /= 3.0;
+    for v in a0.iter_mut() {
+        *v /= 3.0;
     }
-    let (first0, last0, first1, last1) = (t0[f], t0[f + w - 1], t1[f], t1[f + w - 1]);
-    t0[..f].fill(first0);
-    t0[f + w..].fill(last0);
-    t1[..f].fill(first1);
-    t1[f + w..].fill(last1);
+    replicate_edges(t, f, w);
 }
 
 struct BandScratch {
-    /// Colour terms of one row, two scales, with f replicated values at either end.
+    /// Colour terms of one row, with f replicated values at either end.
     t: Vec<f32>,
-    /// Their patch-row sums (horizontal box) for the band's rows +- f: rows x 2 x W.
+    /// Their patch-row sums (horizontal box) for the band's rows +- f: rows x W.
     h: Vec<f32>,
-    /// Patch means of the row being weighed, two scales.
+    /// Patch means of the row being weighed.
     dist: Vec<f32>,
     phi: Vec<f32>,
     fdist: Vec<f32>,
@@ -371,18 +379,19 @@ fn chunk_distance<const L: usize>(p_rows: &[&[f32]; NPL], q_rows: &[&[f32]; NPL]
     ph
 }
 
-/// Adds weight exp(-max(dist, phi)) (or exp(-phi) without `dist`) times e_q to one
-/// candidate's sums (numerator RGB planes, then the denominator, each W long, from `o`).
-/// The weights go through `wbuf` first: loops with one store stream each vectorise.
+/// Adds weight exp(-max(dist / k_c^2, phi)) (or exp(-phi) without `dist`) times e_q to one
+/// candidate's sums (numerator RGB planes, then the denominator, each W long); weights of
+/// columns outside `valid` are 0. The weights go through `wbuf` first: loops with one
+/// store stream each vectorise.
 #[inline(always)]
-fn accumulate(cand: &mut [f32], w: usize, o: usize, dist: Option<&[f32]>, phi: &[f32], e: [&[f32]; 3], wbuf: &mut [f32]) {
+fn accumulate(cand: &mut [f32], valid: &Range<usize>, dist: Option<(&[f32], f32)>, phi: &[f32], e: [&[f32]; 3], wbuf: &mut [f32]) {
     let n = phi.len();
     let wb = &mut wbuf[..n];
     match dist {
-        Some(dc) => {
+        Some((dc, inv_k2)) => {
             let dc = &dc[..n];
             for i in 0..n {
-                wb[i] = exp_neg(-dc[i].max(phi[i]).min(MAX_DIST));
+                wb[i] = exp_neg(-(dc[i] * inv_k2).max(phi[i]).min(MAX_DIST));
             }
         }
         None => {
@@ -391,8 +400,9 @@ fn accumulate(cand: &mut [f32], w: usize, o: usize, dist: Option<&[f32]>, phi: &
             }
         }
     }
-    for (ch, plane) in cand.chunks_exact_mut(w).enumerate() {
-        let acc = &mut plane[o..o + n];
+    wb[..valid.start].fill(0.0);
+    wb[valid.end..].fill(0.0);
+    for (ch, acc) in cand.chunks_exact_mut(n).enumerate() {
         if ch == 3 {
             for i in 0..n {
                 acc[i] += wb[i];
@@ -413,28 +423,25 @@ fn band_sums(pr: &Prepared, p: &AdaptiveParams, h: usize, band: Range<usize>, sc
     let tw = w + 2 * f;
     let t_first = band.start.saturating_sub(f);
     let t_last = (band.end + f).min(h); // exclusive
-    sc.t.resize(2 * tw, 0.0);
-    sc.h.resize((t_last - t_first) * 2 * w, 0.0);
-    sc.dist.resize(2 * w, 0.0);
+    sc.t.resize(tw, 0.0);
+    sc.h.resize((t_last - t_first) * w, 0.0);
+    sc.dist.resize(w, 0.0);
     sc.phi.resize(w, 0.0);
     sc.fdist.resize(w, 0.0);
     let norm = 1.0 / ((2 * f + 1) * (2 * f + 1)) as f32;
+    let inv_k2 = p.k_c.map(|k| 1.0 / (k * k));
     sums.fill(0.0);
     for dy in -r..=r {
         for dx in -r..=r {
             // patch-row sums of the colour terms of every row the band's patches touch
             for (i, y) in (t_first..t_last).enumerate() {
                 let yq = (y as isize + dy).clamp(0, h as isize - 1) as usize;
-                let (t0, t1) = sc.t.split_at_mut(tw);
-                colour_terms(pr, p, y, yq, dx, t0, t1);
-                let hrow = &mut sc.h[i * 2 * w..(i + 1) * 2 * w];
-                for (c, t) in [&*t0, &*t1].into_iter().enumerate() {
-                    let hr = &mut hrow[c * w..(c + 1) * w];
-                    hr.copy_from_slice(&t[..w]);
-                    for m in 1..=2 * f {
-                        for (acc, v) in hr.iter_mut().zip(&t[m..m + w]) {
-                            *acc += *v;
-                        }
+                colour_terms(pr, p, y, yq, dx, &mut sc.t);
+                let hr = &mut sc.h[i * w..(i + 1) * w];
+                hr.copy_from_slice(&sc.t[..w]);
+                for m in 1..=2 * f {
+                    for (acc, v) in hr.iter_mut().zip(&sc.t[m..m + w]) {
+                        *acc += *v;
                     }
                 }
             }
@@ -443,7 +450,9 @@ fn band_sums(pr: &Prepared, p: &AdaptiveParams, h: usize, band: Range<usize>, sc
             if x1 <= x0 {
                 continue;
             }
-            let (x0, n) = (x0 as usize, (x1 - x0) as usize);
+            // Whole rows, the weights of columns outside [x0, x1) set to 0: loops of one
+            // length W (no remainders of varying length); the padding keeps reads in bounds.
+            let valid = x0 as usize..x1 as usize;
             for (bi, y) in band.clone().enumerate() {
                 let yq = y as isize + dy;
                 if yq < 0 || yq >= h as isize {
@@ -453,7 +462,7 @@ fn band_sums(pr: &Prepared, p: &AdaptiveParams, h: usize, band: Range<usize>, sc
                 // patch means: the patch-row sums of rows y-f..=y+f (clamped)
                 for n_ in -(f as isize)..=f as isize {
                     let ty = (y as isize + n_).clamp(0, h as isize - 1) as usize - t_first;
-                    let src = &sc.h[ty * 2 * w..(ty + 1) * 2 * w];
+                    let src = &sc.h[ty * w..(ty + 1) * w];
                     if n_ == -(f as isize) {
                         sc.dist.copy_from_slice(src);
                     } else {
@@ -465,17 +474,17 @@ fn band_sums(pr: &Prepared, p: &AdaptiveParams, h: usize, band: Range<usize>, sc
                 for v in sc.dist.iter_mut() {
                     *v *= norm;
                 }
-                let qs = (pad as isize + dx) as usize + x0;
-                let ps = pad + x0;
-                feature_distance(pr, y, yq, ps, qs, n, &mut sc.phi);
-                let phi = &sc.phi[..n];
-                let e: [&[f32]; 3] = std::array::from_fn(|ch| &pr.row(E + ch, yq)[qs..qs + n]);
+                let qs = (pad as isize + dx) as usize;
+                feature_distance(pr, y, yq, pad, qs, w, &mut sc.phi);
+                let phi = &sc.phi[..w];
+                let e: [&[f32]; 3] = std::array::from_fn(|ch| &pr.row(E + ch, yq)[qs..qs + w]);
                 let out = &mut sums[bi * SUMS * w..(bi + 1) * SUMS * w];
                 let (c0, rest) = out.split_at_mut(4 * w);
                 let (c1, c2) = rest.split_at_mut(4 * w);
-                accumulate(c0, w, x0, Some(&sc.dist[x0..x0 + n]), phi, e, &mut sc.fdist);
-                accumulate(c1, w, x0, Some(&sc.dist[w + x0..w + x0 + n]), phi, e, &mut sc.fdist);
-                accumulate(c2, w, x0, None, phi, e, &mut sc.fdist);
+                let dist = &sc.dist[..w];
+                accumulate(c0, &valid, Some((dist, inv_k2[0])), phi, e, &mut sc.fdist);
+                accumulate(c1, &valid, Some((dist, inv_k2[1])), phi, e, &mut sc.fdist);
+                accumulate(c2, &valid, None, phi, e, &mut sc.fdist);
             }
         }
     }
@@ -506,7 +515,7 @@ fn band_sums_isa(isa: Isa, pr: &Prepared, p: &AdaptiveParams, h: usize, band: Ra
 }
 
 /// Rows of a band: a thread-pool task.
-const ADAPTIVE_BAND: usize = 8;
+const ADAPTIVE_BAND: usize = 16;
 
 /// Mode `adaptive` on image rows `out` of a stack (strip); the strip must hold `out` and
 /// [`AdaptiveParams::halo`] rows either side (clipped to the image).
@@ -532,7 +541,7 @@ pub fn adaptive_rows(
     if !(depth_scale.is_finite() && depth_scale > 0.0) {
         return Err(param("depth_scale", format!("must be finite and > 0, got {depth_scale}")));
     }
-    let (pr, nonfinite, nonfinite_aux) = prepare(stack, p, z_max, depth_scale, &out);
+    let (pr, nonfinite, nonfinite_aux) = prepare(stack, p, z_max, depth_scale, &out, exec)?;
     let pixels = out.len() * w;
     let mut hdr = vec![0.0_f32; pixels * 3];
     let mut choice = vec![CANDIDATES as u8 - 1; pixels];
@@ -564,7 +573,7 @@ pub fn adaptive_rows(
                 bands[b].clone().for_each(|_| exec.step());
             },
         )?;
-        select(&pr, p, &region, &out, &sums, &mut hdr, &mut choice);
+        select(&pr, p, &region, &out, &sums, &mut hdr, &mut choice, exec)?;
     }
     let mut ldr = vec![0.0_f32; hdr.len()];
     tonemap.map_slice(&hdr, &mut ldr);
@@ -572,19 +581,20 @@ pub fn adaptive_rows(
 }
 
 /// Candidates and their smoothed relative SURE over `region`; the least of them per pixel
-/// of `out` goes to `hdr`.
-fn select(pr: &Prepared, p: &AdaptiveParams, region: &Range<usize>, out: &Range<usize>, sums: &[f32], hdr: &mut [f32], choice: &mut [u8]) {
+/// of `out` goes to `hdr`. Row by row in parallel (each value in a fixed order).
+#[allow(clippy::too_many_arguments)]
+fn select(pr: &Prepared, p: &AdaptiveParams, region: &Range<usize>, out: &Range<usize>, sums: &[f32], hdr: &mut [f32], choice: &mut [u8], exec: &Exec) -> Result<()> {
     let (w, pad) = (pr.width, pr.pad);
-    let rows = region.len();
-    // candidate values (4 x 3 planes) and scores (4 planes) for the region
-    let mut cand = vec![0.0_f32; rows * CANDIDATES * 3 * w];
-    let mut score = vec![0.0_f32; CANDIDATES * rows * w];
-    for (ri, y) in region.clone().enumerate() {
+    // per region row: candidate values (4 x 3 planes of W), then their scores (4 of W)
+    const ROW: usize = CANDIDATES * 3 + CANDIDATES;
+    let mut rows_buf = vec![0.0_f32; region.len() * ROW * w];
+    exec.for_each_row(&mut rows_buf, ROW * w, |ri, buf| {
+        let y = region.start + ri;
         let srow = &sums[ri * SUMS * w..(ri + 1) * SUMS * w];
         let mu: [&[f32]; 3] = std::array::from_fn(|ch| &pr.row(MU + ch, y)[pad..pad + w]);
         let v: [&[f32]; 3] = std::array::from_fn(|ch| &pr.row(V + ch, y)[pad..pad + w]);
         let s: [&[f32]; 3] = std::array::from_fn(|ch| &pr.row(S + ch, y)[pad..pad + w]);
-        let crow = &mut cand[ri * CANDIDATES * 3 * w..(ri + 1) * CANDIDATES * 3 * w];
+        let (crow, score) = buf.split_at_mut(CANDIDATES * 3 * w);
         for x in 0..w {
             let mut lum0 = 0.0_f32;
             let mut sure = [0.0_f32; CANDIDATES];
@@ -612,53 +622,53 @@ fn select(pr: &Prepared, p: &AdaptiveParams, region: &Range<usize>, out: &Range<
             let lum0 = lum0 / 3.0;
             let norm = lum0 * lum0 + REL_EPS;
             for c in 0..CANDIDATES {
-                score[(c * rows + ri) * w + x] = sure[c] / norm;
+                score[c * w + x] = sure[c] / norm;
             }
         }
-    }
-    let smooth = box_mean(&score, CANDIDATES, rows, w, p.select_radius, region.start, out);
-    for (oi, y) in out.clone().enumerate() {
-        let ri = y - region.start;
-        for x in 0..w {
-            let mut best = 0;
-            for c in 1..CANDIDATES {
-                if smooth[(c * out.len() + oi) * w + x] < smooth[(best * out.len() + oi) * w + x] {
-                    best = c;
-                }
-            }
-            choice[oi * w + x] = best as u8;
-            for ch in 0..3 {
-                hdr[(oi * w + x) * 3 + ch] = cand[(ri * CANDIDATES * 3 + best * 3 + ch) * w + x];
-            }
-        }
-    }
-}
-
-/// Mean over the (2r + 1)^2 window (positions clamped to `region`, which holds every row
-/// within r of `out` that the image has) of `planes` planes of rows x w, for rows `out`.
-fn box_mean(src: &[f32], planes: usize, rows: usize, w: usize, r: usize, first: usize, out: &Range<usize>) -> Vec<f32> {
+    })?;
+    // per output row: the window means of the scores, the least, its value (RGB) and index
+    let r = p.select_radius as isize;
     let norm = 1.0 / ((2 * r + 1) * (2 * r + 1)) as f32;
-    let mut dst = vec![0.0_f32; planes * out.len() * w];
-    let mut col = vec![0.0_f32; w];
-    for pl in 0..planes {
-        let plane = &src[pl * rows * w..(pl + 1) * rows * w];
-        for (oi, y) in out.clone().enumerate() {
+    let mut picked = vec![0.0_f32; out.len() * 4 * w];
+    exec.for_each_row(&mut picked, 4 * w, |oi, dst| {
+        let ri = out.start + oi - region.start;
+        let mut col = vec![0.0_f32; w];
+        let mut best_score = vec![f32::INFINITY; w];
+        let mut best = vec![0_usize; w];
+        for c in 0..CANDIDATES {
             col.fill(0.0);
-            for n in -(r as isize)..=r as isize {
-                let yy = (y as isize - first as isize + n).clamp(0, rows as isize - 1) as usize;
-                for (acc, v) in col.iter_mut().zip(&plane[yy * w..(yy + 1) * w]) {
+            for n in -r..=r {
+                let yy = (ri as isize + n).clamp(0, region.len() as isize - 1) as usize;
+                let sc = &rows_buf[(yy * ROW + CANDIDATES * 3 + c) * w..][..w];
+                for (acc, v) in col.iter_mut().zip(sc) {
                     *acc += *v;
                 }
             }
-            let d = &mut dst[(pl * out.len() + oi) * w..(pl * out.len() + oi + 1) * w];
             for x in 0..w {
                 let mut s = 0.0;
-                for n in -(r as isize)..=r as isize {
+                for n in -r..=r {
                     s += col[(x as isize + n).clamp(0, w as isize - 1) as usize];
                 }
-                d[x] = s * norm;
+                // strictly less: ties keep the earlier candidate
+                if s * norm < best_score[x] {
+                    best_score[x] = s * norm;
+                    best[x] = c;
+                }
             }
         }
+        let crow = &rows_buf[ri * ROW * w..];
+        for x in 0..w {
+            for ch in 0..3 {
+                dst[x * 3 + ch] = crow[(best[x] * 3 + ch) * w + x];
+            }
+            dst[3 * w + x] = best[x] as f32;
+        }
+    })?;
+    for (oi, src) in picked.chunks_exact(4 * w).enumerate() {
+        hdr[oi * 3 * w..(oi + 1) * 3 * w].copy_from_slice(&src[..3 * w]);
+        for x in 0..w {
+            choice[oi * w + x] = src[3 * w + x] as u8;
+        }
     }
-    dst
+    Ok(())
 }
