@@ -163,3 +163,15 @@ def test_bad_cluster_specs_are_refused():
         with pytest.raises(ValueError, match="local:N"):
             with connect(spec):
                 pass
+
+
+def test_cluster_denoise_in_mode_adaptive_equals_local_bitwise(tmp_path, client):
+    """The mode's wider halo (11 rows) travels with the strips to the workers."""
+    s = synthetic_stack(k=4, h=75, w=13, seed=9)
+    s.save(tmp_path / "s")
+    want = shiftstack.denoise(s, mode="adaptive")
+    res = denoise_stack_dir(tmp_path / "s", out=tmp_path / "o.exr", tile_rows=32,
+                            mode="adaptive", cluster=client, transfer="send")
+    assert res.strips == 3
+    ch = read_channels(tmp_path / "o.exr")
+    np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)
