@@ -65,7 +65,9 @@ def test_render_killed_at_random_keeps_frames_and_resumes_to_the_same_stack(tmp_
     finished: dict[str, str] = {}
     kills = 0
     for _ in range(12):
-        rc = kill_after(cmd, rng.uniform(0.1, 0.8) * full)
+        # Each resumed run has less left to render: kill sooner as kills accumulate, or the
+        # run may finish before three kills landed (seen on a busy machine).
+        rc = kill_after(cmd, rng.uniform(0.1, 0.8) * full * 0.7 ** kills)
         kills += rc == -9
         if (d / "stack.json").exists():
             m = json.loads((d / "stack.json").read_text())
