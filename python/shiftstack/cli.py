@@ -368,7 +368,8 @@ def cmd_denoise(a: argparse.Namespace) -> int:
                                 tile_rows=a.tile_rows, threads=a.threads,
                                 progress=not a.no_progress, cluster=client,
                                 transfer=a.transfer if client else "send", **params)
-    msg = (f"{a.out}: {res.width}x{res.height}, K={res.frames}, mode {a.mode}, r={a.radius}: "
+    window = (f"search radius {a.search_radius}" if a.mode == "adaptive" else f"r={a.radius}")
+    msg = (f"{a.out}: {res.width}x{res.height}, K={res.frames}, mode {a.mode}, {window}: "
            f"{res.seconds:.2f} s in {res.strips} strip{'s' if res.strips > 1 else ''} of "
            f"{res.tile_rows} rows")
     if res.nonfinite or res.nonfinite_aux:

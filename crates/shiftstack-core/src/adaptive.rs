@@ -105,7 +105,8 @@ impl AdaptiveParams {
     }
 }
 
-// Plane layout of the prepared image: each plane is rows x (W + 2 pad), edge-replicated.
+// Planes of the prepared image, each a row of W + 2 pad values (edge-replicated padding),
+// stored row by row: all NPL planes of a row are contiguous.
 const E: usize = 0; // demodulated mean colour, 3 planes
 const VE: usize = 3; // its variance, 3
 const MU: usize = 6; // mean colour, 3
