@@ -233,7 +233,7 @@ def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="s
                     w = np.minimum(np.exp(-np.maximum(dc, 0.0)), wf)
                 if p.get("spatial_sigma"):
                     w = w * np.exp(-(dx * dx + dy * dy) / (2 * p["spatial_sigma"] ** 2))
-                w = np.where(inside, w, 0.0)
+                w = np.where(inside & (w >= WEIGHT_MIN), w, 0.0)
                 num[i] += w[..., None] * eq
                 den[i] += w
     cands = [s * num[i] / den[i][..., None] for i in range(len(scales))]

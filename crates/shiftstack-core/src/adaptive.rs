@@ -23,6 +23,7 @@ use std::ops::Range;
 use crate::error::{param, Error, Result};
 use crate::exec::Exec;
 use crate::features::{normalise_depth, usable};
+use crate::kernel::WEIGHT_MIN;
 use crate::params::MAX_RADIUS;
 use crate::simd::{exp_neg, Isa};
 use crate::stack::StackView;
@@ -75,7 +76,8 @@ pub const CANDIDATES: usize = 4;
 const REL_EPS: f32 = 1e-2;
 /// Floor of a colour distance's variance sum, so that it is never 0.
 const VAR_EPS: f32 = 1e-10;
-/// exp(-87) is the smallest weight kept normal; larger distances weigh exp(-87) ~ 2e-38.
+/// Distances are clamped here before exp (exp_neg's range); the weight is then below
+/// WEIGHT_MIN and becomes 0.
 const MAX_DIST: f32 = 87.0;
 
 impl AdaptiveParams {
@@ -383,7 +385,9 @@ fn chunk_distance<const L: usize>(p_rows: &[&[f32]; NPL], q_rows: &[&[f32]; NPL]
 /// Adds weight exp(-max(dist / k_c^2, phi)) (or exp(-phi) without `dist`) times e_q to one
 /// candidate's sums (numerator RGB planes, then the denominator, each W long); weights of
 /// columns outside `valid` are 0. The weights go through `wbuf` first: loops with one
-/// store stream each vectorise.
+/// store stream each vectorise. Weights below `WEIGHT_MIN` are 0, as in the paper's
+/// kernel: tiny weights times small colours are denormal floats, whose arithmetic is many
+/// times slower (a real 256 px stack took 3.4x as long as without the floor).
 #[inline(always)]
 fn accumulate(cand: &mut [f32], valid: &Range<usize>, dist: Option<(&[f32], f32)>, phi: &[f32], e: [&[f32]; 3], wbuf: &mut [f32]) {
     let n = phi.len();
@@ -392,12 +396,14 @@ fn accumulate(cand: &mut [f32], valid: &Range<usize>, dist: Option<(&[f32], f32)
         Some((dc, inv_k2)) => {
             let dc = &dc[..n];
             for i in 0..n {
-                wb[i] = exp_neg(-(dc[i] * inv_k2).max(phi[i]).min(MAX_DIST));
+                let wgt = exp_neg(-(dc[i] * inv_k2).max(phi[i]).min(MAX_DIST));
+                wb[i] = if wgt >= WEIGHT_MIN { wgt } else { 0.0 };
             }
         }
         None => {
             for i in 0..n {
-                wb[i] = exp_neg(-phi[i].min(MAX_DIST));
+                let wgt = exp_neg(-phi[i].min(MAX_DIST));
+                wb[i] = if wgt >= WEIGHT_MIN { wgt } else { 0.0 };
             }
         }
     }
