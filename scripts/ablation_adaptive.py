@@ -31,6 +31,7 @@ from shiftstack.stackdir import load_stack  # noqa: E402
 VARIANTS = {
     "adaptive (shipped)": {},
     "no albedo demodulation": {"demodulate": False},
+    "asymmetric variance cancellation (ve_p + min(ve_p, ve_q))": {"cancel": "min"},
     "noise-blind colour distance (image-mean variance)": {"noise": "global"},
     "features of one frame, not the frames' mean": {"features": "first"},
     "feature spread ignored": {"feature_variance": False},

@@ -181,7 +181,9 @@ def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="s
     distances by the image's mean variance instead of each pixel's; `features="first"` takes
     the features of frame 0 instead of the frames' mean; `noise="smoothed"` averages the
     variance over a (2 variance_radius + 1)^2 box; `spatial_sigma` multiplies the weights by
-    a Gaussian of the offset (the shipped window is flat)."""
+    a Gaussian of the offset (the shipped window is flat); `cancel="min"` subtracts
+    ve_p + min(ve_p, ve_q) from squared colour differences (Rousselle et al. 2012) instead of
+    the unbiased ve_p + ve_q."""
     p = {**ADAPTIVE, **overrides}
     if features == "first":
         albedo = np.repeat(np.asarray(albedo)[:1], len(albedo), axis=0)
@@ -227,7 +229,10 @@ def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="s
                 if kc is None:
                     w = wf
                 else:
-                    t = ((e - eq) ** 2 - alpha * (ve + np.minimum(ve, vq))) / (
+                    # E[(e_p - e_q)^2] = (true difference)^2 + ve_p + ve_q: subtracting
+                    # alpha (ve_p + ve_q) leaves an estimate of the squared true difference.
+                    cancel = ve + np.minimum(ve, vq) if p.get("cancel") == "min" else ve + vq
+                    t = ((e - eq) ** 2 - alpha * cancel) / (
                         kc * kc * np.maximum(ve + vq, 1e-10))
                     dc = _box(t.mean(axis=-1), f)
                     w = np.minimum(np.exp(-np.maximum(dc, 0.0)), wf)

@@ -61,5 +61,23 @@ fn bench_paths(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench_paths);
+/// Mode adaptive (search radius 7): its cost is per pixel and window offset, hardly per frame.
+fn bench_adaptive(c: &mut Criterion) {
+    let mut group = c.benchmark_group("adaptive_R7");
+    group.sample_size(10);
+    for (k, n) in [(4, 64), (16, 64)] {
+        let s = synthetic(k, n);
+        let view = StackView::new(s.k, s.n, s.n, &s.color, &s.albedo, &s.normal, &s.depth, &s.offsets).unwrap();
+        group.throughput(Throughput::Elements((n * n) as u64));
+        for isa in Isa::available() {
+            let exec = Exec { threads: 1, kernel: Some(KernelPath::Fast(isa)), ..Exec::default() };
+            group.bench_with_input(BenchmarkId::new(isa.name(), format!("K{k}_{n}px")), &view, |b, v| {
+                b.iter(|| denoise(v, Mode::Adaptive, &FilterParams::default(), &exec).unwrap())
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench_paths, bench_adaptive);
 criterion_main!(benches);

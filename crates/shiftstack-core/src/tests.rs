@@ -487,10 +487,13 @@ fn adaptive_is_bitwise_the_same_for_threads_instruction_sets_and_strips() {
 
 #[test]
 fn adaptive_keeps_a_constant_stack_constant() {
-    let mut s = synthetic(3, 12, 14, 101);
-    s.color.iter_mut().for_each(|c| *c = 0.37);
-    let r = denoise(&s.view(), Mode::Adaptive, &adaptive_small(), &Exec::SERIAL).unwrap();
-    close(&r.hdr, &vec![0.37; r.hdr.len()], 1e-6);
+    // Large values too: the variance of identical frames must come out exactly 0.
+    for value in [0.37, 2.5e4] {
+        let mut s = synthetic(3, 12, 14, 101);
+        s.color.iter_mut().for_each(|c| *c = value);
+        let r = denoise(&s.view(), Mode::Adaptive, &adaptive_small(), &Exec::SERIAL).unwrap();
+        close(&r.hdr, &vec![value; r.hdr.len()], 1e-6);
+    }
 }
 
 #[test]
