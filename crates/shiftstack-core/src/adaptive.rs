@@ -154,71 +154,54 @@ pub struct AdaptiveOut {
     pub nonfinite_aux: usize,
 }
 
-/// Quantities averaged over the frames, per pixel: colour RGB, albedo RGB, normal XYZ, depth.
-const Q: usize = 10;
+/// Mean over frames and the variance of that mean (sample variance / K), in f64.
+fn mean_var(values: &[f64]) -> (f64, f64) {
+    let k = values.len() as f64;
+    let m = values.iter().sum::<f64>() / k;
+    let ss: f64 = values.iter().map(|v| (v - m) * (v - m)).sum();
+    (m, if values.len() > 1 { ss / (k * (k - 1.0)) } else { 0.0 })
+}
 
 /// Fills the planes of image row y (all but INV) from the frames; returns the replaced
 /// colour samples and albedo/normal values.
-///
-/// Frame by frame over the whole row, in f64: sums of the differences from frame 0 and of
-/// their squares (the shifted-data variance: exact 0 for identical frames, no cancellation
-/// of large means), then per pixel the mean and the variance of the mean.
-#[allow(clippy::too_many_arguments)]
 fn prepare_row(stack: &StackView, p: &AdaptiveParams, z_max: f32, depth_scale: f32, y: usize, stride: usize, pad: usize, planes: &mut [f32]) -> (usize, usize) {
     let (w, k) = (stack.width, stack.frames);
     let (mut bad, mut bad_aux) = (0, 0);
-    let mut first = vec![0.0_f64; Q * w];
-    let mut s1 = vec![0.0_f64; Q * w];
-    let mut s2 = vec![0.0_f64; Q * w];
-    let mut vals = vec![0.0_f64; Q * w];
-    for j in 0..k {
-        let at = stack.pixel(j, 0, y);
-        let (c, a, n) = (&stack.color[at * 3..(at + w) * 3], &stack.albedo[at * 3..(at + w) * 3], &stack.normal[at * 3..(at + w) * 3]);
-        let d = &stack.depth[at..at + w];
-        for x in 0..w {
-            let rgb = &c[x * 3..x * 3 + 3];
-            let ok = rgb.iter().all(|v| usable(*v));
-            bad += usize::from(!ok);
-            let v = &mut vals[x * Q..(x + 1) * Q];
-            for ch in 0..3 {
-                v[ch] = if ok { rgb[ch] as f64 } else { 0.0 };
-                let (av, nv) = (a[x * 3 + ch], n[x * 3 + ch]);
-                bad_aux += usize::from(!av.is_finite()) + usize::from(!nv.is_finite());
-                v[3 + ch] = if av.is_finite() { av as f64 } else { 0.0 };
-                v[6 + ch] = if nv.is_finite() { nv as f64 } else { 0.0 };
-            }
-            v[9] = normalise_depth(d[x], depth_scale, z_max) as f64;
-        }
-        if j == 0 {
-            first.copy_from_slice(&vals);
-        }
-        for i in 0..Q * w {
-            let dv = vals[i] - first[i];
-            s1[i] += dv;
-            s2[i] += dv * dv;
-        }
-    }
-    let kf = k as f64;
-    let mean_var = |i: usize| -> (f64, f64) {
-        let m = first[i] + s1[i] / kf;
-        let var = if k > 1 { ((s2[i] - s1[i] * s1[i] / kf) / (kf * (kf - 1.0))).max(0.0) } else { 0.0 };
-        (m, var)
-    };
+    let mut vals = vec![0.0_f64; k];
+    let mut col = vec![[0.0_f64; 3]; k];
     for x in 0..w {
         let mut out = [0.0_f32; NPL];
+        for j in 0..k {
+            let i = stack.pixel(j, x, y);
+            let c = &stack.color[i * 3..i * 3 + 3];
+            let ok = c.iter().all(|v| usable(*v));
+            bad += usize::from(!ok);
+            col[j] = if ok { [c[0] as f64, c[1] as f64, c[2] as f64] } else { [0.0; 3] };
+        }
         let mut fv = [0.0_f64; 3];
-        for f in 0..2 {
+        for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
             for ch in 0..3 {
-                let (m, var) = mean_var(x * Q + 3 + 3 * f + ch);
+                for (j, v) in vals.iter_mut().enumerate() {
+                    let a = buf[stack.pixel(j, x, y) * 3 + ch];
+                    bad_aux += usize::from(!a.is_finite());
+                    *v = if a.is_finite() { a as f64 } else { 0.0 };
+                }
+                let (m, var) = mean_var(&vals);
                 out[FEAT + 3 * f + ch] = m as f32;
                 fv[f] += var / 3.0;
             }
         }
-        let (m, var) = mean_var(x * Q + 9);
+        for (j, v) in vals.iter_mut().enumerate() {
+            *v = normalise_depth(stack.depth[stack.pixel(j, x, y)], depth_scale, z_max) as f64;
+        }
+        let (m, var) = mean_var(&vals);
         out[FEAT + 6] = m as f32;
         fv[2] = var;
         for ch in 0..3 {
-            let (m, var) = mean_var(x * Q + ch);
+            for (v, c) in vals.iter_mut().zip(&col) {
+                *v = c[ch];
+            }
+            let (m, var) = mean_var(&vals);
             let s = out[FEAT + ch].max(p.albedo_floor) as f64;
             out[MU + ch] = m as f32;
             out[V + ch] = var as f32;
