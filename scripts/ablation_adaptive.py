@@ -125,10 +125,13 @@ def main() -> int:
                                                        **kw)["hdr"]
                     hdr = (1 - blend) * hdr + blend * avg
                 ldr = np.clip(tonemap(hdr.astype(np.float32)), 0, 1)
+                # mean radiance against the reference's: what a filter loses or adds
                 row = {"scene": scene, "frames": k, "variant": name,
-                       "flip": metrics.flip(ldr, ref_ldr)[0], "psnr": metrics.psnr(ldr, ref_ldr)}
+                       "flip": metrics.flip(ldr, ref_ldr)[0], "psnr": metrics.psnr(ldr, ref_ldr),
+                       "mean": float(np.mean(hdr)), "reference_mean": float(np.mean(ref_hdr))}
                 rows.append(row)
-                print(f"[{scene}] K={k} {name}: FLIP {row['flip']:.4f} PSNR {row['psnr']:.2f}",
+                print(f"[{scene}] K={k} {name}: FLIP {row['flip']:.4f} PSNR {row['psnr']:.2f} "
+                      f"mean {row['mean']:.4f} (reference {row['reference_mean']:.4f})",
                       file=sys.stderr, flush=True)
     fresh = {(r["scene"], r["frames"], r["variant"]) for r in rows}
     rows = [r for r in earlier if (r["scene"], r["frames"], r["variant"]) not in fresh] + rows

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from . import _core
+from .denoise import DEFAULTS
 from .stack import Stack, hammersley
 
 __all__ = ["BenchConfig", "run_bench", "FLOPS_PER_WEIGHT", "synthetic_stack"]
@@ -161,7 +162,7 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
                        "peak_fraction": w / t * FLOPS_PER_WEIGHT / peak if peak else None}
                 res.rows.append(row)
                 log(_fmt_row(row))
-    # Mode adaptive: its own window (search radius 7, three candidate weights per
+    # Mode adaptive: its own window (the default search radius, three candidate weights per
     # neighbour); its cost hardly depends on K. Compared with shift at r = 3, same K.
     for k in cfg.frames:
         if k < 2:
@@ -171,8 +172,9 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
                   cfg.repeats)
         shift = next((r["seconds"] for r in res.rows
                       if r["mode"] == "shift" and r["frames"] == k and r["radius"] == 3), None)
-        w = 3 * 15 * 15 * n * n
-        row = {"mode": "adaptive", "frames": k, "radius": 7, "seconds": t, "mpix_per_s": mp / t,
+        r_a = DEFAULTS["search_radius"]
+        w = 3 * (2 * r_a + 1) ** 2 * n * n
+        row = {"mode": "adaptive", "frames": k, "radius": r_a, "seconds": t, "mpix_per_s": mp / t,
                "weights_per_s": w / t,
                "oidn_ratio": t / res.oidn_seconds if res.oidn_seconds else None,
                "peak_fraction": None, "shift_ratio": t / shift if shift else None}

@@ -24,6 +24,7 @@ CLI_MODE = "adaptive"
 TONEMAPS = ("srgb", "reinhard", "aces")
 COLOR_SPACES = ("hdr", "tonemapped")
 #: The paper's parameters (METHOD.md section 2); `sigma=None` means (2 * radius + 1) / 4.
+#: `search_radius` is mode adaptive's window radius (not the paper's).
 DEFAULTS: dict[str, Any] = {
     "mode": "shift",
     "radius": 3,

@@ -20,7 +20,8 @@
 
 use std::ops::Range;
 
-use crate::error::{param, Error, Result};
+use crate::error::{param, Result};
+use crate::filter::check_strip;
 use crate::exec::Exec;
 use crate::features::{normalise_depth, usable};
 use crate::kernel::WEIGHT_MIN;
@@ -242,7 +243,8 @@ fn prepare(stack: &StackView, p: &AdaptiveParams, z_max: f32, depth_scale: f32, 
             bad.fetch_add(b, Ordering::Relaxed);
             bad_aux.fetch_add(a, Ordering::Relaxed);
         }
-        for pl in 0..NPL {
+        // Planes read at neighbours q need their padding; INV (filled below) is read at p only.
+        for pl in 0..INV {
             replicate_edges(&mut planes[pl * stride..(pl + 1) * stride], pad, w);
         }
     })?;
@@ -258,7 +260,6 @@ fn prepare(stack: &StackView, p: &AdaptiveParams, z_max: f32, depth_scale: f32, 
             let at = (i * NPL + INV + f) * stride;
             let row = &mut pr.data[at..at + stride];
             row[pad..pad + w].copy_from_slice(&src[f * w..(f + 1) * w]);
-            replicate_edges(row, pad, w);
         }
     }
     Ok((pr, bad.into_inner(), bad_aux.into_inner()))
@@ -329,12 +330,13 @@ struct BandScratch {
     /// Patch means of the row being weighed.
     dist: Vec<f32>,
     phi: Vec<f32>,
-    fdist: Vec<f32>,
+    /// Weights of one candidate for the row being weighed.
+    weights: Vec<f32>,
 }
 
 impl BandScratch {
     fn new() -> Self {
-        Self { t: Vec::new(), h: Vec::new(), dist: Vec::new(), phi: Vec::new(), fdist: Vec::new() }
+        Self { t: Vec::new(), h: Vec::new(), dist: Vec::new(), phi: Vec::new(), weights: Vec::new() }
     }
 }
 
@@ -436,7 +438,7 @@ fn band_sums(pr: &Prepared, p: &AdaptiveParams, h: usize, band: Range<usize>, sc
     sc.h.resize((t_last - t_first) * w, 0.0);
     sc.dist.resize(w, 0.0);
     sc.phi.resize(w, 0.0);
-    sc.fdist.resize(w, 0.0);
+    sc.weights.resize(w, 0.0);
     let norm = 1.0 / ((2 * f + 1) * (2 * f + 1)) as f32;
     let inv_k2 = p.k_c.map(|k| 1.0 / (k * k));
     sums.fill(0.0);
@@ -491,9 +493,9 @@ fn band_sums(pr: &Prepared, p: &AdaptiveParams, h: usize, band: Range<usize>, sc
                 let (c0, rest) = out.split_at_mut(4 * w);
                 let (c1, c2) = rest.split_at_mut(4 * w);
                 let dist = &sc.dist[..w];
-                accumulate(c0, &valid, Some((dist, inv_k2[0])), phi, e, &mut sc.fdist);
-                accumulate(c1, &valid, Some((dist, inv_k2[1])), phi, e, &mut sc.fdist);
-                accumulate(c2, &valid, None, phi, e, &mut sc.fdist);
+                accumulate(c0, &valid, Some((dist, inv_k2[0])), phi, e, &mut sc.weights);
+                accumulate(c1, &valid, Some((dist, inv_k2[1])), phi, e, &mut sc.weights);
+                accumulate(c2, &valid, None, phi, e, &mut sc.weights);
             }
         }
     }
@@ -538,18 +540,8 @@ pub fn adaptive_rows(
     exec: &Exec,
 ) -> Result<AdaptiveOut> {
     p.validate()?;
+    check_strip(stack, &out, p.halo(), depth_scale, "mode adaptive on")?;
     let (h, w) = (stack.image_height, stack.width);
-    let halo = p.halo();
-    let need = out.start.saturating_sub(halo)..(out.end + halo).min(h);
-    if out.is_empty() || out.end > h || need.start < stack.first_row || need.end > stack.rows().end {
-        return Err(Error::Dimension(format!(
-            "mode adaptive on rows {}..{} of {h} needs input rows {}..{}; the strip holds rows {}..{}",
-            out.start, out.end, need.start, need.end, stack.first_row, stack.rows().end
-        )));
-    }
-    if !(depth_scale.is_finite() && depth_scale > 0.0) {
-        return Err(param("depth_scale", format!("must be finite and > 0, got {depth_scale}")));
-    }
     let (pr, nonfinite, nonfinite_aux) = prepare(stack, p, z_max, depth_scale, &out, exec)?;
     let pixels = out.len() * w;
     let mut hdr = vec![0.0_f32; pixels * 3];

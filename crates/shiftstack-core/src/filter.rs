@@ -38,6 +38,23 @@ pub fn input_rows(out: &Range<usize>, radius: usize, image_height: usize) -> Ran
     out.start.saturating_sub(radius)..(out.end + radius).min(image_height)
 }
 
+/// Checks that a strip holds [`input_rows`] of `out` for a window reaching `halo` rows,
+/// and that the stack-wide depth scale is usable; `what` names the work in the error.
+pub(crate) fn check_strip(stack: &StackView, out: &Range<usize>, halo: usize, depth_scale: f32, what: &str) -> Result<()> {
+    let h = stack.image_height;
+    let need = input_rows(out, halo, h);
+    if out.is_empty() || out.end > h || need.start < stack.first_row || need.end > stack.rows().end {
+        return Err(Error::Dimension(format!(
+            "{what} rows {}..{} of {h} needs input rows {}..{}; the strip holds rows {}..{}",
+            out.start, out.end, need.start, need.end, stack.first_row, stack.rows().end
+        )));
+    }
+    if !(depth_scale.is_finite() && depth_scale > 0.0) {
+        return Err(crate::error::param("depth_scale", format!("must be finite and > 0, got {depth_scale}")));
+    }
+    Ok(())
+}
+
 /// Filters image rows `out` of a stack that may be a strip of a taller image
 /// ([`StackView::strip_of`]); the strip must hold [`input_rows`] of `out`. `depth_scale` is
 /// the stack-wide one ([`depth_scale`] of every frame's depth), which a strip cannot know.
@@ -58,17 +75,8 @@ pub fn filter_rows(
     if mode == Mode::Adaptive {
         return Err(crate::error::param("mode", "filter_rows runs the paper's filters; mode adaptive has no filtered frames (use denoise)"));
     }
+    check_strip(stack, &out, params.radius, depth_scale, "filtering")?;
     let (h, w) = (stack.image_height, stack.width);
-    let need = input_rows(&out, params.radius, h);
-    if out.is_empty() || out.end > h || need.start < stack.first_row || need.end > stack.rows().end {
-        return Err(Error::Dimension(format!(
-            "filtering rows {}..{} of {h} needs input rows {}..{}; the strip holds rows {}..{}",
-            out.start, out.end, need.start, need.end, stack.first_row, stack.rows().end
-        )));
-    }
-    if !(depth_scale.is_finite() && depth_scale > 0.0) {
-        return Err(crate::error::param("depth_scale", format!("must be finite and > 0, got {depth_scale}")));
-    }
     let path = exec.kernel_path();
     let prep_isa = match path {
         crate::kernel::KernelPath::Fast(isa) => isa,
