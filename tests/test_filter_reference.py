@@ -77,11 +77,17 @@ def test_every_kernel_matches_the_numpy_reference(kernel):
     np.testing.assert_allclose(got.frames, want["frames"], rtol=1e-5, atol=1e-6)
 
 
-def test_instruction_sets_give_identical_bits():
+def test_instruction_sets_with_fused_multiply_add_give_identical_bits():
+    """AVX2 and AVX-512 (both with fused multiply-add) agree bitwise; baseline x86-64 has
+    no fused multiply-add and agrees to rounding."""
     names = [k for k in shiftstack.kernels()[0] if k != "reference"]
     stack = synthetic_stack(k=4, h=20, w=17, seed=6)
-    results = [shiftstack.denoise(stack, kernel=k, k_col=0.5).frames.tobytes() for k in names]
-    assert all(r == results[0] for r in results)
+    results = {k: shiftstack.denoise(stack, kernel=k, k_col=0.5).frames for k in names}
+    fused = [k for k in names if k in ("avx2", "avx512")]
+    for k in fused[1:]:
+        assert results[k].tobytes() == results[fused[0]].tobytes(), k
+    for k in names:
+        np.testing.assert_allclose(results[k], results[names[-1]], rtol=1e-6, atol=1e-7)
 
 
 def test_auto_is_the_best_kernel():

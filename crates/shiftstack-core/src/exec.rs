@@ -102,6 +102,7 @@ impl Exec {
     pub fn for_each_task<T, S, I, F>(&self, items: Vec<T>, init: I, f: F) -> Result<()>
     where
         T: Send,
+        S: Send,
         I: Fn() -> S + Sync + Send,
         F: Fn(&mut S, usize, T) + Sync + Send,
     {
@@ -112,11 +113,20 @@ impl Exec {
             }
             return Ok(());
         }
+        // One scratch per worker thread, made on its first task and reused: rayon's
+        // `for_each_init` makes one per split of the work, many more than there are
+        // threads, and every new scratch of tens of MB is page faults on both cores.
         self.run_in_pool(|| {
-            items
-                .into_par_iter()
-                .enumerate()
-                .for_each_init(&init, |s, (i, item)| f(s, i, item))
+            let scratch: Vec<std::sync::Mutex<Option<S>>> =
+                (0..rayon::current_num_threads() + 1).map(|_| std::sync::Mutex::new(None)).collect();
+            items.into_par_iter().enumerate().for_each(|(i, item)| {
+                let slot = rayon::current_thread_index().map_or(scratch.len() - 1, |t| t.min(scratch.len() - 1));
+                // Each worker locks only its own slot, so the lock never waits; a task that
+                // panicked leaves its scratch poisoned, which is only stale data.
+                let mut guard = scratch[slot].lock().unwrap_or_else(|e| e.into_inner());
+                let s = guard.get_or_insert_with(&init);
+                f(s, i, item)
+            })
         })
     }
 

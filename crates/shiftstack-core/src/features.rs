@@ -167,13 +167,13 @@ pub fn normalise_depth(d: f32, scale: f32, z_max: f32) -> f32 {
 }
 
 #[derive(Debug, Clone, Copy, Default)]
-struct Sample {
-    guide: [f32; 3],
-    albedo: [f32; 3],
-    normal: [f32; 3],
-    depth: f32,
-    color: [f32; 3],
-    penalty: f32,
+pub(crate) struct Sample {
+    pub guide: [f32; 3],
+    pub albedo: [f32; 3],
+    pub normal: [f32; 3],
+    pub depth: f32,
+    pub color: [f32; 3],
+    pub penalty: f32,
 }
 
 #[inline]
@@ -183,7 +183,7 @@ fn rgb_at(buf: &[f32], i: usize) -> [f32; 3] {
 
 /// Sample `i` of the stack with non-finite values replaced; returns it and whether its
 /// colour was non-finite, and adds non-finite albedo/normal values to `bad_aux`.
-fn sample(
+pub(crate) fn sample(
     stack: &StackView,
     i: usize,
     scale: f32,

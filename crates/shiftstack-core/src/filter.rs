@@ -8,7 +8,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::features::{depth_scale, fill_average_isa, fill_frames, Planes};
-use crate::kernel::Kernel;
+use crate::kernel::{Kernel, KernelPath};
+use crate::shift::{ShiftKernel, ShiftPlanes, ShiftScratch};
 use crate::params::{FilterParams, Mode};
 use crate::stack::StackView;
 
@@ -86,6 +87,11 @@ pub fn filter_rows(
         Mode::Shift => (stack.frames, Kernel::new(stack.frames, stack.offsets, params)),
         Mode::NoShift | Mode::Adaptive => (1, Kernel::new(1, &[[0.0, 0.0]], params)),
     };
+    // Mode shift's fast paths have their own kernel and plane layout (see `shift`).
+    let shift_kernel = match (mode, path) {
+        (Mode::Shift, KernelPath::Fast(_)) => Some(ShiftKernel::new(stack.frames, stack.offsets, params)),
+        _ => None,
+    };
     let rows = out.len();
     // Bands: image rows cut at multiples of BAND_ROWS, clipped to `out`.
     let mut cuts = vec![out.start];
@@ -113,10 +119,18 @@ pub fn filter_rows(
     let nonfinite = AtomicUsize::new(0);
     let nonfinite_aux = AtomicUsize::new(0);
     exec.start(frames * rows);
-    exec.for_each_task(tasks, <(Planes, Vec<f32>)>::default, |(planes, scratch), band, mut outputs| {
+    exec.for_each_task(tasks, <(Planes, ShiftPlanes, ShiftScratch)>::default, |(planes, shift_planes, shift_scratch), band, mut outputs| {
         let band = bands[band].clone();
         let (y0, y1) = (band.start, band.end);
         let rows = input_rows(&band, params.radius, h);
+        if let (Some(sk), KernelPath::Fast(isa)) = (&shift_kernel, path) {
+            shift_planes.fill(stack, params, depth_scale, rows, y0..y1);
+            nonfinite.fetch_add(shift_planes.nonfinite, Ordering::Relaxed);
+            nonfinite_aux.fetch_add(shift_planes.nonfinite_aux, Ordering::Relaxed);
+            sk.band(isa, shift_planes, y0..y1, h, shift_scratch, &mut outputs);
+            (0..frames * (y1 - y0)).for_each(|_| exec.step());
+            return;
+        }
         match mode {
             Mode::Shift => fill_frames(planes, stack, params, depth_scale, rows, y0..y1),
             Mode::NoShift | Mode::Adaptive => fill_average_isa(prep_isa, planes, stack, params, depth_scale, rows, y0..y1),
@@ -125,7 +139,7 @@ pub fn filter_rows(
         nonfinite_aux.fetch_add(planes.nonfinite_aux, Ordering::Relaxed);
         match mode {
             Mode::Shift => {
-                kernel.band(path, planes, y0..y1, h, scratch, &mut outputs);
+                kernel.band_reference(planes, y0..y1, h, &mut outputs);
                 (0..frames * (y1 - y0)).for_each(|_| exec.step());
             }
             Mode::NoShift | Mode::Adaptive => {

@@ -19,9 +19,10 @@
 //! `NoShift`) the output is the pixel's own colour.
 //!
 //! Two implementations: [`Kernel::pixel_reference`], a plain loop with `f64` sums and the
-//! standard library's `exp`, and the fast path, which reads a window row (all its pixels,
-//! all frames: contiguous in [`Planes`]) in chunks of [`LANES`] without branches, and is
-//! compiled for several instruction sets ([`Isa`]). Tests hold them to 1e-5 of each other.
+//! standard library's `exp`, and the fast path of mode `NoShift` (one frame), which weighs
+//! [`LANES`] neighbouring centres at once without branches, and is compiled for several
+//! instruction sets ([`Isa`]). Mode `Shift`'s fast path is [`crate::shift`]. Tests hold
+//! every fast path to 1e-5 of the reference.
 
 use crate::features::{Planes, AB, AG, AR, CB, CG, CR, GB, GG, GR, NX, NY, NZ, PEN, Z};
 use crate::params::FilterParams;
@@ -66,6 +67,16 @@ fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
     d0 * d0 + d1 * d1 + d2 * d2
 }
 
+/// The spatial exponent `dd / (2 sigma^2)` of METHOD.md for window offset (dx, dy) between
+/// a centre of frame offset `ok` and a neighbour of frame offset `oj` (in f64, then
+/// rounded: every kernel uses these same values).
+pub(crate) fn spatial_exponent(params: &FilterParams, dx: i64, dy: i64, oj: [f32; 2], ok: [f32; 2]) -> f32 {
+    let sigma = f64::from(params.sigma());
+    let ex = dx as f64 + f64::from(oj[0]) - f64::from(ok[0]);
+    let ey = dy as f64 + f64::from(oj[1]) - f64::from(ok[1]);
+    ((ex * ex + ey * ey) / (2.0 * sigma * sigma)) as f32
+}
+
 /// A kernel bound to one stack's offsets and one parameter set.
 pub struct Kernel {
     frames: usize,
@@ -96,17 +107,13 @@ impl Kernel {
         let r = params.radius as i64;
         let d = 2 * params.radius + 1;
         let row_stride = d * frames + LANES;
-        let sigma = f64::from(params.sigma());
-        let inv_2s2 = 1.0 / (2.0 * sigma * sigma);
         let mut spatial = vec![0.0_f32; frames * d * row_stride];
         for (k, ok) in offsets.iter().enumerate() {
             for dy in -r..=r {
                 let row = &mut spatial[(k * d + (dy + r) as usize) * row_stride..][..d * frames];
                 for dx in -r..=r {
                     for (j, oj) in offsets.iter().enumerate() {
-                        let ex = dx as f64 + f64::from(oj[0]) - f64::from(ok[0]);
-                        let ey = dy as f64 + f64::from(oj[1]) - f64::from(ok[1]);
-                        row[(dx + r) as usize * frames + j] = ((ex * ex + ey * ey) * inv_2s2) as f32;
+                        row[(dx + r) as usize * frames + j] = spatial_exponent(params, dx, dy, *oj, *ok);
                     }
                 }
             }
@@ -328,76 +335,6 @@ impl Kernel {
         }
     }
 
-    /// Mode `Shift` for a whole band, using the symmetry of the weight: a pair of samples
-    /// that are both outputs of the band is weighed once, and the weight is added to both.
-    /// Centres are visited in sample order (row, pixel, frame); a centre weighs the samples
-    /// after it in that order (its "forward" half) on both sides, window rows in the halo on
-    /// its own side only, and skips the samples before it, whose weights with it were added
-    /// when they were the centre. Deterministic: the order depends only on the band.
-    #[inline(always)]
-    fn band_symmetric(&self, pl: &Planes, band: std::ops::Range<usize>, height: usize, scratch: &mut Vec<f32>, outputs: &mut [&mut [f32]]) {
-        let (kf, w) = (self.frames, pl.width);
-        let band_samples = band.len() * w * kf;
-        // Memory accumulators of the band's samples: weight and r, g, b, plus padding.
-        let stride = band_samples + LANES;
-        scratch.clear();
-        scratch.resize(4 * stride, 0.0);
-        let first_sample = pl.index(0, band.start, 0);
-        for y in band.clone() {
-            for x in 0..w {
-                let win = self.window(x, y, w, height);
-                let len = (win.x1 - win.x0 + 1) * kf;
-                let chunks = len.div_ceil(LANES);
-                let ix0 = win.x0 + self.radius - x;
-                for k in 0..kf {
-                    let ci = pl.index(x, y, k);
-                    let c = self.centre(pl, ci);
-                    let mut acc = Acc::default();
-                    for qy in win.y0..=win.y1 {
-                        let in_band = band.contains(&qy);
-                        if in_band && qy < y {
-                            continue;
-                        }
-                        let base = pl.index(win.x0, qy, 0);
-                        let iy = qy + self.radius - y;
-                        let row = self.window_row(pl, base, (k * self.diameter + iy) * self.row_stride + ix0 * kf, chunks * LANES);
-                        // In the centre's own row only the samples after it are forward.
-                        let start = if qy == y { ci - base + 1 } else { 0 };
-                        for chunk in start / LANES..chunks {
-                            let off = chunk * LANES;
-                            let first = start.saturating_sub(off) as u32;
-                            let wts = self.chunk_weights::<false>(&c, &row, off, first, (len - off) as u32);
-                            acc.add(&wts, &row, off);
-                            if in_band {
-                                let m = base - first_sample + off;
-                                let (mw, rest) = scratch.split_at_mut(stride);
-                                let (mr, rest) = rest.split_at_mut(stride);
-                                let (mg, mb) = rest.split_at_mut(stride);
-                                let (mw, mr) = (&mut mw[m..m + LANES], &mut mr[m..m + LANES]);
-                                let (mg, mb) = (&mut mg[m..m + LANES], &mut mb[m..m + LANES]);
-                                for l in 0..LANES {
-                                    mw[l] += wts[l];
-                                    mr[l] += wts[l] * c.color[0];
-                                    mg[l] += wts[l] * c.color[1];
-                                    mb[l] += wts[l] * c.color[2];
-                                }
-                            }
-                        }
-                    }
-                    // Its own weight (1), its forward and halo sums, and what earlier
-                    // centres added for it.
-                    let (den, rgb) = acc.sums();
-                    let m = ci - first_sample;
-                    let den = (1.0 + den) + scratch[m];
-                    let out = &mut outputs[k][((y - band.start) * w + x) * 3..][..3];
-                    for ch in 0..3 {
-                        out[ch] = ((c.color[ch] + rgb[ch]) + scratch[(ch + 1) * stride + m]) / den;
-                    }
-                }
-            }
-        }
-    }
-
     #[inline(always)]
     fn row_fast<const PENALTY: bool>(&self, pl: &Planes, k: usize, y: usize, height: usize, dst: &mut [f32]) {
         let (w, r) = (pl.width, self.radius);
@@ -452,38 +389,15 @@ impl Kernel {
         }
     }
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn band_avx2(&self, pl: &Planes, band: std::ops::Range<usize>, height: usize, scratch: &mut Vec<f32>, outputs: &mut [&mut [f32]]) {
-        self.band_symmetric(pl, band, height, scratch, outputs)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn band_avx512(&self, pl: &Planes, band: std::ops::Range<usize>, height: usize, scratch: &mut Vec<f32>, outputs: &mut [&mut [f32]]) {
-        self.band_symmetric(pl, band, height, scratch, outputs)
-    }
-
-    /// Mode `Shift`: filters rows `band` of every frame into `outputs[k]` (the band's rows
-    /// of frame k). The fast paths weigh each in-band pair once (see `band_symmetric`);
-    /// the reference path weighs every pixel on its own.
-    pub fn band(&self, path: KernelPath, pl: &Planes, band: std::ops::Range<usize>, height: usize, scratch: &mut Vec<f32>, outputs: &mut [&mut [f32]]) {
+    /// Mode `Shift` with the plain reference: filters rows `band` of every frame into
+    /// `outputs[k]` (the band's rows of frame k), each pixel on its own. The fast paths of
+    /// this mode are in [`crate::shift`].
+    pub fn band_reference(&self, pl: &Planes, band: std::ops::Range<usize>, height: usize, outputs: &mut [&mut [f32]]) {
         let row_len = pl.width * 3;
-        match path {
-            KernelPath::Reference => {
-                for (k, out) in outputs.iter_mut().enumerate() {
-                    for (i, dst) in out.chunks_exact_mut(row_len).enumerate() {
-                        self.row(path, false, pl, k, band.start + i, height, dst);
-                    }
-                }
+        for (k, out) in outputs.iter_mut().enumerate() {
+            for (i, dst) in out.chunks_exact_mut(row_len).enumerate() {
+                self.row(KernelPath::Reference, false, pl, k, band.start + i, height, dst);
             }
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Isa::Avx2` is only used after `supported()` said yes.
-            KernelPath::Fast(Isa::Avx2) => unsafe { self.band_avx2(pl, band, height, scratch, outputs) },
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: as above, for AVX-512F.
-            KernelPath::Fast(Isa::Avx512) => unsafe { self.band_avx512(pl, band, height, scratch, outputs) },
-            KernelPath::Fast(_) => self.band_symmetric(pl, band, height, scratch, outputs),
         }
     }
 

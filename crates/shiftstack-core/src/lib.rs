@@ -15,6 +15,7 @@ pub mod kernel;
 pub mod offsets;
 pub mod params;
 pub mod reconstruct;
+pub mod shift;
 pub mod simd;
 pub mod stack;
 pub mod tiles;

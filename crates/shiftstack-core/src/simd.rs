@@ -1,10 +1,13 @@
 //! Vector-friendly building blocks and the run-time choice of instruction set.
 //!
-//! The fast kernel is written once, over fixed arrays of [`LANES`] floats, and compiled
+//! The fast kernels are written once, over fixed arrays of [`LANES`] floats, and compiled
 //! three times: for baseline x86-64 (SSE2), AVX2 + FMA and AVX-512F (selected at run time by
-//! CPU feature detection), and once for other architectures. Every path performs the same
-//! IEEE operations in the same order (Rust never fuses a multiply and an add on its own), so
-//! all paths give bitwise identical results.
+//! CPU feature detection), and once for other architectures. The order of every sum is
+//! fixed by the source, never by the vector width. Mode `shift` (`crate::shift`) uses fused
+//! multiply-adds where the hardware has them (AVX2, AVX-512, aarch64): those paths give the
+//! same bits, and baseline x86-64 rounds that mode differently (to ~1e-7). The other
+//! kernels use no fused multiply-add (Rust never fuses on its own), so every path gives the
+//! same bits for them.
 
 use std::sync::OnceLock;
 
@@ -50,6 +53,12 @@ impl Isa {
             #[cfg(not(target_arch = "x86_64"))]
             _ => false,
         }
+    }
+
+    /// Whether the path has fused multiply-add (all but baseline x86-64). Mode shift's kernel
+    /// uses it where it exists, so baseline x86-64 rounds that mode differently.
+    pub fn fuses(self) -> bool {
+        !(cfg!(target_arch = "x86_64") && self == Isa::Baseline)
     }
 
     /// The paths this CPU supports, slowest first.

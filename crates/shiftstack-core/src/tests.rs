@@ -303,15 +303,52 @@ fn fast_paths_match_the_reference_kernel() {
     }
 }
 
+/// Paths with fused multiply-adds (AVX2, AVX-512, aarch64) give the same bits as each
+/// other in every mode; baseline x86-64 rounds mode shift differently (no fused
+/// multiply-add) and must agree to rounding.
+fn same_bits_or_rounding(mode: Mode, isa: Isa, got: &Denoised, best: &Denoised) {
+    if mode == Mode::Shift && isa.fuses() != Isa::best().fuses() {
+        close(&got.hdr, &best.hdr, 1e-6);
+        close(got.frames.as_ref().unwrap(), best.frames.as_ref().unwrap(), 1e-6);
+    } else {
+        assert!(got.hdr == best.hdr, "{mode:?} {isa:?}: not the same bits");
+        assert!(got.frames == best.frames, "{mode:?} {isa:?}: not the same bits");
+    }
+}
+
+#[test]
+fn sixteen_frames_over_several_bands_match_the_reference() {
+    // Mode shift's fast kernel: K = 16 (sums of thousands of weights per sample), rows in
+    // three bands (halo pairs weighed from one side, in-band pairs from both), a width
+    // that leaves a partial chunk of centres, varied normals, a miss, an outlier and NaN.
+    let (k, h, w) = (16, 2 * filter::BAND_ROWS + 7, 37);
+    let mut s = synthetic(k, h, w, 77);
+    let mut rng = Rng(5);
+    for n in s.normal.chunks_exact_mut(3) {
+        let (a, b) = (0.06 * rng.next(), 0.06 * rng.next());
+        let z = (1.0 - a * a - b * b).sqrt();
+        n.copy_from_slice(&[a, b, z]);
+    }
+    s.color[3 * (5 * h * w + 40 * w + 3) + 1] = f32::NAN;
+    for p in [FilterParams { radius: 2, ..params_wide() }, FilterParams::default()] {
+        let want = denoise(&s.view(), Mode::Shift, &p, &with_path(KernelPath::Reference)).unwrap();
+        for isa in Isa::available() {
+            let got = denoise(&s.view(), Mode::Shift, &p, &with_path(KernelPath::Fast(isa))).unwrap();
+            close(got.frames.as_ref().unwrap(), want.frames.as_ref().unwrap(), 1e-5);
+            close(&got.hdr, &want.hdr, 1e-5);
+            assert_eq!((got.nonfinite, got.nonfinite_aux), (want.nonfinite, want.nonfinite_aux));
+        }
+    }
+}
+
 #[test]
 fn every_instruction_set_gives_the_same_bits() {
     let s = synthetic(5, 21, 18, 50);
     for mode in [Mode::Shift, Mode::NoShift] {
-        let base = denoise(&s.view(), mode, &params_wide(), &with_path(KernelPath::Fast(Isa::Baseline))).unwrap();
+        let best = denoise(&s.view(), mode, &params_wide(), &with_path(KernelPath::Fast(Isa::best()))).unwrap();
         for isa in Isa::available() {
             let got = denoise(&s.view(), mode, &params_wide(), &with_path(KernelPath::Fast(isa))).unwrap();
-            assert_eq!(got.hdr, base.hdr, "{isa:?}");
-            assert_eq!(got.frames, base.frames, "{isa:?}");
+            same_bits_or_rounding(mode, isa, &got, &best);
         }
     }
 }
@@ -439,11 +476,11 @@ fn one_frame_rows_many_centres_at_once_match_the_reference() {
                 continue;
             }
             let want = denoise(&s.view(), mode, &p, &with_path(KernelPath::Reference)).unwrap();
-            let base = denoise(&s.view(), mode, &p, &with_path(KernelPath::Fast(Isa::Baseline))).unwrap();
-            close(&base.hdr, &want.hdr, 1e-5);
+            let best = denoise(&s.view(), mode, &p, &with_path(KernelPath::Fast(Isa::best()))).unwrap();
+            close(&best.hdr, &want.hdr, 1e-5);
             for isa in Isa::available() {
                 let got = denoise(&s.view(), mode, &p, &with_path(KernelPath::Fast(isa))).unwrap();
-                assert_eq!(got.hdr, base.hdr, "{mode:?} {isa:?} w={w}");
+                same_bits_or_rounding(mode, isa, &got, &best);
             }
             let par = denoise(&s.view(), mode, &p, &Exec::with_threads(2)).unwrap();
             let ser = denoise(&s.view(), mode, &p, &Exec::SERIAL).unwrap();

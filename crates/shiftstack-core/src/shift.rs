@@ -1,0 +1,538 @@
+//! Mode `Shift`'s fast kernel: the weights of [`crate::kernel`] (METHOD.md section 2) for
+//! sixteen neighbouring centre pixels of one frame at a time.
+//!
+//! Why it is laid out this way:
+//! - Lanes are centre pixels: 16 consecutive pixels of frame k against the 16 pixels of
+//!   frame j moved by one window offset d = (dx, dy). Every lane does useful work whatever
+//!   K and r are (a window row, 2r + 1 pixels of K samples, left lanes idle for small K),
+//!   the spatial term is one scalar per (d, j, k), and a lane's sums need no reduction
+//!   across lanes.
+//! - The weight is symmetric in its two samples. Within a band, the pair (k, p; j, p + d)
+//!   is weighed once, by the centre for which (j - k, d) points forward (j > k, or j = k and
+//!   d after (0, 0) in row order), and added to both samples' sums: the centre's in
+//!   registers, the partner's in band accumulators. Partners in halo rows are no band's
+//!   centres here: their pairs are weighed from this side only, in full.
+//! - For one chunk of centres the loops run over offsets, then partner frames j, then centre
+//!   frames k: a partner's features are loaded once for all k, and the K centres' features
+//!   and sums (a few KB) stay in the L1 cache.
+//! - Rows are padded with `radius` sentinel samples on either side (a depth no real sample
+//!   comes within z_max of, and zeros), and with a chunk more on the right, so that no
+//!   lane needs a mask: a sentinel weighs 0 with every real sample, and what sentinels add
+//!   to each other's sums is never read.
+//!
+//! The order of every sum depends on the band and the 16-pixel chunk only, never on the
+//! vector width, so the AVX2 and AVX-512 paths (and aarch64's) give the same bits. They
+//! use fused multiply-adds; baseline x86-64 has none, and rounds differently (tests hold
+//! every path to the plain reference).
+
+use std::ops::Range;
+
+use crate::features::{sample, Sample};
+use crate::kernel::{spatial_exponent, WEIGHT_MIN};
+use crate::params::{ColorSpace, FilterParams};
+use crate::simd::{Isa, LANES};
+use crate::stack::StackView;
+
+/// Plane order inside one (row, frame) block of [`ShiftPlanes`].
+const C: usize = 0;
+const A: usize = 3;
+const N: usize = 6;
+const Z: usize = 9;
+/// The colour guide (only where the colour distance is taken on tone-mapped values).
+const G: usize = 10;
+
+/// Depth of the padding samples (real depths are normalised into [0, 1 + z_max]).
+const SENTINEL_DEPTH: f32 = 1e30;
+/// Exponents are clamped to this before `exp`: beyond it the weight is below
+/// `WEIGHT_MIN` (exp(-80) = 1.8e-35) and set to 0, and the clamp keeps the result a normal
+/// float.
+const EXPONENT_CLAMP: f32 = 80.0;
+
+/// Multiply-add as the instruction set does it best: fused where the hardware has it.
+pub(crate) trait MulAdd {
+    fn fma(a: f32, b: f32, c: f32) -> f32;
+}
+
+/// One rounding: `a * b + c` exactly, then rounded (AVX2, AVX-512, aarch64).
+pub(crate) struct Fused;
+/// Two roundings (baseline x86-64, which has no fused multiply-add instruction).
+pub(crate) struct Separate;
+
+impl MulAdd for Fused {
+    #[inline(always)]
+    fn fma(a: f32, b: f32, c: f32) -> f32 {
+        a.mul_add(b, c)
+    }
+}
+
+impl MulAdd for Separate {
+    #[inline(always)]
+    fn fma(a: f32, b: f32, c: f32) -> f32 {
+        a * b + c
+    }
+}
+
+/// `exp(x)` of `N` values in [-80, 0], branch-free, step by step side by side (so that
+/// the independent chains interleave): Cody-Waite reduction to r in [-ln2/2, ln2/2], a
+/// degree-7 Taylor polynomial (truncation < 6e-9 relative) by Estrin's scheme (three
+/// levels of multiply-adds instead of Horner's seven in a row), the power of two built in
+/// the exponent bits (see `simd::exp_neg`, of which this is the multiply-add form).
+#[inline(always)]
+fn exp_fma<M: MulAdd, const N: usize>(x: [f32; N]) -> [f32; N] {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    // 1.5 * 2^23: adding it rounds to an integer, held in the low mantissa bits.
+    const ROUND: f32 = 12_582_912.0;
+    let t = x.map(|x| M::fma(x, LOG2E, ROUND));
+    let n = t.map(|t| t - ROUND);
+    let r: [f32; N] = std::array::from_fn(|i| M::fma(n[i], -LN2_LO, M::fma(n[i], -LN2_HI, x[i])));
+    let r2 = r.map(|r| r * r);
+    let r4 = r2.map(|r2| r2 * r2);
+    let lo: [f32; N] = std::array::from_fn(|i| M::fma(M::fma(r[i], 1.0 / 6.0, 0.5), r2[i], M::fma(r[i], 1.0, 1.0)));
+    let hi: [f32; N] = std::array::from_fn(|i| M::fma(M::fma(r[i], 1.0 / 5040.0, 1.0 / 720.0), r2[i], M::fma(r[i], 1.0 / 120.0, 1.0 / 24.0)));
+    let bias = 127_u32.wrapping_sub(ROUND.to_bits());
+    std::array::from_fn(|i| M::fma(hi[i], r4[i], lo[i]) * f32::from_bits(t[i].to_bits().wrapping_add(bias) << 23))
+}
+
+/// Asks for the cache lines the next chunk of centres will read first: the window rows
+/// of every frame and plane (some 1,100 streams for K = 16, r = 3, far more than the
+/// hardware prefetchers follow) and the partners' sums, one chunk ahead.
+#[inline(always)]
+fn prefetch_next_chunk(pl: &ShiftPlanes, sums: &[f32], band: Range<usize>, y: usize, xc: usize, height: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let ahead = xc + 2 * LANES + pl.pad;
+        if ahead >= pl.width + pl.pad {
+            return;
+        }
+        let (s, r) = (pl.stride, pl.pad);
+        let rows = y.saturating_sub(r)..(y + r + 1).min(height);
+        for qy in rows {
+            for j in 0..pl.frames {
+                let b = pl.base(qy, j) + ahead;
+                for p in 0..pl.planes {
+                    // SAFETY: prefetching has no effect on memory; the address is inside `data`.
+                    unsafe { _mm_prefetch::<_MM_HINT_T0>(pl.data.as_ptr().add(b + p * s) as *const i8) };
+                }
+                if band.contains(&qy) {
+                    let m = ((qy - band.start) * pl.frames + j) * 4 * s + ahead;
+                    for p in 0..4 {
+                        // SAFETY: as above, inside `sums`.
+                        unsafe { _mm_prefetch::<_MM_HINT_T0>(sums.as_ptr().add(m + p * s) as *const i8) };
+                    }
+                }
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (pl, sums, band, y, xc, height);
+}
+
+/// Sets `v` to `len` zeros, reusing its allocation. A new allocation is backed by 2 MB
+/// pages where the system allows: a chunk of centres reads some 1,100 rows of planes
+/// (7 rows x K frames x 10 planes), each in its own 4 KB page, far more than the TLB holds.
+fn zeroed(v: &mut Vec<f32>, len: usize) {
+    v.clear();
+    if v.capacity() < len {
+        *v = Vec::with_capacity(len);
+        advise_huge_pages(v);
+    }
+    v.resize(len, 0.0);
+}
+
+/// Asks Linux to back the (not yet touched) capacity of `v` with transparent huge pages.
+fn advise_huge_pages(v: &mut Vec<f32>) {
+    #[cfg(target_os = "linux")]
+    {
+        const HUGE: usize = 2 << 20;
+        let start = v.as_mut_ptr() as usize;
+        let end = start + v.capacity() * std::mem::size_of::<f32>();
+        let (first, last) = (start.div_ceil(HUGE) * HUGE, end / HUGE * HUGE);
+        if last > first {
+            // SAFETY: the range lies inside `v`'s allocation, and MADV_HUGEPAGE only
+            // changes how it is backed, not its contents. A refusal is harmless.
+            unsafe {
+                libc::madvise(first as *mut libc::c_void, last - first, libc::MADV_HUGEPAGE);
+            }
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = v;
+}
+
+/// The features of a band's rows of every frame, padded: plane `p` of frame `j`'s row `y`
+/// at x is `data[((y - first_row) * frames + j) * planes * stride + p * stride + pad + x]`.
+#[derive(Debug, Clone, Default)]
+pub struct ShiftPlanes {
+    pub frames: usize,
+    pub width: usize,
+    pub first_row: usize,
+    pub rows: usize,
+    planes: usize,
+    pad: usize,
+    stride: usize,
+    data: Vec<f32>,
+    /// Colour samples (frame, pixel) of the counted rows with a non-finite channel.
+    pub nonfinite: usize,
+    /// Non-finite albedo or normal values of the counted rows.
+    pub nonfinite_aux: usize,
+}
+
+impl ShiftPlanes {
+    /// Index of plane 0 of frame `j`'s row `y` (an image row) at x = 0.
+    #[inline(always)]
+    fn base(&self, y: usize, j: usize) -> usize {
+        ((y - self.first_row) * self.frames + j) * self.planes * self.stride + self.pad
+    }
+
+    /// Rows `rows` of every frame of `stack` for a window of `radius`; non-finite values
+    /// are counted in rows `counted` only (bands overlap by their halos).
+    pub fn fill(&mut self, stack: &StackView, params: &FilterParams, scale: f32, rows: Range<usize>, counted: Range<usize>) {
+        let (k, w) = (stack.frames, stack.width);
+        self.frames = k;
+        self.width = w;
+        self.first_row = rows.start;
+        self.rows = rows.len();
+        self.planes = if params.color_space == ColorSpace::Hdr { 10 } else { 13 };
+        self.pad = params.radius;
+        self.stride = w + 2 * self.pad + LANES;
+        self.nonfinite = 0;
+        self.nonfinite_aux = 0;
+        zeroed(&mut self.data, self.rows * k * self.planes * self.stride);
+        let (s, np, pad) = (self.stride, self.planes, self.pad);
+        for y in rows {
+            let count = counted.contains(&y);
+            for j in 0..k {
+                let block = self.base(y, j) - pad;
+                let block = &mut self.data[block..block + np * s];
+                let (left, right) = (pad, pad + w);
+                block[Z * s..Z * s + left].fill(SENTINEL_DEPTH);
+                block[Z * s + right..(Z + 1) * s].fill(SENTINEL_DEPTH);
+                for x in 0..w {
+                    let mut aux = 0;
+                    let (f, bad): (Sample, bool) = sample(stack, stack.pixel(j, x, y), scale, params, &mut aux);
+                    if count {
+                        self.nonfinite += usize::from(bad);
+                        self.nonfinite_aux += aux;
+                    }
+                    let i = pad + x;
+                    for ch in 0..3 {
+                        block[(C + ch) * s + i] = f.color[ch];
+                        block[(A + ch) * s + i] = f.albedo[ch];
+                        block[(N + ch) * s + i] = f.normal[ch];
+                        if np > G {
+                            block[(G + ch) * s + i] = f.guide[ch];
+                        }
+                    }
+                    block[Z * s + i] = f.depth;
+                }
+            }
+        }
+    }
+}
+
+/// The 16-lane features of one chunk of samples.
+struct Feat {
+    c: [[f32; LANES]; 3],
+    a: [[f32; LANES]; 3],
+    n: [[f32; LANES]; 3],
+    z: [f32; LANES],
+    /// The guide; the colour where `GUIDE` is false (then not loaded).
+    g: [[f32; LANES]; 3],
+}
+
+impl Feat {
+    /// The chunk at `i` (plane 0) of `data`, whose planes are `s` apart.
+    ///
+    /// # Safety
+    /// `i + (planes - 1) * s + LANES <= data.len()`, with 13 planes if `GUIDE`, else 10.
+    #[inline(always)]
+    unsafe fn load<const GUIDE: bool>(data: &[f32], i: usize, s: usize) -> Feat {
+        let v = |p: usize| -> [f32; LANES] { *(data.as_ptr().add(i + p * s) as *const [f32; LANES]) };
+        let c = [v(C), v(C + 1), v(C + 2)];
+        Feat {
+            c,
+            a: [v(A), v(A + 1), v(A + 2)],
+            n: [v(N), v(N + 1), v(N + 2)],
+            z: v(Z),
+            g: if GUIDE { [v(G), v(G + 1), v(G + 2)] } else { c },
+        }
+    }
+}
+
+impl Feat {
+    /// Only the colour of the chunk at `i` (see [`Feat::load`]).
+    ///
+    /// # Safety
+    /// As for [`Feat::load`].
+    #[inline(always)]
+    unsafe fn load_color(data: &[f32], i: usize, s: usize) -> [[f32; LANES]; 3] {
+        let v = |p: usize| -> [f32; LANES] { *(data.as_ptr().add(i + p * s) as *const [f32; LANES]) };
+        [v(C), v(C + 1), v(C + 2)]
+    }
+}
+
+/// Sums of one sample chunk: weight, then weighted r, g, b.
+type Sums = [[f32; LANES]; 4];
+
+#[inline(always)]
+fn accumulate<M: MulAdd>(sums: &mut Sums, w: &[f32; LANES], c: &[[f32; LANES]; 3]) {
+    for l in 0..LANES {
+        sums[0][l] += w[l];
+        for ch in 0..3 {
+            sums[1 + ch][l] = M::fma(w[l], c[ch][l], sums[1 + ch][l]);
+        }
+    }
+}
+
+/// Scratch space of one band: the partners' sums and one chunk's centre sums.
+#[derive(Debug, Clone, Default)]
+pub struct ShiftScratch {
+    /// Sums of every sample of the band's rows, laid out like [`ShiftPlanes`] with 4 planes.
+    sums: Vec<f32>,
+    centre: Vec<Sums>,
+    weights: Vec<[f32; LANES]>,
+}
+
+/// Mode `Shift`'s kernel bound to one stack's offsets and one parameter set.
+pub struct ShiftKernel {
+    frames: usize,
+    radius: usize,
+    /// Negated spatial exponents `-dd / (2 sigma^2)`, indexed `[dy][dx][j][k]`: the k loop
+    /// reads them in order.
+    neg_spatial: Vec<f32>,
+    neg_inv_2ktex2: f32,
+    neg_inv_2kcol2: f32,
+    inv_zmax: f32,
+    inv_nmax: f32,
+    guide: bool,
+}
+
+impl ShiftKernel {
+    pub fn new(frames: usize, offsets: &[[f32; 2]], params: &FilterParams) -> Self {
+        debug_assert_eq!(offsets.len(), frames);
+        let r = params.radius as i64;
+        let mut neg_spatial = Vec::with_capacity((2 * params.radius + 1).pow(2) * frames * frames);
+        for dy in -r..=r {
+            for dx in -r..=r {
+                for oj in offsets {
+                    neg_spatial.extend(offsets.iter().map(|ok| -spatial_exponent(params, dx, dy, *oj, *ok)));
+                }
+            }
+        }
+        Self {
+            frames,
+            radius: params.radius,
+            neg_spatial,
+            neg_inv_2ktex2: -(1.0 / (2.0 * params.k_tex * params.k_tex)),
+            neg_inv_2kcol2: -(1.0 / (2.0 * params.k_col * params.k_col)),
+            inv_zmax: 1.0 / params.z_max,
+            inv_nmax: 1.0 / params.n_max,
+            guide: params.color_space != ColorSpace::Hdr,
+        }
+    }
+
+    /// The weights of `N` centre chunks `c` against partner chunk `q` (one lane per pair),
+    /// with the pairs' negated spatial exponents `nsp`: 0 where a factor cuts the weight off
+    /// or it is below `WEIGHT_MIN`. Each step is taken for all `N` centres at once, so that
+    /// their chains (some 80 cycles of latency each) interleave.
+    #[inline(always)]
+    fn weights<M: MulAdd, const N: usize>(&self, nsp: [f32; N], c: [&Feat; N], q: &Feat) -> [[f32; LANES]; N] {
+        let mut w = [[0.0_f32; LANES]; N];
+        for l in 0..LANES {
+            let dist2 = |u: &[[f32; LANES]; 3], v: &[[f32; LANES]; 3]| {
+                let (d0, d1, d2) = (u[0][l] - v[0][l], u[1][l] - v[1][l], u[2][l] - v[2][l]);
+                M::fma(d2, d2, M::fma(d1, d1, d0 * d0))
+            };
+            let x: [f32; N] = std::array::from_fn(|i| {
+                let x = M::fma(dist2(&c[i].g, &q.g), self.neg_inv_2kcol2, M::fma(dist2(&c[i].a, &q.a), self.neg_inv_2ktex2, nsp[i]));
+                if x > -EXPONENT_CLAMP {
+                    x
+                } else {
+                    -EXPONENT_CLAMP
+                }
+            });
+            let e = exp_fma::<M, N>(x);
+            for i in 0..N {
+                let fz = M::fma(-(c[i].z[l] - q.z[l]).abs(), self.inv_zmax, 1.0);
+                let fnrm = M::fma(-dist2(&c[i].n, &q.n).sqrt(), self.inv_nmax, 1.0);
+                let fz = if fz > 0.0 { fz } else { 0.0 };
+                let fnrm = if fnrm > 0.0 { fnrm } else { 0.0 };
+                // sqrt(fz) * sqrt(fn) as sqrt(fz * fn): one square root fewer per weight.
+                let wl = e[i] * (fz * fnrm).sqrt();
+                w[i][l] = if wl >= WEIGHT_MIN { wl } else { 0.0 };
+            }
+        }
+        w
+    }
+
+    /// Partner chunk `q` (frame j, offset index `spatial`) against centres 0..`k_end` of the
+    /// chunk at `centre` (plane-0 index of frame 0; frames `frame_step` apart). `BOTH`: add
+    /// each weight to the partner's sums too (returned).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn partner<M: MulAdd, const GUIDE: bool, const BOTH: bool>(&self, data: &[f32], s: usize, q: &Feat, nsp: &[f32], centre: usize, frame_step: usize, sums: &mut [Sums], weights: &mut [[f32; LANES]]) -> Sums {
+        // Two passes: first every centre's weights, two at a time, then the sums. Adding
+        // each weight as soon as it was known left the scheduler full of additions waiting
+        // for the end of a chain, and the core stalled (a microbenchmark of this function:
+        // 68 cycles per 16 weights, against 47 in two passes).
+        let weights = &mut weights[..nsp.len()];
+        let n = nsp.len();
+        for k in (0..n / 2).map(|i| 2 * i) {
+            // SAFETY: `band_impl` checked that every centre chunk of the band lies in `data`.
+            let (c0, c1) = unsafe { (Feat::load::<GUIDE>(data, centre + k * frame_step, s), Feat::load::<GUIDE>(data, centre + (k + 1) * frame_step, s)) };
+            let [w0, w1] = self.weights::<M, 2>([nsp[k], nsp[k + 1]], [&c0, &c1], q);
+            weights[k] = w0;
+            weights[k + 1] = w1;
+        }
+        if n % 2 == 1 {
+            // SAFETY: as above.
+            let c = unsafe { Feat::load::<GUIDE>(data, centre + (n - 1) * frame_step, s) };
+            weights[n - 1] = self.weights::<M, 1>([nsp[n - 1]], [&c], q)[0];
+        }
+        let mut qs: Sums = [[0.0; LANES]; 4];
+        for (k, (w, cs)) in weights.iter().zip(sums.iter_mut()).enumerate() {
+            accumulate::<M>(cs, w, &q.c);
+            if BOTH {
+                // SAFETY: as above.
+                let c = unsafe { Feat::load_color(data, centre + k * frame_step, s) };
+                accumulate::<M>(&mut qs, w, &c);
+            }
+        }
+        qs
+    }
+
+    /// Filters rows `band` of every frame into `outputs[k]` (the band's rows of frame k).
+    #[inline(always)]
+    fn band_impl<M: MulAdd, const GUIDE: bool>(&self, pl: &ShiftPlanes, band: Range<usize>, height: usize, scratch: &mut ShiftScratch, outputs: &mut [&mut [f32]]) {
+        let (kf, w, r) = (self.frames, pl.width, self.radius as isize);
+        let (s, np, d) = (pl.stride, pl.planes, 2 * self.radius + 1);
+        assert_eq!(np, if GUIDE { 13 } else { 10 });
+        assert!(pl.frames == kf && pl.pad == self.radius && pl.first_row <= band.start.saturating_sub(self.radius));
+        assert!(pl.first_row + pl.rows >= (band.end + self.radius).min(height) && band.end <= height);
+        let data = &pl.data[..];
+        let frame_step = np * s;
+        // Every chunk read starts at x in [-pad, w) and reads LANES values of each plane:
+        // inside its row block (stride = w + 2 pad + LANES), so inside `data`.
+        assert_eq!(data.len(), pl.rows * kf * frame_step);
+        let sums_row = kf * 4 * s;
+        zeroed(&mut scratch.sums, band.len() * sums_row);
+        scratch.centre.clear();
+        scratch.centre.resize(kf, [[0.0; LANES]; 4]);
+        scratch.weights.resize(kf, [0.0; LANES]);
+        let (sums, centre_sums, weights) = (&mut scratch.sums, &mut scratch.centre, &mut scratch.weights);
+        for y in band.clone() {
+            for xc in (0..w).step_by(LANES) {
+                centre_sums.iter_mut().for_each(|c| *c = [[0.0; LANES]; 4]);
+                let centre = pl.base(y, 0) + xc;
+                prefetch_next_chunk(pl, sums, band.clone(), y, xc, height);
+                for dy in -r..=r {
+                    let qy = y as isize + dy;
+                    if qy < 0 || qy >= height as isize {
+                        continue;
+                    }
+                    let qy = qy as usize;
+                    let in_band = band.contains(&qy);
+                    for dx in -r..=r {
+                        let forward = dy > 0 || (dy == 0 && dx > 0);
+                        let at = ((dy + r) as usize * d + (dx + r) as usize) * kf;
+                        for j in 0..kf {
+                            // Centres this partner is weighed against from here: all of them
+                            // in the halo; in the band, those it points forward from.
+                            let k_end = if !in_band { kf } else if forward { j + 1 } else { j };
+                            if k_end == 0 {
+                                continue;
+                            }
+                            let qi = (pl.base(qy, j) + xc + (dx + r) as usize) - self.radius;
+                            // SAFETY: see the assertion on `data.len()` above.
+                            let q = unsafe { Feat::load::<GUIDE>(data, qi, s) };
+                            let nsp = &self.neg_spatial[(at + j) * kf..][..k_end];
+                            if !in_band {
+                                self.partner::<M, GUIDE, false>(data, s, &q, nsp, centre, frame_step, centre_sums, weights);
+                                continue;
+                            }
+                            let qs = self.partner::<M, GUIDE, true>(data, s, &q, nsp, centre, frame_step, centre_sums, weights);
+                            let m = (qy - band.start) * sums_row + j * 4 * s + pl.pad + xc + (dx + r) as usize - self.radius;
+                            for (p, plane) in qs.iter().enumerate() {
+                                let dst = &mut sums[m + p * s..m + p * s + LANES];
+                                for l in 0..LANES {
+                                    dst[l] += plane[l];
+                                }
+                            }
+                        }
+                    }
+                }
+                for (k, cs) in centre_sums.iter().enumerate() {
+                    let m = (y - band.start) * sums_row + k * 4 * s + pl.pad + xc;
+                    for (p, plane) in cs.iter().enumerate() {
+                        let dst = &mut sums[m + p * s..m + p * s + LANES];
+                        for l in 0..LANES {
+                            dst[l] += plane[l];
+                        }
+                    }
+                }
+            }
+        }
+        // Each sample's own weight (1) and colour, then the division.
+        for (k, out) in outputs.iter_mut().enumerate() {
+            for (yb, row) in out.chunks_exact_mut(3 * w).enumerate() {
+                let m = yb * sums_row + k * 4 * s + pl.pad;
+                let c = pl.base(band.start + yb, k);
+                for (x, px) in row.chunks_exact_mut(3).enumerate() {
+                    let den = 1.0 + sums[m + x];
+                    for ch in 0..3 {
+                        px[ch] = (data[c + (C + ch) * s + x] + sums[m + (1 + ch) * s + x]) / den;
+                    }
+                }
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn band_generic<M: MulAdd>(&self, pl: &ShiftPlanes, band: Range<usize>, height: usize, scratch: &mut ShiftScratch, outputs: &mut [&mut [f32]]) {
+        if self.guide {
+            self.band_impl::<M, true>(pl, band, height, scratch, outputs)
+        } else {
+            self.band_impl::<M, false>(pl, band, height, scratch, outputs)
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn band_avx2(&self, pl: &ShiftPlanes, band: Range<usize>, height: usize, scratch: &mut ShiftScratch, outputs: &mut [&mut [f32]]) {
+        self.band_generic::<Fused>(pl, band, height, scratch, outputs)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    unsafe fn band_avx512(&self, pl: &ShiftPlanes, band: Range<usize>, height: usize, scratch: &mut ShiftScratch, outputs: &mut [&mut [f32]]) {
+        self.band_generic::<Fused>(pl, band, height, scratch, outputs)
+    }
+
+    /// Filters rows `band` of every frame into `outputs[k]` (the band's rows of frame k),
+    /// from planes that hold the band and its halo.
+    pub fn band(&self, isa: Isa, pl: &ShiftPlanes, band: Range<usize>, height: usize, scratch: &mut ShiftScratch, outputs: &mut [&mut [f32]]) {
+        match isa {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Isa::Avx2` is only used after `supported()` said yes.
+            Isa::Avx2 => {
+                debug_assert!(isa.supported());
+                unsafe { self.band_avx2(pl, band, height, scratch, outputs) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as above, for AVX-512F (which implies AVX2 and FMA).
+            Isa::Avx512 => {
+                debug_assert!(isa.supported());
+                unsafe { self.band_avx512(pl, band, height, scratch, outputs) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            _ => self.band_generic::<Separate>(pl, band, height, scratch, outputs),
+            // aarch64 (NEON) and others: fused multiply-add is part of the baseline.
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => self.band_generic::<Fused>(pl, band, height, scratch, outputs),
+        }
+    }
+}
+
