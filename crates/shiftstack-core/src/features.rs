@@ -138,11 +138,24 @@ impl Planes {
 /// The largest finite, positive depth of `depth`; 0 where every pixel is a miss. Maxima of
 /// parts combine (out-of-core filtering scans the stack strip by strip).
 pub fn depth_max(depth: &[f32]) -> f32 {
-    depth
-        .iter()
-        .copied()
-        .filter(|d| d.is_finite() && *d > 0.0)
-        .fold(0.0_f32, f32::max)
+    // Sixteen running maxima with plain comparisons (no NaN-aware `f32::max`), so that the
+    // scan vectorises: it reads every depth of the stack, K times the image.
+    const L: usize = 16;
+    let mut m = [0.0_f32; L];
+    let chunks = depth.chunks_exact(L);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for l in 0..L {
+            let d = c[l];
+            let d = if d.is_finite() && d > 0.0 { d } else { 0.0 };
+            m[l] = if d > m[l] { d } else { m[l] };
+        }
+    }
+    let mut best = tail.iter().copied().filter(|d| d.is_finite() && *d > 0.0).fold(0.0_f32, f32::max);
+    for v in m {
+        best = best.max(v);
+    }
+    best
 }
 
 /// The stack's depth normalisation: [`depth_max`], or 1 where every pixel is a miss.
@@ -433,5 +446,15 @@ mod tests {
         }
         assert_eq!(depth_scale(&[0.0, f32::INFINITY]), 1.0);
         assert_eq!(depth_max(&[0.0, f32::INFINITY]), 0.0);
+        // Longer than the scan's 16-lane chunks, misses in the chunks and in the tail.
+        let mut long: Vec<f32> = (0..41).map(|i| i as f32 * 0.1).collect();
+        long[3] = f32::NAN;
+        long[20] = f32::INFINITY;
+        long[38] = -7.0;
+        assert_eq!(depth_max(&long), 4.0);
+        long[40] = f32::NAN;
+        assert_eq!(depth_max(&long), 3.9);
+        long[17] = 99.0;
+        assert_eq!(depth_max(&long), 99.0);
     }
 }
