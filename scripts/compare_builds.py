@@ -1,0 +1,64 @@
+"""Times mode shift of the installed core next to another build of it, in one process, on
+the same synthetic stacks, alternating the two (README, "Performance": the side-by-side
+numbers against the previous kernel). Build the other one from any commit with
+
+    git worktree add /tmp/old COMMIT
+    CARGO_TARGET_DIR=/tmp/old-target cargo build --release -p shiftstack-py \\
+        --manifest-path /tmp/old/Cargo.toml
+    .venv/bin/python scripts/compare_builds.py /tmp/old-target/release/lib_core.so \\
+        [--frames 16] [--size 1024] [--height H] [--threads 0] [--rounds 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+import time
+
+from shiftstack import _core
+from shiftstack.bench import synthetic_stack
+
+
+def _load(path: str):
+    # The extension's init function is PyInit__core, so the module must be named _core.
+    spec = importlib.util.spec_from_file_location("_core", path)
+    if spec is None or spec.loader is None:
+        sys.exit(f"error: {path} is not a loadable extension module")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("other", help="the other build's compiled module (lib_core.so)")
+    ap.add_argument("--frames", type=int, default=16)
+    ap.add_argument("--size", type=int, default=1024, help="width (and height unless --height)")
+    ap.add_argument("--height", type=int, default=None)
+    ap.add_argument("--radius", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=0, help="0: all cores")
+    ap.add_argument("--rounds", type=int, default=2, help="alternations of the two builds")
+    args = ap.parse_args()
+    other = _load(args.other)
+    h = args.height or args.size
+    s = synthetic_stack(args.frames, h, args.size, seed=args.frames)
+
+    def seconds(module) -> float:
+        t = time.perf_counter()
+        module.denoise(s.color, s.albedo, s.normal, s.depth, s.offsets, mode="shift",
+                       radius=args.radius, threads=args.threads)
+        return time.perf_counter() - t
+
+    best_other, best_this = float("inf"), float("inf")
+    for _ in range(args.rounds):
+        best_other = min(best_other, seconds(other))
+        best_this = min(best_this, seconds(_core))
+    print(f"mode shift K={args.frames} r={args.radius} {args.size}x{h} threads={args.threads}: "
+          f"other {best_other:.3f} s, installed {best_this:.3f} s, "
+          f"installed is {best_other / best_this:.2f}x as fast (best of {args.rounds} each)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
