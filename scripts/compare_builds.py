@@ -15,12 +15,15 @@ import argparse
 import importlib.util
 import sys
 import time
+from pathlib import Path
 
 from shiftstack import _core
 from shiftstack.bench import synthetic_stack
 
 
 def _load(path: str):
+    if not Path(path).is_file():
+        sys.exit(f"error: {path}: no such file (build the other core first, see --help)")
     # The extension's init function is PyInit__core, so the module must be named _core.
     spec = importlib.util.spec_from_file_location("_core", path)
     if spec is None or spec.loader is None:
