@@ -27,3 +27,16 @@ def test_bench_reports_every_configuration(tmp_path):
     write_json(res, tmp_path / "b.json")
     data = json.loads((tmp_path / "b.json").read_text())
     assert data["kernel"] == res.kernel and len(data["rows"]) == 7
+
+
+def test_out_of_core_bench_compares_the_same_filter(tmp_path):
+    """Both paths of `bench --out-of-core` run the same mode, so their outputs are bitwise
+    equal (the CLI's default mode differs from the API's: naming none made them differ)."""
+    from shiftstack.bench_stream import OutOfCoreConfig, run_out_of_core
+
+    for mode in ("shift", "adaptive"):
+        cfg = OutOfCoreConfig(width=40, height=70, frames=3, tile_rows=32, mode=mode,
+                              workdir=str(tmp_path / mode))
+        res = run_out_of_core(cfg, log=lambda m: None)
+        assert res["identical"], mode
+        assert res["config"]["mode"] == mode

@@ -28,6 +28,9 @@ class OutOfCoreConfig:
     radius: int = 3
     tile_rows: int | None = None
     workdir: str = "out/bench-ooc"
+    #: Both paths run this mode, named explicitly: the CLI's default (adaptive) is not the
+    #: API's (shift).
+    mode: str = "shift"
 
 
 def write_synthetic_stack(d: Path, width: int, height: int, frames: int, seed: int = 0,
@@ -65,7 +68,7 @@ import sys, shiftstack
 from shiftstack.exr import write_rgb
 from shiftstack.images import write_png
 stack = shiftstack.load_stack(sys.argv[1])
-res = shiftstack.denoise(stack, radius=int(sys.argv[4]))
+res = shiftstack.denoise(stack, radius=int(sys.argv[4]), mode=sys.argv[5])
 write_rgb(sys.argv[2], res.hdr)
 write_png(sys.argv[3], res.ldr)
 """
@@ -103,10 +106,11 @@ def run_out_of_core(cfg: OutOfCoreConfig, log: Any = print) -> dict[str, Any]:
     log(f"stack {d}: {on_disk_gb:.2f} GB on disk, {in_memory_gb:.2f} GB as float32 in memory")
     py = sys.executable
     mem = _child([py, "-c", _IN_MEMORY, str(d), str(work / "in-memory.exr"),
-                  str(work / "in-memory.png"), str(cfg.radius)])
+                  str(work / "in-memory.png"), str(cfg.radius), cfg.mode])
     log(f"  in memory: {mem['seconds']:7.1f} s, peak resident {mem['peak_rss_mb']:7.0f} MB")
     cmd = [py, "-m", "shiftstack", "denoise", str(d), "--out", str(work / "streamed.exr"),
-           "--png", str(work / "streamed.png"), "--radius", str(cfg.radius), "--no-progress"]
+           "--png", str(work / "streamed.png"), "--radius", str(cfg.radius), "--mode", cfg.mode,
+           "--no-progress"]
     if cfg.tile_rows:
         cmd += ["--tile-rows", str(cfg.tile_rows)]
     streamed = _child(cmd)

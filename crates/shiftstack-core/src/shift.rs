@@ -260,9 +260,7 @@ impl Feat {
             g: if GUIDE { [v(G), v(G + 1), v(G + 2)] } else { c },
         }
     }
-}
 
-impl Feat {
     /// Only the colour of the chunk at `i` (see [`Feat::load`]).
     ///
     /// # Safety
