@@ -291,6 +291,7 @@ pub fn fill_average_isa(
     rows: std::ops::Range<usize>,
     counted: std::ops::Range<usize>,
 ) {
+    #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
     use crate::simd::Isa;
     match isa {
         // SAFETY: `Isa::available` only offers instruction sets this CPU has.

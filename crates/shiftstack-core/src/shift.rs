@@ -56,6 +56,7 @@ pub(crate) trait MulAdd {
 /// One rounding: `a * b + c` exactly, then rounded (AVX2, AVX-512, aarch64).
 pub(crate) struct Fused;
 /// Two roundings (baseline x86-64, which has no fused multiply-add instruction).
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 pub(crate) struct Separate;
 
 impl MulAdd for Fused {
