@@ -21,9 +21,9 @@
 //!   to each other's sums is never read.
 //!
 //! The order of every sum depends on the band and the 16-pixel chunk only, never on the
-//! vector width, so the AVX2 and AVX-512 paths (and aarch64's) give the same bits. They
-//! use fused multiply-adds; baseline x86-64 has none, and rounds differently (tests hold
-//! every path to the plain reference).
+//! vector width, so the AVX2 and AVX-512 paths give the same bits (aarch64's should too; it
+//! is not tested here). They use fused multiply-adds; baseline x86-64 has none, and rounds
+//! differently (tests hold every path to the plain reference).
 
 use std::ops::Range;
 

@@ -4,8 +4,9 @@
 //! three times: for baseline x86-64 (SSE2), AVX2 + FMA and AVX-512F (selected at run time by
 //! CPU feature detection), and once for other architectures. The order of every sum is
 //! fixed by the source, never by the vector width. Mode `shift` (`crate::shift`) uses fused
-//! multiply-adds where the hardware has them (AVX2, AVX-512, aarch64): those paths give the
-//! same bits, and baseline x86-64 rounds that mode differently (to ~1e-7). The other
+//! multiply-adds where the hardware has them (AVX2, AVX-512, aarch64): AVX2 and AVX-512 give
+//! the same bits (tested; aarch64 should by construction, untested), and baseline x86-64
+//! rounds that mode differently (to ~1e-7). The other
 //! kernels use no fused multiply-add (Rust never fuses on its own), so every path gives the
 //! same bits for them.
 
