@@ -16,6 +16,14 @@ use crate::stack::StackView;
 /// Rows per band: a task for the thread pool, and the unit of feature scratch space.
 pub const BAND_ROWS: usize = 32;
 
+/// The kernel a filter runs.
+enum Filter {
+    /// Mode shift's fast kernel on the given instruction set.
+    Shift(ShiftKernel, crate::simd::Isa),
+    /// The plain reference (mode shift), or mode noshift (reference or fast).
+    Plain(Kernel),
+}
+
 /// Filtered frames (K of them in mode `Shift`, 1 in mode `NoShift`) and what was replaced.
 #[derive(Debug, Clone)]
 pub struct Filtered {
@@ -83,14 +91,13 @@ pub fn filter_rows(
         crate::kernel::KernelPath::Fast(isa) => isa,
         crate::kernel::KernelPath::Reference => crate::simd::Isa::Baseline,
     };
-    let (frames, kernel) = match mode {
-        Mode::Shift => (stack.frames, Kernel::new(stack.frames, stack.offsets, params)),
-        Mode::NoShift | Mode::Adaptive => (1, Kernel::new(1, &[[0.0, 0.0]], params)),
-    };
-    // Mode shift's fast paths have their own kernel and plane layout (see `shift`).
-    let shift_kernel = match (mode, path) {
-        (Mode::Shift, KernelPath::Fast(_)) => Some(ShiftKernel::new(stack.frames, stack.offsets, params)),
-        _ => None,
+    let frames = if mode == Mode::Shift { stack.frames } else { 1 };
+    // Mode shift's fast paths have their own kernel and plane layout (see `shift`); the
+    // reference and mode noshift run `Kernel`.
+    let kernel = match (mode, path) {
+        (Mode::Shift, KernelPath::Fast(isa)) => Filter::Shift(ShiftKernel::new(stack.frames, stack.offsets, params), isa),
+        (Mode::Shift, KernelPath::Reference) => Filter::Plain(Kernel::new(stack.frames, stack.offsets, params)),
+        _ => Filter::Plain(Kernel::new(1, &[[0.0, 0.0]], params)),
     };
     let rows = out.len();
     // Bands: image rows cut at multiples of BAND_ROWS, clipped to `out`.
@@ -123,14 +130,17 @@ pub fn filter_rows(
         let band = bands[band].clone();
         let (y0, y1) = (band.start, band.end);
         let rows = input_rows(&band, params.radius, h);
-        if let (Some(sk), KernelPath::Fast(isa)) = (&shift_kernel, path) {
-            shift_planes.fill(stack, params, depth_scale, rows, y0..y1);
-            nonfinite.fetch_add(shift_planes.nonfinite, Ordering::Relaxed);
-            nonfinite_aux.fetch_add(shift_planes.nonfinite_aux, Ordering::Relaxed);
-            sk.band(isa, shift_planes, y0..y1, h, shift_scratch, &mut outputs);
-            (0..frames * (y1 - y0)).for_each(|_| exec.step());
-            return;
-        }
+        let kernel = match &kernel {
+            Filter::Shift(sk, isa) => {
+                shift_planes.fill(stack, params, depth_scale, rows, y0..y1);
+                nonfinite.fetch_add(shift_planes.nonfinite, Ordering::Relaxed);
+                nonfinite_aux.fetch_add(shift_planes.nonfinite_aux, Ordering::Relaxed);
+                sk.band(*isa, shift_planes, y0..y1, h, shift_scratch, &mut outputs);
+                (0..frames * (y1 - y0)).for_each(|_| exec.step());
+                return;
+            }
+            Filter::Plain(k) => k,
+        };
         match mode {
             Mode::Shift => fill_frames(planes, stack, params, depth_scale, rows, y0..y1),
             Mode::NoShift | Mode::Adaptive => fill_average_isa(prep_isa, planes, stack, params, depth_scale, rows, y0..y1),

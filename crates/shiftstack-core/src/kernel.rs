@@ -228,10 +228,10 @@ impl Kernel {
         }
     }
 
-    /// The weights of the chunk at `off` of a window row against centre `c`; lanes outside
-    /// `first..last` (offsets relative to the chunk) are 0.
+    /// The weights of the chunk at `off` of a window row against centre `c`; lanes from
+    /// `last` on (offsets relative to the chunk) are 0.
     #[inline(always)]
-    fn chunk_weights<const PENALTY: bool>(&self, c: &Centre, row: &WindowRow, off: usize, first: u32, last: u32) -> [f32; LANES] {
+    fn chunk_weights<const PENALTY: bool>(&self, c: &Centre, row: &WindowRow, off: usize, last: u32) -> [f32; LANES] {
         let lanes = |s: &[f32]| row.lanes(s, off);
         let sp = lanes(row.sp);
         let (qgr, qgg, qgb) = (lanes(row.g[0]), lanes(row.g[1]), lanes(row.g[2]));
@@ -243,7 +243,7 @@ impl Kernel {
             let wl = self.weight(sp[l], c.a, c.g, c.n, c.z, [qar[l], qag[l], qab[l]], [qgr[l], qgg[l], qgb[l]], [qnx[l], qny[l], qnz[l]], qz[l], qpen[l], c.inv_zmax, c.inv_nmax);
             // 32-bit lane tests: 64-bit ones cost two vector compares per chunk.
             let lane = l as u32;
-            w[l] = if (lane >= first) & (lane < last) { wl } else { 0.0 };
+            w[l] = if lane < last { wl } else { 0.0 };
         }
         w
     }
@@ -323,7 +323,7 @@ impl Kernel {
             let row = self.window_row(pl, pl.index(win.x0, qy, 0), (k * self.diameter + iy) * self.row_stride + ix0 * kf, chunks * LANES);
             for chunk in 0..chunks {
                 let off = chunk * LANES;
-                let w = self.chunk_weights::<PENALTY>(&c, &row, off, 0, (len - off) as u32);
+                let w = self.chunk_weights::<PENALTY>(&c, &row, off, (len - off) as u32);
                 acc.add(&w, &row, off);
             }
         }

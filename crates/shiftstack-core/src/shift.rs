@@ -80,11 +80,7 @@ impl MulAdd for Separate {
 /// the exponent bits (see `simd::exp_neg`, of which this is the multiply-add form).
 #[inline(always)]
 fn exp_fma<M: MulAdd, const N: usize>(x: [f32; N]) -> [f32; N] {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_145_75;
-    const LN2_LO: f32 = 1.428_606_8e-6;
-    // 1.5 * 2^23: adding it rounds to an integer, held in the low mantissa bits.
-    const ROUND: f32 = 12_582_912.0;
+    use crate::simd::{LN2_HI, LN2_LO, LOG2E, ROUND};
     let t = x.map(|x| M::fma(x, LOG2E, ROUND));
     let n = t.map(|t| t - ROUND);
     let r: [f32; N] = std::array::from_fn(|i| M::fma(n[i], -LN2_LO, M::fma(n[i], -LN2_HI, x[i])));
@@ -276,6 +272,17 @@ impl Feat {
 /// Sums of one sample chunk: weight, then weighted r, g, b.
 type Sums = [[f32; LANES]; 4];
 
+/// Adds one chunk's sums into the band accumulators at `m` (plane 0; planes `s` apart).
+#[inline(always)]
+fn add_into(sums: &mut [f32], m: usize, s: usize, chunk: &Sums) {
+    for (p, plane) in chunk.iter().enumerate() {
+        let dst = &mut sums[m + p * s..m + p * s + LANES];
+        for l in 0..LANES {
+            dst[l] += plane[l];
+        }
+    }
+}
+
 #[inline(always)]
 fn accumulate<M: MulAdd>(sums: &mut Sums, w: &[f32; LANES], c: &[[f32; LANES]; 3]) {
     for l in 0..LANES {
@@ -454,23 +461,12 @@ impl ShiftKernel {
                             }
                             let qs = self.partner::<M, GUIDE, true>(data, s, &q, nsp, centre, frame_step, centre_sums, weights);
                             let m = (qy - band.start) * sums_row + j * 4 * s + pl.pad + xc + (dx + r) as usize - self.radius;
-                            for (p, plane) in qs.iter().enumerate() {
-                                let dst = &mut sums[m + p * s..m + p * s + LANES];
-                                for l in 0..LANES {
-                                    dst[l] += plane[l];
-                                }
-                            }
+                            add_into(sums, m, s, &qs);
                         }
                     }
                 }
                 for (k, cs) in centre_sums.iter().enumerate() {
-                    let m = (y - band.start) * sums_row + k * 4 * s + pl.pad + xc;
-                    for (p, plane) in cs.iter().enumerate() {
-                        let dst = &mut sums[m + p * s..m + p * s + LANES];
-                        for l in 0..LANES {
-                            dst[l] += plane[l];
-                        }
-                    }
+                    add_into(sums, (y - band.start) * sums_row + k * 4 * s + pl.pad + xc, s, cs);
                 }
             }
         }

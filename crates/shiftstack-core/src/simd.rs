@@ -86,17 +86,21 @@ impl Isa {
     }
 }
 
+/// Cody-Waite constants of the vectorisable `exp`s (this one and `shift::exp_fma`): ln 2 in
+/// two parts, so that n * LN2_HI is exact for the n that occur.
+pub(crate) const LOG2E: f32 = std::f32::consts::LOG2_E;
+pub(crate) const LN2_HI: f32 = 0.693_145_75;
+pub(crate) const LN2_LO: f32 = 1.428_606_8e-6;
+/// 1.5 * 2^23: adding and subtracting it rounds to the nearest integer (|t| < 2^22), which
+/// is then held in the low mantissa bits.
+pub(crate) const ROUND: f32 = 12_582_912.0;
+
 /// `exp(x)` for x in [-87, 0], branch-free so that it vectorises: Cody-Waite reduction to
 /// r in [-ln2/2, ln2/2], a degree-7 Taylor polynomial (truncation error < 6e-9 relative),
 /// and the power of two built in the exponent bits. Within 2 ulp of a correctly rounded
 /// `exp` on that range (checked in the tests against `f64::exp`).
 #[inline(always)]
 pub fn exp_neg(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_145_75;
-    const LN2_LO: f32 = 1.428_606_8e-6;
-    // 1.5 * 2^23: adding and subtracting it rounds to the nearest integer (|t| < 2^22).
-    const ROUND: f32 = 12_582_912.0;
     let t = x * LOG2E;
     let shifted = t + ROUND;
     let n = shifted - ROUND;
