@@ -1,4 +1,4 @@
-"""Times mode shift of the installed core next to another build of it, in one process, on
+"""Times a mode (shift by default) of the installed core next to another build of it, in one process, on
 the same synthetic stacks, alternating the two (README, "Performance": the side-by-side
 numbers against the previous kernel). Build the other one from any commit with
 
@@ -6,7 +6,7 @@ numbers against the previous kernel). Build the other one from any commit with
     CARGO_TARGET_DIR=/tmp/old-target cargo build --release -p shiftstack-py \\
         --manifest-path /tmp/old/Cargo.toml
     .venv/bin/python scripts/compare_builds.py /tmp/old-target/release/lib_core.so \\
-        [--frames 16] [--size 1024] [--height H] [--threads 0] [--rounds 2]
+        [--mode shift] [--frames 16] [--size 1024] [--height H] [--threads 0] [--rounds 2]
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ def _load(path: str):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("other", help="the other build's compiled module (lib_core.so)")
+    ap.add_argument("--mode", default="shift", choices=["shift", "noshift"])
     ap.add_argument("--frames", type=int, default=16)
     ap.add_argument("--size", type=int, default=1024, help="width (and height unless --height)")
     ap.add_argument("--height", type=int, default=None)
@@ -49,7 +50,7 @@ def main() -> int:
 
     def seconds(module) -> float:
         t = time.perf_counter()
-        module.denoise(s.color, s.albedo, s.normal, s.depth, s.offsets, mode="shift",
+        module.denoise(s.color, s.albedo, s.normal, s.depth, s.offsets, mode=args.mode,
                        radius=args.radius, threads=args.threads)
         return time.perf_counter() - t
 
@@ -57,7 +58,7 @@ def main() -> int:
     for _ in range(args.rounds):
         best_other = min(best_other, seconds(other))
         best_this = min(best_this, seconds(_core))
-    print(f"mode shift K={args.frames} r={args.radius} {args.size}x{h} threads={args.threads}: "
+    print(f"mode {args.mode} K={args.frames} r={args.radius} {args.size}x{h} threads={args.threads}: "
           f"other {best_other:.3f} s, installed {best_this:.3f} s, "
           f"installed is {best_other / best_this:.2f}x as fast (best of {args.rounds} each)")
     return 0

@@ -72,6 +72,25 @@ impl Planes {
         &self.data[s * self.stride..(s + 1) * self.stride]
     }
 
+    #[inline(always)]
+    fn plane_mut(&mut self, p: usize) -> &mut [f32] {
+        let s = self.slot[p];
+        &mut self.data[s * self.stride..(s + 1) * self.stride]
+    }
+
+    /// Planes `a` (read) and `b` (written), which must be stored apart.
+    fn two_planes_mut(&mut self, a: usize, b: usize) -> (&[f32], &mut [f32]) {
+        let (sa, sb, st) = (self.slot[a], self.slot[b], self.stride);
+        assert_ne!(sa, sb, "planes {a} and {b} share their storage");
+        if sa < sb {
+            let (lo, hi) = self.data.split_at_mut(sb * st);
+            (&lo[sa * st..(sa + 1) * st], &mut hi[..st])
+        } else {
+            let (lo, hi) = self.data.split_at_mut(sa * st);
+            (&hi[..st], &mut lo[sb * st..(sb + 1) * st])
+        }
+    }
+
     /// Whether the penalty plane `PEN` exists (mode `NoShift`).
     #[inline(always)]
     pub fn has_penalty(&self) -> bool {
@@ -138,6 +157,32 @@ impl Planes {
 /// The largest finite, positive depth of `depth`; 0 where every pixel is a miss. Maxima of
 /// parts combine (out-of-core filtering scans the stack strip by strip).
 pub fn depth_max(depth: &[f32]) -> f32 {
+    match crate::simd::Isa::best() {
+        // SAFETY: `Isa::best` only returns instruction sets this CPU has.
+        #[cfg(target_arch = "x86_64")]
+        crate::simd::Isa::Avx2 => unsafe { depth_max_avx2(depth) },
+        #[cfg(target_arch = "x86_64")]
+        crate::simd::Isa::Avx512 => unsafe { depth_max_avx512(depth) },
+        _ => depth_max_scan(depth),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn depth_max_avx2(depth: &[f32]) -> f32 {
+    depth_max_scan(depth)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn depth_max_avx512(depth: &[f32]) -> f32 {
+    depth_max_scan(depth)
+}
+
+/// [`depth_max`] for the instruction set it is compiled for (a maximum is exact: every
+/// path gives the same value).
+#[inline(always)]
+fn depth_max_scan(depth: &[f32]) -> f32 {
     // Sixteen running maxima with plain comparisons (no NaN-aware `f32::max`), so that the
     // scan vectorises: it reads every depth of the stack, K times the image.
     const L: usize = 16;
@@ -147,15 +192,24 @@ pub fn depth_max(depth: &[f32]) -> f32 {
     for c in chunks {
         for l in 0..L {
             let d = c[l];
-            let d = if d.is_finite() && d > 0.0 { d } else { 0.0 };
-            m[l] = if d > m[l] { d } else { m[l] };
+            // m >= 0, so `d > m` implies d > 0 (and fails for NaN): two comparisons the
+            // compiler keeps as vector compares (a positive-and-finite test it turns into
+            // a scalar bit classification).
+            m[l] = if (d > m[l]) & (d < f32::INFINITY) { d } else { m[l] };
         }
     }
-    let mut best = tail.iter().copied().filter(|d| d.is_finite() && *d > 0.0).fold(0.0_f32, f32::max);
+    let mut best = tail.iter().copied().filter(|d| positive_finite(*d)).fold(0.0_f32, f32::max);
     for v in m {
         best = best.max(v);
     }
     best
+}
+
+/// `d.is_finite() && d > 0.0` in two float comparisons (NaN fails both): the standard
+/// library's `is_finite` tests bits, which kept the depth loops scalar.
+#[inline(always)]
+fn positive_finite(d: f32) -> bool {
+    (d > 0.0) & (d < f32::INFINITY)
 }
 
 /// The stack's depth normalisation: [`depth_max`], or 1 where every pixel is a miss.
@@ -172,7 +226,7 @@ pub fn depth_scale(depth: &[f32]) -> f32 {
 /// 1 + z_max so that misses match only each other.
 #[inline(always)]
 pub fn normalise_depth(d: f32, scale: f32, z_max: f32) -> f32 {
-    if d.is_finite() && d > 0.0 {
+    if positive_finite(d) {
         d / scale
     } else {
         1.0 + z_max
@@ -248,6 +302,70 @@ fn add_finite(sum: &mut [f32], values: &[f32]) -> usize {
         *s += if ok { v } else { 0.0 };
     }
     bad as usize
+}
+
+/// De-interleaves one row of RGB values (`src`, 3 per pixel) into the channel planes
+/// `dst`, replacing what is not a sample: with `COLOR`, a pixel with a channel that is not
+/// [`usable`] becomes black (counted once); otherwise each non-finite value becomes 0
+/// (each counted). Returns the count.
+#[inline(always)]
+pub(crate) fn split_rgb<const COLOR: bool>(src: &[f32], dst: [&mut [f32]; 3]) -> usize {
+    // Blocks of 16 pixels, de-interleaved into fixed arrays: the compiler turns the stride-3
+    // reads into shuffles (a per-pixel loop stayed scalar), and a 32-bit counter keeps the
+    // count in whole vectors.
+    const B: usize = 16;
+    let [d_r, d_g, d_b] = dst;
+    let w = d_r.len();
+    assert!(src.len() == 3 * w && d_g.len() == w && d_b.len() == w);
+    let mut bad = 0u32;
+    let mut clean = |c: [f32; 3]| -> [f32; 3] {
+        if COLOR {
+            let ok = usable(c[0]) & usable(c[1]) & usable(c[2]);
+            bad += u32::from(!ok);
+            if ok {
+                c
+            } else {
+                [0.0; 3]
+            }
+        } else {
+            c.map(|v| {
+                let ok = v.is_finite();
+                bad += u32::from(!ok);
+                if ok {
+                    v
+                } else {
+                    0.0
+                }
+            })
+        }
+    };
+    let blocks = w / B;
+    for blk in 0..blocks {
+        let px: &[f32; 3 * B] = src[3 * B * blk..3 * B * (blk + 1)].try_into().expect("a block of 16 pixels");
+        let at = B * blk..B * (blk + 1);
+        let (dr, dg, db) = (&mut d_r[at.clone()], &mut d_g[at.clone()], &mut d_b[at]);
+        for l in 0..B {
+            let [r, g, b] = clean([px[3 * l], px[3 * l + 1], px[3 * l + 2]]);
+            dr[l] = r;
+            dg[l] = g;
+            db[l] = b;
+        }
+    }
+    for i in blocks * B..w {
+        let [r, g, b] = clean([src[3 * i], src[3 * i + 1], src[3 * i + 2]]);
+        d_r[i] = r;
+        d_g[i] = g;
+        d_b[i] = b;
+    }
+    bad as usize
+}
+
+/// One row of depths normalised ([`normalise_depth`]) into `dst`.
+#[inline(always)]
+pub(crate) fn normalise_row(src: &[f32], dst: &mut [f32], scale: f32, z_max: f32) {
+    for (d, &z) in dst.iter_mut().zip(src) {
+        *d = normalise_depth(z, scale, z_max);
+    }
 }
 
 /// Rows `rows` of every frame, for the 3D window of mode `Shift`. Non-finite values are
@@ -360,36 +478,20 @@ pub fn fill_average(
             let g_all = &mut guides[3 * j * w..3 * (j + 1) * w];
             let (g_r, rest) = g_all.split_at_mut(w);
             let (g_g, g_b) = rest.split_at_mut(w);
-            // Zipped iterators (no indices, so no bounds checks) and a 32-bit counter keep
-            // this loop in whole vectors.
-            let mut bad = 0u32;
-            let sums3 = c_r.iter_mut().zip(c_g.iter_mut()).zip(c_b.iter_mut());
-            let guides3 = g_r.iter_mut().zip(g_g.iter_mut()).zip(g_b.iter_mut());
-            for (px, (((sr, sg), sb), ((dr, dg), db))) in col.chunks_exact(3).zip(sums3.zip(guides3)) {
-                let (r, gr, b) = (px[0], px[1], px[2]);
-                let ok = usable(r) & usable(gr) & usable(b);
-                bad += u32::from(!ok);
-                let (r, gr, b) = if ok { (r, gr, b) } else { (0.0, 0.0, 0.0) };
-                *sr += r;
-                *sg += gr;
-                *sb += b;
-                *dr = r;
-                *dg = gr;
-                *db = b;
+            let bad = split_rgb::<true>(col, [&mut *g_r, &mut *g_g, &mut *g_b]);
+            for (sum, g) in [(c_r, &*g_r), (c_g, &*g_g), (c_b, &*g_b)] {
+                for (s, v) in sum.iter_mut().zip(g) {
+                    *s += v;
+                }
             }
-            let bad = bad as usize;
             let bad_aux = add_finite(s_a, alb) + add_finite(s_n, nrm);
             for (sum, &d) in s_z.iter_mut().zip(dep) {
                 *sum += normalise_depth(d, scale, params.z_max);
             }
-            let g = [g_r, g_g, g_b];
             // A separate pass, so that the loop above has no call in it and vectorises.
             if tonemapped {
-                for x in 0..w {
-                    let t = params.tonemap.rgb([g[0][x], g[1][x], g[2][x]]);
-                    for ch in 0..3 {
-                        g[ch][x] = t[ch];
-                    }
+                for g in [g_r, g_g, g_b] {
+                    params.tonemap.map_slice_in_place(g);
                 }
             }
             if count {
@@ -400,36 +502,78 @@ pub fn fill_average(
         // s(q) = max over frame pairs of the squared guide distance, for all x at once:
         // channel slices of exact length and a plain comparison (the guides hold no NaN)
         // let the loop vectorise without bounds checks or NaN-aware max sequences.
-        spread.fill(0.0);
-        let channel = |f: usize, c: usize| &guides[(3 * f + c) * w..(3 * f + c + 1) * w];
-        for i in 0..k {
-            let (ir, ig, ib) = (channel(i, 0), channel(i, 1), channel(i, 2));
-            for j in i + 1..k {
-                let (jr, jg, jb) = (channel(j, 0), channel(j, 1), channel(j, 2));
-                for (x, s) in spread.iter_mut().enumerate().take(w) {
-                    let dr = ir[x] - jr[x];
-                    let dg = ig[x] - jg[x];
-                    let db = ib[x] - jb[x];
-                    let d = dr * dr + dg * dg + db * db;
-                    *s = if d > *s { d } else { *s };
+        spread_row(&guides, k, &mut spread);
+        // The averages, plane by plane; the guide is the colour's plane unless tone-mapped.
+        let at = planes.index(0, y, 0);
+        for (p, ch) in [(CR, 0), (CG, 1), (CB, 2)] {
+            for (d, &v) in planes.plane_mut(p)[at..at + w].iter_mut().zip(&sums[ch * w..(ch + 1) * w]) {
+                *d = v * inv_k;
+            }
+            if tonemapped {
+                let (src, dst) = planes.two_planes_mut(p, GR + ch);
+                params.tonemap.map_slice(&src[at..at + w], &mut dst[at..at + w]);
+            }
+        }
+        for (first, base) in [(AR, 3 * w), (NX, 6 * w)] {
+            for ch in 0..3 {
+                let dst = &mut planes.plane_mut(first + ch)[at..at + w];
+                for (x, d) in dst.iter_mut().enumerate() {
+                    *d = sums[base + 3 * x + ch] * inv_k;
                 }
             }
         }
-        let plane = |i: usize, x: usize| sums[i * w + x] * inv_k;
-        let inter = |base: usize, x: usize, ch: usize| sums[base + 3 * x + ch] * inv_k;
-        for x in 0..w {
-            let color = [plane(0, x), plane(1, x), plane(2, x)];
-            let avg = Sample {
-                guide: guide_of(color, params),
-                albedo: [inter(3 * w, x, 0), inter(3 * w, x, 1), inter(3 * w, x, 2)],
-                normal: [inter(6 * w, x, 0), inter(6 * w, x, 1), inter(6 * w, x, 2)],
-                depth: plane(9, x),
-                color,
-                penalty: spread[x] * inv_2ks2,
-            };
-            let i = planes.index(x, y, 0);
-            planes.set(i, &avg);
+        for (d, &v) in planes.plane_mut(Z)[at..at + w].iter_mut().zip(&sums[9 * w..10 * w]) {
+            *d = v * inv_k;
         }
+        for (d, &v) in planes.plane_mut(PEN)[at..at + w].iter_mut().zip(&spread) {
+            *d = v * inv_2ks2;
+        }
+    }
+}
+
+/// s(q) of one row: the maximum over frame pairs of the squared distance between the
+/// frames' guides (`guides`: K frames of three channel planes of the row), into `spread`.
+///
+/// Sixteen pixels at a time with the running maximum in registers (a maximum is exact, so
+/// the order does not matter), and plain comparisons (the guides hold no NaN) that
+/// vectorise without NaN-aware max sequences.
+#[inline(always)]
+fn spread_row(guides: &[f32], k: usize, spread: &mut [f32]) {
+    const B: usize = 16;
+    let w = spread.len();
+    // One block's guides of every frame, gathered so that the pair loop reads them without
+    // index checks.
+    let mut blk: Vec<[[f32; B]; 3]> = vec![[[0.0; B]; 3]; k];
+    let mut x0 = 0;
+    while x0 + B <= w {
+        for (f, g) in blk.iter_mut().enumerate() {
+            for (c, plane) in g.iter_mut().enumerate() {
+                plane.copy_from_slice(&guides[(3 * f + c) * w + x0..][..B]);
+            }
+        }
+        let mut m = [0.0_f32; B];
+        for (i, ci) in blk.iter().enumerate() {
+            for cj in &blk[i + 1..] {
+                for l in 0..B {
+                    let (dr, dg, db) = (ci[0][l] - cj[0][l], ci[1][l] - cj[1][l], ci[2][l] - cj[2][l]);
+                    let d = dr * dr + dg * dg + db * db;
+                    m[l] = if d > m[l] { d } else { m[l] };
+                }
+            }
+        }
+        spread[x0..x0 + B].copy_from_slice(&m);
+        x0 += B;
+    }
+    let channel = |f: usize, c: usize| &guides[(3 * f + c) * w..(3 * f + c + 1) * w];
+    for (x, out) in spread.iter_mut().enumerate().skip(x0) {
+        let mut m = 0.0_f32;
+        for i in 0..k {
+            for j in i + 1..k {
+                let d = (0..3).map(|c| (channel(i, c)[x] - channel(j, c)[x]).powi(2)).fold(0.0, |a, b| a + b);
+                m = if d > m { d } else { m };
+            }
+        }
+        *out = m;
     }
 }
 

@@ -100,9 +100,13 @@ pub fn filter_rows(
         _ => Filter::Plain(Kernel::new(1, &[[0.0, 0.0]], params)),
     };
     let rows = out.len();
-    // Bands: image rows cut at multiples of BAND_ROWS, clipped to `out`.
+    // Bands: image rows cut at multiples of BAND_ROWS, clipped to `out`. Mode noshift
+    // weighs every pair on its own, so its bands can be longer (any cut gives the same
+    // bits): each band re-reads its 2r halo rows of all K frames, 19% more reading for
+    // r = 3 with 32 rows, 5% with 128.
+    let band_rows = if mode == Mode::NoShift { 4 * BAND_ROWS } else { BAND_ROWS };
     let mut cuts = vec![out.start];
-    cuts.extend((out.start / BAND_ROWS + 1..).map(|b| b * BAND_ROWS).take_while(|&c| c < out.end));
+    cuts.extend((out.start / band_rows + 1..).map(|b| b * band_rows).take_while(|&c| c < out.end));
     cuts.push(out.end);
     let bands: Vec<Range<usize>> = cuts.windows(2).map(|c| c[0]..c[1]).collect();
     let mut data = vec![0.0_f32; frames * rows * w * 3];
@@ -132,7 +136,7 @@ pub fn filter_rows(
         let rows = input_rows(&band, params.radius, h);
         let kernel = match &kernel {
             Filter::Shift(sk, isa) => {
-                shift_planes.fill(stack, params, depth_scale, rows, y0..y1);
+                shift_planes.fill(*isa, stack, params, depth_scale, rows, y0..y1);
                 nonfinite.fetch_add(shift_planes.nonfinite, Ordering::Relaxed);
                 nonfinite_aux.fetch_add(shift_planes.nonfinite_aux, Ordering::Relaxed);
                 sk.band(*isa, shift_planes, y0..y1, h, shift_scratch, &mut outputs);

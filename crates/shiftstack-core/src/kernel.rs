@@ -26,6 +26,9 @@
 
 use crate::features::{Planes, AB, AG, AR, CB, CG, CR, GB, GG, GR, NX, NY, NZ, PEN, Z};
 use crate::params::FilterParams;
+#[cfg(target_arch = "x86_64")]
+use crate::shift::Separate;
+use crate::shift::{weights, Factors, Feat, Fused, MulAdd};
 use crate::simd::{exp_neg, Isa, LANES};
 
 /// Weights below this are set to exactly 0 (part of the filter's specification).
@@ -91,6 +94,8 @@ pub struct Kernel {
     inv_2kcol2: f32,
     z_max: f32,
     n_max: f32,
+    /// The weight's constants as the one-frame fast path takes them.
+    factors: Factors,
 }
 
 struct Window {
@@ -128,6 +133,7 @@ impl Kernel {
             inv_2kcol2: 1.0 / (2.0 * params.k_col * params.k_col),
             z_max: params.z_max,
             n_max: params.n_max,
+            factors: Factors::new(params),
         }
     }
 
@@ -252,42 +258,44 @@ impl Kernel {
     /// row `y` at once, from `x0`, one centre per lane, so that no lane idles on a window
     /// row shorter than a vector (7 samples for r = 3). The centres' windows must lie inside
     /// the image horizontally (`radius <= x0`, `x0 + LANES + radius <= width`).
+    ///
+    /// The weights are mode shift's ([`crate::shift::weights`]: multiply-adds fused where
+    /// the hardware has them, `exp` by Estrin's scheme), two neighbours at a time, each pair
+    /// added to the sums only once both are known, so that their chains interleave.
     #[inline(always)]
-    fn centres_1frame<const PENALTY: bool>(&self, pl: &Planes, x0: usize, y: usize, height: usize, dst: &mut [f32]) {
+    fn centres_1frame<M: MulAdd, const PENALTY: bool>(&self, pl: &Planes, x0: usize, y: usize, height: usize, dst: &mut [f32]) {
         debug_assert!(self.frames == 1 && x0 >= self.radius && x0 + LANES + self.radius <= pl.width);
         let r = self.radius;
-        let at = |p: usize, i: usize| -> [f32; LANES] {
-            let s = pl.plane(p);
-            assert!(i + LANES <= s.len());
-            // SAFETY: `i + LANES <= s.len()` was just checked.
-            unsafe { *(s.as_ptr().add(i) as *const [f32; LANES]) }
+        let c = chunk_feat(pl, pl.index(x0, y, 0));
+        // The exponent's start: the negated spatial term, less the neighbour's penalty.
+        let base = |sp: f32, qi: usize| -> [f32; LANES] {
+            if PENALTY {
+                chunk(pl, PEN, qi).map(|p| -sp - p)
+            } else {
+                [-sp; LANES]
+            }
         };
-        let ci = pl.index(x0, y, 0);
-        let (cg, ca, cn) = ([at(GR, ci), at(GG, ci), at(GB, ci)], [at(AR, ci), at(AG, ci), at(AB, ci)], [at(NX, ci), at(NY, ci), at(NZ, ci)]);
-        let (cz, cc) = (at(Z, ci), [at(CR, ci), at(CG, ci), at(CB, ci)]);
-        let (inv_zmax, inv_nmax) = (1.0 / self.z_max, 1.0 / self.n_max);
-        let mut acc = Acc::default();
+        let mut acc: [[f32; LANES]; 4] = [[0.0; LANES]; 4];
         let (y0, y1) = (y.saturating_sub(r), (y + r).min(height - 1));
         for qy in y0..=y1 {
             let sp_row = &self.spatial[(qy + r - y) * self.row_stride..][..self.diameter];
-            for (ix, &sp) in sp_row.iter().enumerate() {
-                let qi = pl.index(x0 + ix - r, qy, 0);
-                let (qg, qa, qn) = ([at(GR, qi), at(GG, qi), at(GB, qi)], [at(AR, qi), at(AG, qi), at(AB, qi)], [at(NX, qi), at(NY, qi), at(NZ, qi)]);
-                let (qz, qc) = (at(Z, qi), [at(CR, qi), at(CG, qi), at(CB, qi)]);
-                let qpen = if PENALTY { at(PEN, qi) } else { [0.0; LANES] };
-                for l in 0..LANES {
-                    let lane3 = |v: &[[f32; LANES]; 3]| [v[0][l], v[1][l], v[2][l]];
-                    let w = self.weight(sp, lane3(&ca), lane3(&cg), lane3(&cn), cz[l], lane3(&qa), lane3(&qg), lane3(&qn), qz[l], qpen[l], inv_zmax, inv_nmax);
-                    acc.w[l] += w;
-                    acc.r[l] += w * qc[0][l];
-                    acc.g[l] += w * qc[1][l];
-                    acc.b[l] += w * qc[2][l];
-                }
+            let qi = |ix: usize| pl.index(x0 + ix - r, qy, 0);
+            let pairs = self.diameter / 2;
+            for ix in (0..pairs).map(|i| 2 * i) {
+                let (i0, i1) = (qi(ix), qi(ix + 1));
+                let [w0, w1] = weights::<M, 2>(&self.factors, [base(sp_row[ix], i0), base(sp_row[ix + 1], i1)], [(&c, &chunk_feat(pl, i0)), (&c, &chunk_feat(pl, i1))]);
+                add_weighted::<M>(&mut acc, &w0, &chunk_feat(pl, i0));
+                add_weighted::<M>(&mut acc, &w1, &chunk_feat(pl, i1));
+            }
+            for (ix, &sp) in sp_row.iter().enumerate().skip(2 * pairs) {
+                let q = chunk_feat(pl, qi(ix));
+                let [w] = weights::<M, 1>(&self.factors, [base(sp, qi(ix))], [(&c, &q)]);
+                add_weighted::<M>(&mut acc, &w, &q);
             }
         }
         for (l, px) in dst.chunks_exact_mut(3).take(LANES).enumerate() {
-            let den = acc.w[l];
-            let rgb = if den > 0.0 { [acc.r[l] / den, acc.g[l] / den, acc.b[l] / den] } else { [cc[0][l], cc[1][l], cc[2][l]] };
+            let den = acc[0][l];
+            let rgb = if den > 0.0 { [acc[1][l] / den, acc[2][l] / den, acc[3][l] / den] } else { [c.c[0][l], c.c[1][l], c.c[2][l]] };
             px.copy_from_slice(&rgb);
         }
     }
@@ -336,7 +344,7 @@ impl Kernel {
     }
 
     #[inline(always)]
-    fn row_fast<const PENALTY: bool>(&self, pl: &Planes, k: usize, y: usize, height: usize, dst: &mut [f32]) {
+    fn row_fast<M: MulAdd, const PENALTY: bool>(&self, pl: &Planes, k: usize, y: usize, height: usize, dst: &mut [f32]) {
         let (w, r) = (pl.width, self.radius);
         let mut x = 0;
         if self.frames == 1 {
@@ -344,7 +352,7 @@ impl Kernel {
             // `LANES` centres at a time.
             while x < w {
                 if x >= r && x + LANES + r <= w {
-                    self.centres_1frame::<PENALTY>(pl, x, y, height, &mut dst[3 * x..3 * (x + LANES)]);
+                    self.centres_1frame::<M, PENALTY>(pl, x, y, height, &mut dst[3 * x..3 * (x + LANES)]);
                     x += LANES;
                 } else {
                     dst[3 * x..3 * x + 3].copy_from_slice(&self.pixel_fast::<PENALTY>(pl, k, x, y, height));
@@ -361,13 +369,13 @@ impl Kernel {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn row_avx2<const PENALTY: bool>(&self, pl: &Planes, k: usize, y: usize, height: usize, dst: &mut [f32]) {
-        self.row_fast::<PENALTY>(pl, k, y, height, dst)
+        self.row_fast::<Fused, PENALTY>(pl, k, y, height, dst)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     unsafe fn row_avx512<const PENALTY: bool>(&self, pl: &Planes, k: usize, y: usize, height: usize, dst: &mut [f32]) {
-        self.row_fast::<PENALTY>(pl, k, y, height, dst)
+        self.row_fast::<Fused, PENALTY>(pl, k, y, height, dst)
     }
 
     fn row_dispatch<const PENALTY: bool>(&self, isa: Isa, pl: &Planes, k: usize, y: usize, height: usize, dst: &mut [f32]) {
@@ -385,7 +393,11 @@ impl Kernel {
                 debug_assert!(isa.supported());
                 unsafe { self.row_avx512::<PENALTY>(pl, k, y, height, dst) }
             }
-            _ => self.row_fast::<PENALTY>(pl, k, y, height, dst),
+            #[cfg(target_arch = "x86_64")]
+            _ => self.row_fast::<Separate, PENALTY>(pl, k, y, height, dst),
+            // aarch64 (NEON) and others: fused multiply-add is part of the baseline.
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => self.row_fast::<Fused, PENALTY>(pl, k, y, height, dst),
         }
     }
 
@@ -411,6 +423,39 @@ impl Kernel {
             }
             KernelPath::Fast(isa) if penalty => self.row_dispatch::<true>(isa, pl, k, y, height, dst),
             KernelPath::Fast(isa) => self.row_dispatch::<false>(isa, pl, k, y, height, dst),
+        }
+    }
+}
+
+/// `LANES` values of plane `p` from index `i`.
+#[inline(always)]
+fn chunk(pl: &Planes, p: usize, i: usize) -> [f32; LANES] {
+    let s = pl.plane(p);
+    assert!(i + LANES <= s.len());
+    // SAFETY: `i + LANES <= s.len()` was just checked.
+    unsafe { *(s.as_ptr().add(i) as *const [f32; LANES]) }
+}
+
+/// The features of `LANES` samples from index `i` (one frame).
+#[inline(always)]
+fn chunk_feat(pl: &Planes, i: usize) -> Feat {
+    let v = |p: usize| chunk(pl, p, i);
+    Feat {
+        c: [v(CR), v(CG), v(CB)],
+        a: [v(AR), v(AG), v(AB)],
+        n: [v(NX), v(NY), v(NZ)],
+        z: v(Z),
+        g: [v(GR), v(GG), v(GB)],
+    }
+}
+
+/// Adds weights `w` and the weighted colours of `q` into the sums `acc` (weight, r, g, b).
+#[inline(always)]
+fn add_weighted<M: MulAdd>(acc: &mut [[f32; LANES]; 4], w: &[f32; LANES], q: &Feat) {
+    for l in 0..LANES {
+        acc[0][l] += w[l];
+        for ch in 0..3 {
+            acc[1 + ch][l] = M::fma(w[l], q.c[ch][l], acc[1 + ch][l]);
         }
     }
 }

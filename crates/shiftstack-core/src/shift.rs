@@ -27,7 +27,7 @@
 
 use std::ops::Range;
 
-use crate::features::{sample, Sample};
+use crate::features::{normalise_row, split_rgb};
 use crate::kernel::{spatial_exponent, WEIGHT_MIN};
 use crate::params::{ColorSpace, FilterParams};
 use crate::simd::{Isa, LANES};
@@ -46,7 +46,7 @@ const SENTINEL_DEPTH: f32 = 1e30;
 /// Exponents are clamped to this before `exp`: beyond it the weight is below
 /// `WEIGHT_MIN` (exp(-80) = 1.8e-35) and set to 0, and the clamp keeps the result a normal
 /// float.
-const EXPONENT_CLAMP: f32 = 80.0;
+pub(crate) const EXPONENT_CLAMP: f32 = 80.0;
 
 /// Multiply-add as the instruction set does it best: fused where the hardware has it.
 pub(crate) trait MulAdd {
@@ -79,7 +79,7 @@ impl MulAdd for Separate {
 /// levels of multiply-adds instead of Horner's seven in a row), the power of two built in
 /// the exponent bits (see `simd::exp_neg`, of which this is the multiply-add form).
 #[inline(always)]
-fn exp_fma<M: MulAdd, const N: usize>(x: [f32; N]) -> [f32; N] {
+pub(crate) fn exp_fma<M: MulAdd, const N: usize>(x: [f32; N]) -> [f32; N] {
     use crate::simd::{LN2_HI, LN2_LO, LOG2E, ROUND};
     let t = x.map(|x| M::fma(x, LOG2E, ROUND));
     let n = t.map(|t| t - ROUND);
@@ -90,6 +90,64 @@ fn exp_fma<M: MulAdd, const N: usize>(x: [f32; N]) -> [f32; N] {
     let hi: [f32; N] = std::array::from_fn(|i| M::fma(M::fma(r[i], 1.0 / 5040.0, 1.0 / 720.0), r2[i], M::fma(r[i], 1.0 / 120.0, 1.0 / 24.0)));
     let bias = 127_u32.wrapping_sub(ROUND.to_bits());
     std::array::from_fn(|i| M::fma(hi[i], r4[i], lo[i]) * f32::from_bits(t[i].to_bits().wrapping_add(bias) << 23))
+}
+
+/// The constants of a weight's factors (METHOD.md section 2), negated where they scale an
+/// exponent.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Factors {
+    neg_inv_2ktex2: f32,
+    neg_inv_2kcol2: f32,
+    inv_zmax: f32,
+    inv_nmax: f32,
+}
+
+impl Factors {
+    pub(crate) fn new(params: &FilterParams) -> Self {
+        Self {
+            neg_inv_2ktex2: -(1.0 / (2.0 * params.k_tex * params.k_tex)),
+            neg_inv_2kcol2: -(1.0 / (2.0 * params.k_col * params.k_col)),
+            inv_zmax: 1.0 / params.z_max,
+            inv_nmax: 1.0 / params.n_max,
+        }
+    }
+}
+
+/// The weights of `N` pairs of chunks `(c, q)` (one lane per pair of samples), whose
+/// exponents start from `base` (the negated spatial term, and in mode noshift the partner's
+/// penalty): 0 where a factor cuts the weight off or it is below `WEIGHT_MIN`. Each step is
+/// taken for all `N` pairs at once, so that their chains (some 80 cycles of latency each)
+/// interleave.
+#[inline(always)]
+pub(crate) fn weights<M: MulAdd, const N: usize>(f: &Factors, base: [[f32; LANES]; N], pairs: [(&Feat, &Feat); N]) -> [[f32; LANES]; N] {
+    let mut w = [[0.0_f32; LANES]; N];
+    for l in 0..LANES {
+        let dist2 = |u: &[[f32; LANES]; 3], v: &[[f32; LANES]; 3]| {
+            let (d0, d1, d2) = (u[0][l] - v[0][l], u[1][l] - v[1][l], u[2][l] - v[2][l]);
+            M::fma(d2, d2, M::fma(d1, d1, d0 * d0))
+        };
+        let x: [f32; N] = std::array::from_fn(|i| {
+            let (c, q) = pairs[i];
+            let x = M::fma(dist2(&c.g, &q.g), f.neg_inv_2kcol2, M::fma(dist2(&c.a, &q.a), f.neg_inv_2ktex2, base[i][l]));
+            if x > -EXPONENT_CLAMP {
+                x
+            } else {
+                -EXPONENT_CLAMP
+            }
+        });
+        let e = exp_fma::<M, N>(x);
+        for i in 0..N {
+            let (c, q) = pairs[i];
+            let fz = M::fma(-(c.z[l] - q.z[l]).abs(), f.inv_zmax, 1.0);
+            let fnrm = M::fma(-dist2(&c.n, &q.n).sqrt(), f.inv_nmax, 1.0);
+            let fz = if fz > 0.0 { fz } else { 0.0 };
+            let fnrm = if fnrm > 0.0 { fnrm } else { 0.0 };
+            // sqrt(fz) * sqrt(fn) as sqrt(fz * fn): one square root fewer per weight.
+            let wl = e[i] * (fz * fnrm).sqrt();
+            w[i][l] = if wl >= WEIGHT_MIN { wl } else { 0.0 };
+        }
+    }
+    w
 }
 
 /// Asks for the cache lines the next chunk of centres will read first: the window rows
@@ -185,8 +243,37 @@ impl ShiftPlanes {
     }
 
     /// Rows `rows` of every frame of `stack` for a window of `radius`; non-finite values
-    /// are counted in rows `counted` only (bands overlap by their halos).
-    pub fn fill(&mut self, stack: &StackView, params: &FilterParams, scale: f32, rows: Range<usize>, counted: Range<usize>) {
+    /// are counted in rows `counted` only (bands overlap by their halos). Compiled for the
+    /// vector unit of `isa`; every path gives the same bits (elementwise work).
+    #[allow(clippy::too_many_arguments)]
+    pub fn fill(&mut self, isa: Isa, stack: &StackView, params: &FilterParams, scale: f32, rows: Range<usize>, counted: Range<usize>) {
+        match isa {
+            // SAFETY: `Isa::available` only offers instruction sets this CPU has.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { self.fill_avx2(stack, params, scale, rows, counted) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { self.fill_avx512(stack, params, scale, rows, counted) },
+            _ => self.fill_rows(stack, params, scale, rows, counted),
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn fill_avx2(&mut self, stack: &StackView, params: &FilterParams, scale: f32, rows: Range<usize>, counted: Range<usize>) {
+        self.fill_rows(stack, params, scale, rows, counted)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn fill_avx512(&mut self, stack: &StackView, params: &FilterParams, scale: f32, rows: Range<usize>, counted: Range<usize>) {
+        self.fill_rows(stack, params, scale, rows, counted)
+    }
+
+    /// [`ShiftPlanes::fill`]: row by row, frame by frame, each buffer de-interleaved into its
+    /// planes by the row loops of `features` (the replacement rules of `features::sample`,
+    /// against which the tests hold it).
+    #[inline(always)]
+    fn fill_rows(&mut self, stack: &StackView, params: &FilterParams, scale: f32, rows: Range<usize>, counted: Range<usize>) {
         let (k, w) = (stack.frames, stack.width);
         self.frames = k;
         self.width = w;
@@ -204,40 +291,48 @@ impl ShiftPlanes {
             for j in 0..k {
                 let block = self.base(y, j) - pad;
                 let block = &mut self.data[block..block + np * s];
-                let (left, right) = (pad, pad + w);
-                block[Z * s..Z * s + left].fill(SENTINEL_DEPTH);
-                block[Z * s + right..(Z + 1) * s].fill(SENTINEL_DEPTH);
-                for x in 0..w {
-                    let mut aux = 0;
-                    let (f, bad): (Sample, bool) = sample(stack, stack.pixel(j, x, y), scale, params, &mut aux);
-                    if count {
-                        self.nonfinite += usize::from(bad);
-                        self.nonfinite_aux += aux;
+                let i = stack.pixel(j, 0, y);
+                let (c, rest) = block.split_at_mut(3 * s);
+                let (a, rest) = rest.split_at_mut(3 * s);
+                let (n, rest) = rest.split_at_mut(3 * s);
+                let (z, g) = rest.split_at_mut(s);
+                let bad = split_rgb::<true>(&stack.color[3 * i..3 * (i + w)], three_planes(c, s, pad, w));
+                let bad_aux = split_rgb::<false>(&stack.albedo[3 * i..3 * (i + w)], three_planes(a, s, pad, w))
+                    + split_rgb::<false>(&stack.normal[3 * i..3 * (i + w)], three_planes(n, s, pad, w));
+                z[..pad].fill(SENTINEL_DEPTH);
+                z[pad + w..s].fill(SENTINEL_DEPTH);
+                normalise_row(&stack.depth[i..i + w], &mut z[pad..pad + w], scale, params.z_max);
+                if np > G {
+                    for (src, dst) in three_planes(c, s, pad, w).into_iter().zip(three_planes(g, s, pad, w)) {
+                        params.tonemap.map_slice(src, dst);
                     }
-                    let i = pad + x;
-                    for ch in 0..3 {
-                        block[(C + ch) * s + i] = f.color[ch];
-                        block[(A + ch) * s + i] = f.albedo[ch];
-                        block[(N + ch) * s + i] = f.normal[ch];
-                        if np > G {
-                            block[(G + ch) * s + i] = f.guide[ch];
-                        }
-                    }
-                    block[Z * s + i] = f.depth;
+                }
+                if count {
+                    self.nonfinite += bad;
+                    self.nonfinite_aux += bad_aux;
                 }
             }
         }
     }
 }
 
+/// The three planes (`s` apart) from the start of `b`, each cut to a row's `w` pixels
+/// after `pad` padding samples.
+#[inline(always)]
+fn three_planes(b: &mut [f32], s: usize, pad: usize, w: usize) -> [&mut [f32]; 3] {
+    let (p0, rest) = b.split_at_mut(s);
+    let (p1, p2) = rest.split_at_mut(s);
+    [&mut p0[pad..pad + w], &mut p1[pad..pad + w], &mut p2[pad..pad + w]]
+}
+
 /// The 16-lane features of one chunk of samples.
-struct Feat {
-    c: [[f32; LANES]; 3],
-    a: [[f32; LANES]; 3],
-    n: [[f32; LANES]; 3],
-    z: [f32; LANES],
+pub(crate) struct Feat {
+    pub c: [[f32; LANES]; 3],
+    pub a: [[f32; LANES]; 3],
+    pub n: [[f32; LANES]; 3],
+    pub z: [f32; LANES],
     /// The guide; the colour where `GUIDE` is false (then not loaded).
-    g: [[f32; LANES]; 3],
+    pub g: [[f32; LANES]; 3],
 }
 
 impl Feat {
@@ -309,10 +404,7 @@ pub struct ShiftKernel {
     /// Negated spatial exponents `-dd / (2 sigma^2)`, indexed `[dy][dx][j][k]`: the k loop
     /// reads them in order.
     neg_spatial: Vec<f32>,
-    neg_inv_2ktex2: f32,
-    neg_inv_2kcol2: f32,
-    inv_zmax: f32,
-    inv_nmax: f32,
+    factors: Factors,
     guide: bool,
 }
 
@@ -332,46 +424,9 @@ impl ShiftKernel {
             frames,
             radius: params.radius,
             neg_spatial,
-            neg_inv_2ktex2: -(1.0 / (2.0 * params.k_tex * params.k_tex)),
-            neg_inv_2kcol2: -(1.0 / (2.0 * params.k_col * params.k_col)),
-            inv_zmax: 1.0 / params.z_max,
-            inv_nmax: 1.0 / params.n_max,
+            factors: Factors::new(params),
             guide: params.color_space != ColorSpace::Hdr,
         }
-    }
-
-    /// The weights of `N` centre chunks `c` against partner chunk `q` (one lane per pair),
-    /// with the pairs' negated spatial exponents `nsp`: 0 where a factor cuts the weight off
-    /// or it is below `WEIGHT_MIN`. Each step is taken for all `N` centres at once, so that
-    /// their chains (some 80 cycles of latency each) interleave.
-    #[inline(always)]
-    fn weights<M: MulAdd, const N: usize>(&self, nsp: [f32; N], c: [&Feat; N], q: &Feat) -> [[f32; LANES]; N] {
-        let mut w = [[0.0_f32; LANES]; N];
-        for l in 0..LANES {
-            let dist2 = |u: &[[f32; LANES]; 3], v: &[[f32; LANES]; 3]| {
-                let (d0, d1, d2) = (u[0][l] - v[0][l], u[1][l] - v[1][l], u[2][l] - v[2][l]);
-                M::fma(d2, d2, M::fma(d1, d1, d0 * d0))
-            };
-            let x: [f32; N] = std::array::from_fn(|i| {
-                let x = M::fma(dist2(&c[i].g, &q.g), self.neg_inv_2kcol2, M::fma(dist2(&c[i].a, &q.a), self.neg_inv_2ktex2, nsp[i]));
-                if x > -EXPONENT_CLAMP {
-                    x
-                } else {
-                    -EXPONENT_CLAMP
-                }
-            });
-            let e = exp_fma::<M, N>(x);
-            for i in 0..N {
-                let fz = M::fma(-(c[i].z[l] - q.z[l]).abs(), self.inv_zmax, 1.0);
-                let fnrm = M::fma(-dist2(&c[i].n, &q.n).sqrt(), self.inv_nmax, 1.0);
-                let fz = if fz > 0.0 { fz } else { 0.0 };
-                let fnrm = if fnrm > 0.0 { fnrm } else { 0.0 };
-                // sqrt(fz) * sqrt(fn) as sqrt(fz * fn): one square root fewer per weight.
-                let wl = e[i] * (fz * fnrm).sqrt();
-                w[i][l] = if wl >= WEIGHT_MIN { wl } else { 0.0 };
-            }
-        }
-        w
     }
 
     /// Partner chunk `q` (frame j, offset index `spatial`) against centres 0..`k_end` of the
@@ -379,27 +434,27 @@ impl ShiftKernel {
     /// each weight to the partner's sums too (returned).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn partner<M: MulAdd, const GUIDE: bool, const BOTH: bool>(&self, data: &[f32], s: usize, q: &Feat, nsp: &[f32], centre: usize, frame_step: usize, sums: &mut [Sums], weights: &mut [[f32; LANES]]) -> Sums {
+    fn partner<M: MulAdd, const GUIDE: bool, const BOTH: bool>(&self, data: &[f32], s: usize, q: &Feat, nsp: &[f32], centre: usize, frame_step: usize, sums: &mut [Sums], wbuf: &mut [[f32; LANES]]) -> Sums {
         // Two passes: first every centre's weights, two at a time, then the sums. Adding
         // each weight as soon as it was known left the scheduler full of additions waiting
         // for the end of a chain, and the core stalled (a microbenchmark of this function:
         // 68 cycles per 16 weights, against 47 in two passes).
-        let weights = &mut weights[..nsp.len()];
+        let wbuf = &mut wbuf[..nsp.len()];
         let n = nsp.len();
         for k in (0..n / 2).map(|i| 2 * i) {
             // SAFETY: `band_impl` checked that every centre chunk of the band lies in `data`.
             let (c0, c1) = unsafe { (Feat::load::<GUIDE>(data, centre + k * frame_step, s), Feat::load::<GUIDE>(data, centre + (k + 1) * frame_step, s)) };
-            let [w0, w1] = self.weights::<M, 2>([nsp[k], nsp[k + 1]], [&c0, &c1], q);
-            weights[k] = w0;
-            weights[k + 1] = w1;
+            let [w0, w1] = weights::<M, 2>(&self.factors, [[nsp[k]; LANES], [nsp[k + 1]; LANES]], [(&c0, q), (&c1, q)]);
+            wbuf[k] = w0;
+            wbuf[k + 1] = w1;
         }
         if n % 2 == 1 {
             // SAFETY: as above.
             let c = unsafe { Feat::load::<GUIDE>(data, centre + (n - 1) * frame_step, s) };
-            weights[n - 1] = self.weights::<M, 1>([nsp[n - 1]], [&c], q)[0];
+            wbuf[n - 1] = weights::<M, 1>(&self.factors, [[nsp[n - 1]; LANES]], [(&c, q)])[0];
         }
         let mut qs: Sums = [[0.0; LANES]; 4];
-        for (k, (w, cs)) in weights.iter().zip(sums.iter_mut()).enumerate() {
+        for (k, (w, cs)) in wbuf.iter().zip(sums.iter_mut()).enumerate() {
             accumulate::<M>(cs, w, &q.c);
             if BOTH {
                 // SAFETY: as above.

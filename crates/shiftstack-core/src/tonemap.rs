@@ -140,8 +140,43 @@ impl Tonemap {
     }
 
     /// `dst[i] = channel(src[i])`, with the operator chosen once outside the loop so that
-    /// the loop vectorises.
+    /// the loop vectorises, for the widest vector unit of this CPU (the same bits on every
+    /// one: elementwise arithmetic, no fused multiply-add).
     pub fn map_slice(&self, src: &[f32], dst: &mut [f32]) {
+        match crate::simd::Isa::best() {
+            // SAFETY: `Isa::best` only returns instruction sets this CPU has.
+            #[cfg(target_arch = "x86_64")]
+            crate::simd::Isa::Avx2 => unsafe { self.map_slice_avx2(src, dst) },
+            #[cfg(target_arch = "x86_64")]
+            crate::simd::Isa::Avx512 => unsafe { self.map_slice_avx512(src, dst) },
+            _ => self.map_slice_scalar(src, dst),
+        }
+    }
+
+    /// [`Tonemap::map_slice`] in place.
+    pub fn map_slice_in_place(&self, v: &mut [f32]) {
+        let mut tmp = [0.0_f32; 256];
+        for chunk in v.chunks_mut(tmp.len()) {
+            let src = &mut tmp[..chunk.len()];
+            src.copy_from_slice(chunk);
+            self.map_slice(src, chunk);
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn map_slice_avx2(&self, src: &[f32], dst: &mut [f32]) {
+        self.map_slice_scalar(src, dst)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn map_slice_avx512(&self, src: &[f32], dst: &mut [f32]) {
+        self.map_slice_scalar(src, dst)
+    }
+
+    #[inline(always)]
+    fn map_slice_scalar(&self, src: &[f32], dst: &mut [f32]) {
         let exposure = self.exposure;
         let prepare = move |c: f32| (c * exposure).max(0.0);
         let pairs = dst.iter_mut().zip(src);
