@@ -5,7 +5,7 @@ use crate::exec::Exec;
 use std::ops::Range;
 
 use crate::adaptive::adaptive_rows;
-use crate::features::{depth_scale, usable};
+use crate::features::{depth_scale_with, usable};
 use crate::filter::filter_rows;
 use crate::params::{FilterParams, Mode};
 use crate::reconstruct::{mean_hdr, mean_tonemapped};
@@ -37,7 +37,7 @@ pub fn denoise(
     params: &FilterParams,
     exec: &Exec,
 ) -> Result<Denoised> {
-    let scale = depth_scale(stack.depth);
+    let scale = depth_scale_with(stack.depth, exec)?;
     denoise_rows(stack, mode, params, scale, stack.rows(), exec)
 }
 

@@ -205,6 +205,19 @@ fn depth_max_scan(depth: &[f32]) -> f32 {
     best
 }
 
+/// [`depth_scale`] with the scan split over `exec`'s threads (it reads K depth images).
+pub fn depth_scale_with(depth: &[f32], exec: &crate::exec::Exec) -> crate::error::Result<f32> {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    // Maxima are >= 0, whose bits order like their values: an atomic maximum of the bits.
+    let best = AtomicU32::new(0);
+    let parts: Vec<&[f32]> = depth.chunks(1 << 20).collect();
+    exec.for_each_task(parts, || (), |_, _, part| {
+        best.fetch_max(depth_max(part).to_bits(), Ordering::Relaxed);
+    })?;
+    let m = f32::from_bits(best.into_inner());
+    Ok(if m > 0.0 { m } else { 1.0 })
+}
+
 /// `d.is_finite() && d > 0.0` in two float comparisons (NaN fails both): the standard
 /// library's `is_finite` tests bits, which kept the depth loops scalar.
 #[inline(always)]
@@ -601,5 +614,21 @@ mod tests {
         assert_eq!(depth_max(&long), 3.9);
         long[17] = 99.0;
         assert_eq!(depth_max(&long), 99.0);
+    }
+
+    #[test]
+    fn depth_scale_over_threads_is_the_serial_one() {
+        use crate::exec::Exec;
+        // Several of the parallel scan's 2^20-value parts, the largest in the last one.
+        let mut d: Vec<f32> = (0..3_000_017).map(|i| (i % 1000) as f32 * 0.5).collect();
+        d[2_999_999] = 777.0;
+        d[5] = f32::INFINITY;
+        d[1_500_000] = f32::NAN;
+        for threads in [1, 2, 3] {
+            assert_eq!(depth_scale_with(&d, &Exec::with_threads(threads)).unwrap(), 777.0);
+        }
+        assert_eq!(depth_scale(&d), 777.0);
+        let misses = vec![f32::INFINITY; 2_100_000];
+        assert_eq!(depth_scale_with(&misses, &Exec::with_threads(2)).unwrap(), 1.0);
     }
 }

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use crate::error::{Error, Result};
 use crate::exec::Exec;
-use crate::features::{depth_scale, fill_average_isa, fill_frames, Planes};
+use crate::features::{depth_scale_with, fill_average_isa, fill_frames, Planes};
 use crate::kernel::{Kernel, KernelPath};
 use crate::shift::{ShiftKernel, ShiftPlanes, ShiftScratch};
 use crate::params::{FilterParams, Mode};
@@ -37,7 +37,7 @@ pub struct Filtered {
 
 /// Runs the filter of `mode` over the whole stack.
 pub fn filter(stack: &StackView, mode: Mode, params: &FilterParams, exec: &Exec) -> Result<Filtered> {
-    let scale = depth_scale(stack.depth);
+    let scale = depth_scale_with(stack.depth, exec)?;
     filter_rows(stack, mode, params, scale, stack.rows(), exec)
 }
 
@@ -66,7 +66,7 @@ pub(crate) fn check_strip(stack: &StackView, out: &Range<usize>, halo: usize, de
 
 /// Filters image rows `out` of a stack that may be a strip of a taller image
 /// ([`StackView::strip_of`]); the strip must hold [`input_rows`] of `out`. `depth_scale` is
-/// the stack-wide one ([`depth_scale`] of every frame's depth), which a strip cannot know.
+/// the stack-wide one ([`crate::features::depth_scale`] of every frame's depth), which a strip cannot know.
 ///
 /// Bands start at multiples of [`BAND_ROWS`] in image rows, so that filtering an image in
 /// strips whose boundaries are such multiples gives bitwise the result of filtering it whole

@@ -19,6 +19,11 @@ fn mean_of_frames(
     let mut out = vec![0.0_f32; n];
     exec.for_each_row(&mut out, row_len, |row, dst| {
         let start = row * row_len;
+        if k == 1 {
+            // The mean of one value is that value (f32 -> f64 -> f32 is exact).
+            map(&frames[start..][..dst.len()], dst);
+            return;
+        }
         let mut mapped = vec![0.0_f32; dst.len()];
         let mut sum = vec![0.0_f64; dst.len()];
         for f in 0..k {
