@@ -24,14 +24,21 @@ from . import _core
 from .denoise import DEFAULTS
 from .stack import Stack, hammersley
 
-__all__ = ["BenchConfig", "run_bench", "FLOPS_PER_WEIGHT", "synthetic_stack"]
+__all__ = ["BenchConfig", "run_bench", "flops_per_weight", "synthetic_stack"]
 
-#: Floating-point operations per weight of the definition, counted from the fast kernels'
-#: source (a fused multiply-add counts 2). Mode shift (`shift.rs`) spends 81 on a pair of
-#: samples and adds the result to both (two weights of the definition): three distances
-#: 24, exponent and clamp 5, exp 24, depth and normal factors, their square root and the
-#: cut-off 14, both sides' sums 14. Mode noshift (`kernel.rs`, one-sided): 67.
-FLOPS_PER_WEIGHT = {"shift": 41, "noshift": 67}
+def flops_per_weight(mode: str, radius: int) -> float:
+    """Floating-point operations per weight of the definition, counted from the fast
+    kernels' source (a fused multiply-add counts 2). Computing one pair's weight costs 67:
+    three distances 24, exponent and clamp 5, exp 24, depth and normal factors, their
+    square root and the cut-off 14. Mode shift (`shift.rs`) adds each computed pair to both
+    samples' sums (7 each): 81 for two weights of the definition. Mode noshift
+    (`noshift.rs`) computes the forward half of the window and the centre row's backward
+    offsets, 2r^2 + 3r of the (2r + 1)^2 pairs, and spends 8 per weight on the penalty and
+    the sums."""
+    if mode == "shift":
+        return 81 / 2
+    d = 2 * radius + 1
+    return 67 * (2 * radius * radius + 3 * radius) / (d * d) + 8
 _LANES = {"baseline": 4, "avx2": 8, "avx512": 16}
 
 
@@ -161,7 +168,7 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
                 row = {"mode": mode, "frames": k, "radius": r, "seconds": t,
                        "mpix_per_s": mp / t, "weights_per_s": w / t,
                        "oidn_ratio": t / res.oidn_seconds if res.oidn_seconds else None,
-                       "peak_fraction": w / t * FLOPS_PER_WEIGHT[mode] / peak if peak else None}
+                       "peak_fraction": w / t * flops_per_weight(mode, r) / peak if peak else None}
                 res.rows.append(row)
                 log(_fmt_row(row))
     # Mode adaptive: its own window (the default search radius, three candidate weights per
@@ -192,7 +199,7 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
         pk = vector_peak(cpu, path, threads)
         res.paths.append({"kernel": path, "frames": 16, "radius": 3, "crop": c,
                           "seconds_scaled": scaled, "weights_per_s": w / t,
-                          "peak_fraction": w / t * FLOPS_PER_WEIGHT["shift"] / pk if pk else None})
+                          "peak_fraction": w / t * flops_per_weight("shift", 3) / pk if pk else None})
         log(f"  path {path:9s} K=16 r=3: {w / t / 1e9:6.3f} Gweights/s "
             f"({scaled:7.2f} s at {n}x{n}, from a {c}x{c} crop)")
     for s in cfg.sizes:

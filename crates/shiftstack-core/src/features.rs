@@ -154,6 +154,44 @@ impl Planes {
     }
 }
 
+/// Where mode noshift's averaged rows go: the reference's [`Planes`] or the fast kernel's
+/// [`crate::shift::ShiftPlanes`]. Planes are named by this module's indices (`CR`, `AR`,
+/// ..., `PEN`); the guide planes `GR..=GB` are only written where the guide is tone-mapped
+/// (otherwise the guide is the colour).
+pub(crate) trait AverageSink {
+    /// Makes room for rows `first_row..first_row + rows` of `width` pixels, zeroed.
+    fn reset_average(&mut self, params: &FilterParams, width: usize, first_row: usize, rows: usize);
+    /// The `width` values of plane `p` in image row `y`.
+    fn row_mut(&mut self, p: usize, y: usize) -> &mut [f32];
+    /// Row `y` of plane `src` (read) and of plane `dst` (written).
+    fn rows_mut(&mut self, src: usize, dst: usize, y: usize) -> (&[f32], &mut [f32]);
+    /// Adds to the counts of non-finite colour samples and albedo/normal values.
+    fn count(&mut self, bad: usize, bad_aux: usize);
+}
+
+impl AverageSink for Planes {
+    fn reset_average(&mut self, params: &FilterParams, width: usize, first_row: usize, rows: usize) {
+        self.reset(1, width, first_row, rows, params.color_space == ColorSpace::Hdr, true);
+    }
+
+    #[inline(always)]
+    fn row_mut(&mut self, p: usize, y: usize) -> &mut [f32] {
+        let (at, w) = (self.index(0, y, 0), self.width);
+        &mut self.plane_mut(p)[at..at + w]
+    }
+
+    fn rows_mut(&mut self, src: usize, dst: usize, y: usize) -> (&[f32], &mut [f32]) {
+        let (at, w) = (self.index(0, y, 0), self.width);
+        let (a, b) = self.two_planes_mut(src, dst);
+        (&a[at..at + w], &mut b[at..at + w])
+    }
+
+    fn count(&mut self, bad: usize, bad_aux: usize) {
+        self.nonfinite += bad;
+        self.nonfinite_aux += bad_aux;
+    }
+}
+
 /// The largest finite, positive depth of `depth`; 0 where every pixel is a miss. Maxima of
 /// parts combine (out-of-core filtering scans the stack strip by strip).
 pub fn depth_max(depth: &[f32]) -> f32 {
@@ -413,9 +451,9 @@ pub fn fill_frames(
 
 /// [`fill_average`] compiled for the vector unit of `isa` (run-time dispatch, as for the
 /// kernel); every path gives the same bits (elementwise arithmetic, same order).
-pub fn fill_average_isa(
+pub(crate) fn fill_average_isa<S: AverageSink>(
     isa: crate::simd::Isa,
-    planes: &mut Planes,
+    sink: &mut S,
     stack: &StackView,
     params: &FilterParams,
     scale: f32,
@@ -427,23 +465,23 @@ pub fn fill_average_isa(
     match isa {
         // SAFETY: `Isa::available` only offers instruction sets this CPU has.
         #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
-        Isa::Avx2 => unsafe { fill_average_avx2(planes, stack, params, scale, rows, counted) },
+        Isa::Avx2 => unsafe { fill_average_avx2(sink, stack, params, scale, rows, counted) },
         #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
-        Isa::Avx512 => unsafe { fill_average_avx512(planes, stack, params, scale, rows, counted) },
-        _ => fill_average(planes, stack, params, scale, rows, counted),
+        Isa::Avx512 => unsafe { fill_average_avx512(sink, stack, params, scale, rows, counted) },
+        _ => fill_average(sink, stack, params, scale, rows, counted),
     }
 }
 
 #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn fill_average_avx2(planes: &mut Planes, stack: &StackView, params: &FilterParams, scale: f32, rows: std::ops::Range<usize>, counted: std::ops::Range<usize>) {
-    fill_average(planes, stack, params, scale, rows, counted)
+unsafe fn fill_average_avx2<S: AverageSink>(sink: &mut S, stack: &StackView, params: &FilterParams, scale: f32, rows: std::ops::Range<usize>, counted: std::ops::Range<usize>) {
+    fill_average(sink, stack, params, scale, rows, counted)
 }
 
 #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
 #[target_feature(enable = "avx512f")]
-unsafe fn fill_average_avx512(planes: &mut Planes, stack: &StackView, params: &FilterParams, scale: f32, rows: std::ops::Range<usize>, counted: std::ops::Range<usize>) {
-    fill_average(planes, stack, params, scale, rows, counted)
+unsafe fn fill_average_avx512<S: AverageSink>(sink: &mut S, stack: &StackView, params: &FilterParams, scale: f32, rows: std::ops::Range<usize>, counted: std::ops::Range<usize>) {
+    fill_average(sink, stack, params, scale, rows, counted)
 }
 
 /// Rows `rows` of the frame average, with the spread penalty, for mode `NoShift`.
@@ -453,8 +491,8 @@ unsafe fn fill_average_avx512(planes: &mut Planes, stack: &StackView, params: &F
 /// written out per row so that the loop vectorises (both are checked against the numpy
 /// reference with non-finite input).
 #[inline(always)]
-pub fn fill_average(
-    planes: &mut Planes,
+fn fill_average<S: AverageSink>(
+    sink: &mut S,
     stack: &StackView,
     params: &FilterParams,
     scale: f32,
@@ -470,7 +508,7 @@ pub fn fill_average(
     let mut sums = vec![0.0_f32; 10 * w];
     let mut guides = vec![0.0_f32; 3 * k * w];
     let mut spread = vec![0.0_f32; w];
-    planes.reset(1, w, rows.start, rows.len(), params.color_space == ColorSpace::Hdr, true);
+    sink.reset_average(params, w, rows.start, rows.len());
     for y in rows {
         let count = counted.contains(&y);
         sums.fill(0.0);
@@ -508,8 +546,7 @@ pub fn fill_average(
                 }
             }
             if count {
-                planes.nonfinite += bad;
-                planes.nonfinite_aux += bad_aux;
+                sink.count(bad, bad_aux);
             }
         }
         // s(q) = max over frame pairs of the squared guide distance, for all x at once:
@@ -517,28 +554,26 @@ pub fn fill_average(
         // let the loop vectorise without bounds checks or NaN-aware max sequences.
         spread_row(&guides, k, &mut spread);
         // The averages, plane by plane; the guide is the colour's plane unless tone-mapped.
-        let at = planes.index(0, y, 0);
         for (p, ch) in [(CR, 0), (CG, 1), (CB, 2)] {
-            for (d, &v) in planes.plane_mut(p)[at..at + w].iter_mut().zip(&sums[ch * w..(ch + 1) * w]) {
+            for (d, &v) in sink.row_mut(p, y).iter_mut().zip(&sums[ch * w..(ch + 1) * w]) {
                 *d = v * inv_k;
             }
             if tonemapped {
-                let (src, dst) = planes.two_planes_mut(p, GR + ch);
-                params.tonemap.map_slice(&src[at..at + w], &mut dst[at..at + w]);
+                let (src, dst) = sink.rows_mut(p, GR + ch, y);
+                params.tonemap.map_slice(src, dst);
             }
         }
         for (first, base) in [(AR, 3 * w), (NX, 6 * w)] {
             for ch in 0..3 {
-                let dst = &mut planes.plane_mut(first + ch)[at..at + w];
-                for (x, d) in dst.iter_mut().enumerate() {
+                for (x, d) in sink.row_mut(first + ch, y).iter_mut().enumerate() {
                     *d = sums[base + 3 * x + ch] * inv_k;
                 }
             }
         }
-        for (d, &v) in planes.plane_mut(Z)[at..at + w].iter_mut().zip(&sums[9 * w..10 * w]) {
+        for (d, &v) in sink.row_mut(Z, y).iter_mut().zip(&sums[9 * w..10 * w]) {
             *d = v * inv_k;
         }
-        for (d, &v) in planes.plane_mut(PEN)[at..at + w].iter_mut().zip(&spread) {
+        for (d, &v) in sink.row_mut(PEN, y).iter_mut().zip(&spread) {
             *d = v * inv_2ks2;
         }
     }

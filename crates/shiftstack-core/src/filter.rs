@@ -9,6 +9,7 @@ use crate::error::{Error, Result};
 use crate::exec::Exec;
 use crate::features::{depth_scale_with, fill_average_isa, fill_frames, Planes};
 use crate::kernel::{Kernel, KernelPath};
+use crate::noshift::{NoShiftKernel, NoShiftScratch};
 use crate::shift::{ShiftKernel, ShiftPlanes, ShiftScratch};
 use crate::params::{FilterParams, Mode};
 use crate::stack::StackView;
@@ -20,9 +21,17 @@ pub const BAND_ROWS: usize = 32;
 enum Filter {
     /// Mode shift's fast kernel on the given instruction set.
     Shift(ShiftKernel, crate::simd::Isa),
-    /// The plain reference (mode shift), or mode noshift (reference or fast).
-    Plain(Kernel),
+    /// Mode noshift's fast kernel on the given instruction set.
+    NoShift(NoShiftKernel, crate::simd::Isa),
+    /// The plain reference, either mode.
+    Reference(Kernel),
 }
+
+/// Bands per task in mode noshift: a task prepares its rows once, with one halo (each
+/// preparation re-reads 2r halo rows of all K frames: 19% more reading for r = 3 with one
+/// 32-row band, 5% with four). Mode shift prepares K frames per band, too much memory to
+/// hold more than one band's worth.
+const NOSHIFT_GROUP: usize = 4;
 
 /// Filtered frames (K of them in mode `Shift`, 1 in mode `NoShift`) and what was replaced.
 #[derive(Debug, Clone)]
@@ -87,26 +96,20 @@ pub fn filter_rows(
     check_strip(stack, &out, params.radius, depth_scale, "filtering")?;
     let (h, w) = (stack.image_height, stack.width);
     let path = exec.kernel_path();
-    let prep_isa = match path {
-        crate::kernel::KernelPath::Fast(isa) => isa,
-        crate::kernel::KernelPath::Reference => crate::simd::Isa::Baseline,
-    };
     let frames = if mode == Mode::Shift { stack.frames } else { 1 };
-    // Mode shift's fast paths have their own kernel and plane layout (see `shift`); the
-    // reference and mode noshift run `Kernel`.
     let kernel = match (mode, path) {
         (Mode::Shift, KernelPath::Fast(isa)) => Filter::Shift(ShiftKernel::new(stack.frames, stack.offsets, params), isa),
-        (Mode::Shift, KernelPath::Reference) => Filter::Plain(Kernel::new(stack.frames, stack.offsets, params)),
-        _ => Filter::Plain(Kernel::new(1, &[[0.0, 0.0]], params)),
+        (_, KernelPath::Fast(isa)) => Filter::NoShift(NoShiftKernel::new(params), isa),
+        (Mode::Shift, KernelPath::Reference) => Filter::Reference(Kernel::new(stack.frames, stack.offsets, params)),
+        (_, KernelPath::Reference) => Filter::Reference(Kernel::new(1, &[[0.0, 0.0]], params)),
     };
     let rows = out.len();
-    // Bands: image rows cut at multiples of BAND_ROWS, clipped to `out`. Mode noshift
-    // weighs every pair on its own, so its bands can be longer (any cut gives the same
-    // bits): each band re-reads its 2r halo rows of all K frames, 19% more reading for
-    // r = 3 with 32 rows, 5% with 128.
-    let band_rows = if mode == Mode::NoShift { 4 * BAND_ROWS } else { BAND_ROWS };
+    // Tasks: image rows cut at multiples of BAND_ROWS (mode shift's bands: its sums depend
+    // on them) or of NOSHIFT_GROUP times that (mode noshift: any cut gives the same bits),
+    // clipped to `out`.
+    let task_rows = if mode == Mode::Shift { BAND_ROWS } else { NOSHIFT_GROUP * BAND_ROWS };
     let mut cuts = vec![out.start];
-    cuts.extend((out.start / band_rows + 1..).map(|b| b * band_rows).take_while(|&c| c < out.end));
+    cuts.extend((out.start / task_rows + 1..).map(|b| b * task_rows).take_while(|&c| c < out.end));
     cuts.push(out.end);
     let bands: Vec<Range<usize>> = cuts.windows(2).map(|c| c[0]..c[1]).collect();
     let mut data = vec![0.0_f32; frames * rows * w * 3];
@@ -130,39 +133,34 @@ pub fn filter_rows(
     let nonfinite = AtomicUsize::new(0);
     let nonfinite_aux = AtomicUsize::new(0);
     exec.start(frames * rows);
-    exec.for_each_task(tasks, <(Planes, ShiftPlanes, ShiftScratch)>::default, |(planes, shift_planes, shift_scratch), band, mut outputs| {
+    let scratch = <(Planes, ShiftPlanes, ShiftScratch, NoShiftScratch)>::default;
+    exec.for_each_task(tasks, scratch, |(planes, shift_planes, shift_scratch, noshift_scratch), band, mut outputs| {
         let band = bands[band].clone();
-        let (y0, y1) = (band.start, band.end);
-        let rows = input_rows(&band, params.radius, h);
-        let kernel = match &kernel {
+        let input = input_rows(&band, params.radius, h);
+        let counted = band.clone();
+        let (bad, bad_aux) = match &kernel {
             Filter::Shift(sk, isa) => {
-                shift_planes.fill(*isa, stack, params, depth_scale, rows, y0..y1);
-                nonfinite.fetch_add(shift_planes.nonfinite, Ordering::Relaxed);
-                nonfinite_aux.fetch_add(shift_planes.nonfinite_aux, Ordering::Relaxed);
-                sk.band(*isa, shift_planes, y0..y1, h, shift_scratch, &mut outputs);
-                (0..frames * (y1 - y0)).for_each(|_| exec.step());
-                return;
+                shift_planes.fill(*isa, stack, params, depth_scale, input, counted);
+                sk.band(*isa, shift_planes, band.clone(), h, shift_scratch, &mut outputs);
+                (shift_planes.nonfinite, shift_planes.nonfinite_aux)
             }
-            Filter::Plain(k) => k,
-        };
-        match mode {
-            Mode::Shift => fill_frames(planes, stack, params, depth_scale, rows, y0..y1),
-            Mode::NoShift | Mode::Adaptive => fill_average_isa(prep_isa, planes, stack, params, depth_scale, rows, y0..y1),
-        }
-        nonfinite.fetch_add(planes.nonfinite, Ordering::Relaxed);
-        nonfinite_aux.fetch_add(planes.nonfinite_aux, Ordering::Relaxed);
-        match mode {
-            Mode::Shift => {
-                kernel.band_reference(planes, y0..y1, h, &mut outputs);
-                (0..frames * (y1 - y0)).for_each(|_| exec.step());
+            Filter::NoShift(nk, isa) => {
+                shift_planes.fill_average(*isa, stack, params, depth_scale, input, counted);
+                nk.rows(*isa, shift_planes, band.clone(), h, noshift_scratch, outputs[0]);
+                (shift_planes.nonfinite, shift_planes.nonfinite_aux)
             }
-            Mode::NoShift | Mode::Adaptive => {
-                for (i, row) in outputs[0].chunks_exact_mut(w * 3).enumerate() {
-                    kernel.row(path, true, planes, 0, y0 + i, h, row);
-                    exec.step();
+            Filter::Reference(k) => {
+                match mode {
+                    Mode::Shift => fill_frames(planes, stack, params, depth_scale, input, counted),
+                    _ => fill_average_isa(crate::simd::Isa::Baseline, planes, stack, params, depth_scale, input, counted),
                 }
+                k.band_reference(planes, band.clone(), h, &mut outputs);
+                (planes.nonfinite, planes.nonfinite_aux)
             }
-        }
+        };
+        nonfinite.fetch_add(bad, Ordering::Relaxed);
+        nonfinite_aux.fetch_add(bad_aux, Ordering::Relaxed);
+        (0..frames * band.len()).for_each(|_| exec.step());
     })?;
     Ok(Filtered {
         frames,

@@ -12,6 +12,7 @@ pub mod exec;
 pub mod features;
 pub mod filter;
 pub mod kernel;
+pub mod noshift;
 pub mod offsets;
 pub mod params;
 pub mod reconstruct;

@@ -27,7 +27,7 @@
 
 use std::ops::Range;
 
-use crate::features::{normalise_row, split_rgb};
+use crate::features::{fill_average_isa, normalise_row, split_rgb, AverageSink};
 use crate::kernel::{spatial_exponent, WEIGHT_MIN};
 use crate::params::{ColorSpace, FilterParams};
 use crate::simd::{Isa, LANES};
@@ -42,7 +42,7 @@ const Z: usize = 9;
 const G: usize = 10;
 
 /// Depth of the padding samples (real depths are normalised into [0, 1 + z_max]).
-const SENTINEL_DEPTH: f32 = 1e30;
+pub(crate) const SENTINEL_DEPTH: f32 = 1e30;
 /// Exponents are clamped to this before `exp`: beyond it the weight is below
 /// `WEIGHT_MIN` (exp(-80) = 1.8e-35) and set to 0, and the clamp keeps the result a normal
 /// float.
@@ -225,10 +225,13 @@ pub struct ShiftPlanes {
     pub width: usize,
     pub first_row: usize,
     pub rows: usize,
-    planes: usize,
-    pad: usize,
-    stride: usize,
-    data: Vec<f32>,
+    pub(crate) planes: usize,
+    /// Mode noshift: the plane of each sample's penalty factor exp(-s(q) / (2 k_s^2))
+    /// (the last one); 0 (none) in mode shift.
+    penalty: usize,
+    pub(crate) pad: usize,
+    pub(crate) stride: usize,
+    pub(crate) data: Vec<f32>,
     /// Colour samples (frame, pixel) of the counted rows with a non-finite channel.
     pub nonfinite: usize,
     /// Non-finite albedo or normal values of the counted rows.
@@ -236,9 +239,61 @@ pub struct ShiftPlanes {
 }
 
 impl ShiftPlanes {
+    /// Sets the shape for rows `first_row..first_row + rows` of `frames` frames (with a
+    /// penalty plane for mode noshift's one averaged frame), zeroed.
+    fn layout(&mut self, params: &FilterParams, frames: usize, width: usize, first_row: usize, rows: usize, penalty: bool) {
+        self.frames = frames;
+        self.width = width;
+        self.first_row = first_row;
+        self.rows = rows;
+        let features = if params.color_space == ColorSpace::Hdr { 10 } else { 13 };
+        self.planes = features + usize::from(penalty);
+        self.penalty = if penalty { features } else { 0 };
+        self.pad = params.radius;
+        self.stride = width + 2 * self.pad + LANES;
+        self.nonfinite = 0;
+        self.nonfinite_aux = 0;
+        zeroed(&mut self.data, self.rows * frames * self.planes * self.stride);
+    }
+
+    /// Mode noshift: rows `rows` of the average of every frame of `stack` with the spread
+    /// penalty (`features`' average, the reference's own preparation), the penalty's
+    /// exponent then turned into its factor exp(-pen) (clamped like every exponent, see
+    /// `EXPONENT_CLAMP`). Compiled for the vector unit of `isa`.
+    pub fn fill_average(&mut self, isa: Isa, stack: &StackView, params: &FilterParams, scale: f32, rows: Range<usize>, counted: Range<usize>) {
+        fill_average_isa(isa, self, stack, params, scale, rows, counted);
+        let (s, p) = (self.stride, self.penalty);
+        for y in 0..self.rows {
+            let b = self.base(self.first_row + y, 0) + p * s;
+            for v in &mut self.data[b..b + self.width] {
+                *v = crate::simd::exp_neg(-v.min(EXPONENT_CLAMP));
+            }
+        }
+    }
+
+    /// Mode noshift: the plane of the penalty factor (0 where there is none).
+    pub(crate) fn penalty_plane(&self) -> usize {
+        self.penalty
+    }
+
+    /// This layout's plane for `features`' plane `p`.
+    #[inline(always)]
+    fn own_plane(&self, p: usize) -> usize {
+        use crate::features as f;
+        match p {
+            f::CR..=f::CB => C + (p - f::CR),
+            f::AR..=f::AB => A + (p - f::AR),
+            f::NX..=f::NZ => N + (p - f::NX),
+            f::Z => Z,
+            f::GR..=f::GB if self.planes > G + 1 => G + (p - f::GR),
+            f::PEN if self.penalty > 0 => self.penalty,
+            _ => panic!("plane {p} is not stored in this layout"),
+        }
+    }
+
     /// Index of plane 0 of frame `j`'s row `y` (an image row) at x = 0.
     #[inline(always)]
-    fn base(&self, y: usize, j: usize) -> usize {
+    pub(crate) fn base(&self, y: usize, j: usize) -> usize {
         ((y - self.first_row) * self.frames + j) * self.planes * self.stride + self.pad
     }
 
@@ -279,12 +334,7 @@ impl ShiftPlanes {
         self.width = w;
         self.first_row = rows.start;
         self.rows = rows.len();
-        self.planes = if params.color_space == ColorSpace::Hdr { 10 } else { 13 };
-        self.pad = params.radius;
-        self.stride = w + 2 * self.pad + LANES;
-        self.nonfinite = 0;
-        self.nonfinite_aux = 0;
-        zeroed(&mut self.data, self.rows * k * self.planes * self.stride);
+        self.layout(params, k, w, rows.start, rows.len(), false);
         let (s, np, pad) = (self.stride, self.planes, self.pad);
         for y in rows {
             let count = counted.contains(&y);
@@ -316,6 +366,36 @@ impl ShiftPlanes {
     }
 }
 
+impl AverageSink for ShiftPlanes {
+    fn reset_average(&mut self, params: &FilterParams, width: usize, first_row: usize, rows: usize) {
+        self.layout(params, 1, width, first_row, rows, true);
+        let (s, pad) = (self.stride, self.pad);
+        for y in 0..rows {
+            let z = self.base(first_row + y, 0) - pad + Z * s;
+            self.data[z..z + pad].fill(SENTINEL_DEPTH);
+            self.data[z + pad + width..z + s].fill(SENTINEL_DEPTH);
+        }
+    }
+
+    #[inline(always)]
+    fn row_mut(&mut self, p: usize, y: usize) -> &mut [f32] {
+        let at = self.base(y, 0) + self.own_plane(p) * self.stride;
+        &mut self.data[at..at + self.width]
+    }
+
+    fn rows_mut(&mut self, src: usize, dst: usize, y: usize) -> (&[f32], &mut [f32]) {
+        let (a, b) = (self.base(y, 0) + self.own_plane(src) * self.stride, self.base(y, 0) + self.own_plane(dst) * self.stride);
+        assert!(a + self.width <= b, "the guide's planes follow the colour's");
+        let (lo, hi) = self.data.split_at_mut(b);
+        (&lo[a..a + self.width], &mut hi[..self.width])
+    }
+
+    fn count(&mut self, bad: usize, bad_aux: usize) {
+        self.nonfinite += bad;
+        self.nonfinite_aux += bad_aux;
+    }
+}
+
 /// The three planes (`s` apart) from the start of `b`, each cut to a row's `w` pixels
 /// after `pad` padding samples.
 #[inline(always)]
@@ -341,7 +421,7 @@ impl Feat {
     /// # Safety
     /// `i + (planes - 1) * s + LANES <= data.len()`, with 13 planes if `GUIDE`, else 10.
     #[inline(always)]
-    unsafe fn load<const GUIDE: bool>(data: &[f32], i: usize, s: usize) -> Feat {
+    pub(crate) unsafe fn load<const GUIDE: bool>(data: &[f32], i: usize, s: usize) -> Feat {
         let v = |p: usize| -> [f32; LANES] { *(data.as_ptr().add(i + p * s) as *const [f32; LANES]) };
         let c = [v(C), v(C + 1), v(C + 2)];
         Feat {
@@ -378,8 +458,9 @@ fn add_into(sums: &mut [f32], m: usize, s: usize, chunk: &Sums) {
     }
 }
 
+/// Adds weights `w` and the weighted colours `c` into the sums (weight, r, g, b).
 #[inline(always)]
-fn accumulate<M: MulAdd>(sums: &mut Sums, w: &[f32; LANES], c: &[[f32; LANES]; 3]) {
+pub(crate) fn accumulate<M: MulAdd>(sums: &mut Sums, w: &[f32; LANES], c: &[[f32; LANES]; 3]) {
     for l in 0..LANES {
         sums[0][l] += w[l];
         for ch in 0..3 {

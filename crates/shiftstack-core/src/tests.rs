@@ -443,13 +443,20 @@ fn strips_at_band_boundaries_give_the_same_bits() {
 }
 
 #[test]
-fn strips_anywhere_match_to_rounding() {
+fn strips_anywhere_match_to_rounding_or_bitwise_in_noshift() {
     // Strips not cut at band boundaries change the order of the sums, not their terms.
     let s = synthetic(3, 50, 8, 80);
     let p = FilterParams { radius: 4, ..params_wide() };
     let whole = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap();
     let (strips, _) = denoise_in_strips(&s, Mode::Shift, &p, &[0..3, 3..4, 4..37, 37..50]);
     close(&strips.hdr, &whole.hdr, 1e-6);
+    // Mode noshift's pair weights are bitwise symmetric, and whether one is reused or
+    // computed again does not change its bits: any cut gives the same result.
+    let whole = denoise(&s.view(), Mode::NoShift, &p, &Exec::SERIAL).unwrap();
+    for cuts in [vec![0..3, 3..4, 4..37, 37..50], vec![0..1, 1..49, 49..50]] {
+        let (strips, _) = denoise_in_strips(&s, Mode::NoShift, &p, &cuts);
+        assert_eq!(strips.hdr, whole.hdr, "{cuts:?}");
+    }
 }
 
 #[test]
