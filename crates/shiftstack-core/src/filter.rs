@@ -75,7 +75,8 @@ pub(crate) fn check_strip(stack: &StackView, out: &Range<usize>, halo: usize, de
 
 /// Filters image rows `out` of a stack that may be a strip of a taller image
 /// ([`StackView::strip_of`]); the strip must hold [`input_rows`] of `out`. `depth_scale` is
-/// the stack-wide one ([`crate::features::depth_scale`] of every frame's depth), which a strip cannot know.
+/// the stack-wide one ([`crate::features::depth_scale`] of every frame's depth), which a
+/// strip cannot know.
 ///
 /// Bands start at multiples of [`BAND_ROWS`] in image rows, so that filtering an image in
 /// strips whose boundaries are such multiples gives bitwise the result of filtering it whole

@@ -3,7 +3,7 @@
 //!
 //! Why it is laid out this way:
 //! - Lanes are 16 neighbouring centre pixels, as in [`crate::shift`], whose weight function
-//!   ([`crate::shift::weights`]) it shares, on the same padded planes ([`ShiftPlanes`] with
+//!   (`shift::weights`) it shares, on the same padded planes ([`ShiftPlanes`] with
 //!   one frame and a penalty plane).
 //! - A weight without the penalty, B(p, q), is bitwise symmetric in its two samples (every
 //!   difference is squared or taken absolutely, and the spatial term depends on |q - p|):
@@ -47,8 +47,8 @@ pub struct NoShiftScratch {
 /// power of two is exact, so the bits are those of `w * p`.
 #[inline(always)]
 fn scaled(w: &[f32; LANES], p: &[f32; LANES]) -> [f32; LANES] {
-    const UP: f32 = 1.267_650_6e30; // 2^100
-    const DOWN: f32 = 7.888_609e-31; // 2^-100
+    const UP: f32 = f32::from_bits((127 + 100) << 23); // 2^100
+    const DOWN: f32 = f32::from_bits((127 - 100) << 23); // 2^-100
     let mut out = [0.0_f32; LANES];
     for l in 0..LANES {
         let v = (w[l] * UP) * p[l];

@@ -20,6 +20,9 @@
 //!   lane needs a mask: a sentinel weighs 0 with every real sample, and what sentinels add
 //!   to each other's sums is never read.
 //!
+//! Its padded planes ([`ShiftPlanes`], with one frame and a penalty plane) and its weight
+//! function (`weights`) also serve mode noshift's kernel ([`crate::noshift`]).
+//!
 //! The order of every sum depends on the band and the 16-pixel chunk only, never on the
 //! vector width, so the AVX2 and AVX-512 paths give the same bits (aarch64's should too; it
 //! is not tested here). They use fused multiply-adds; baseline x86-64 has none, and rounds
