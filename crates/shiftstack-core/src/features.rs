@@ -252,12 +252,10 @@ pub fn depth_scale_with(depth: &[f32], exec: &crate::exec::Exec) -> crate::error
     exec.for_each_task(parts, || (), |_, _, part| {
         best.fetch_max(depth_max(part).to_bits(), Ordering::Relaxed);
     })?;
-    let m = f32::from_bits(best.into_inner());
-    Ok(if m > 0.0 { m } else { 1.0 })
+    Ok(scale_of_max(f32::from_bits(best.into_inner())))
 }
 
-/// `d.is_finite() && d > 0.0` in two float comparisons (NaN fails both): the standard
-/// library's `is_finite` tests bits, which kept the depth loops scalar.
+/// `d.is_finite() && d > 0.0`, as two float comparisons (NaN fails both).
 #[inline(always)]
 fn positive_finite(d: f32) -> bool {
     (d > 0.0) & (d < f32::INFINITY)
@@ -265,7 +263,11 @@ fn positive_finite(d: f32) -> bool {
 
 /// The stack's depth normalisation: [`depth_max`], or 1 where every pixel is a miss.
 pub fn depth_scale(depth: &[f32]) -> f32 {
-    let m = depth_max(depth);
+    scale_of_max(depth_max(depth))
+}
+
+/// The depth normalisation for a stack whose [`depth_max`] is `m`.
+fn scale_of_max(m: f32) -> f32 {
     if m > 0.0 {
         m
     } else {

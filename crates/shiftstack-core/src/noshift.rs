@@ -42,9 +42,9 @@ pub struct NoShiftScratch {
 
 /// `w * p` per lane, 0 below `WEIGHT_MIN`. Both factors are 0 or at least ~1e-35, so the
 /// product can fall far below the smallest normal float, and a denormal result costs a
-/// microcode assist (it made this kernel 1.3x slower on stacks with large spreads): the
-/// product is taken of `w * 2^100`, which cannot underflow, and scaled back. Scaling by a
-/// power of two is exact, so the bits are those of `w * p`.
+/// microcode assist (it made the bench's K = 4 stack, whose spreads are large, 1.15x
+/// slower to denoise): the product is taken of `w * 2^100`, which cannot underflow, and
+/// scaled back. Scaling by a power of two is exact, so the bits are those of `w * p`.
 #[inline(always)]
 fn scaled(w: &[f32; LANES], p: &[f32; LANES]) -> [f32; LANES] {
     const UP: f32 = f32::from_bits((127 + 100) << 23); // 2^100
@@ -150,6 +150,8 @@ impl NoShiftKernel {
         let slot = |y: usize, f: usize, x: isize| ((y % ring_rows) * nf + f) * s + (r as isize + x) as usize;
         let at = |y: usize, x: isize| (pl.base(y, 0) as isize + x) as usize;
         for y in rows.clone() {
+            // The forward offsets whose rows are inside the image (they come in row order).
+            let valid = self.forward.iter().take_while(|(dy, _, _)| y + dy < height).count();
             for xc in (0..w).step_by(LANES) {
                 let ci = at(y, xc as isize);
                 // SAFETY (every load from `data`): see the assertion on its length above;
@@ -158,7 +160,6 @@ impl NoShiftKernel {
                 let mut acc = [[0.0_f32; LANES]; 4];
                 // The forward half: computed (two offsets at a time) and, but for the
                 // centre's own row, kept for the rows below.
-                let valid = self.forward.iter().take_while(|(dy, _, _)| y + dy < height).count();
                 let mut f = 0;
                 while f < valid {
                     let n = if f + 1 < valid { 2 } else { 1 };

@@ -234,6 +234,10 @@ mod tests {
             for (s, d) in src.iter().zip(&dst) {
                 assert_eq!(d.to_bits(), t.channel(*s).to_bits(), "{op:?} {s}");
             }
+            // In place, over several of its 256-value chunks and a partial one.
+            let mut inplace = src.clone();
+            t.map_slice_in_place(&mut inplace);
+            assert!(inplace.iter().zip(&dst).all(|(a, b)| a.to_bits() == b.to_bits()), "{op:?}");
         }
     }
 
