@@ -82,6 +82,14 @@ impl Exec {
         }
     }
 
+    /// How many threads the work runs on.
+    pub fn workers(&self) -> usize {
+        match self.threads {
+            0 => rayon::current_num_threads(),
+            n => n,
+        }
+    }
+
     fn run_in_pool<R: Send>(&self, job: impl FnOnce() -> R + Send) -> Result<R> {
         match self.threads {
             0 | 1 => Ok(job()),

@@ -27,10 +27,10 @@ enum Filter {
     Reference(Kernel),
 }
 
-/// Bands per task in mode noshift: a task prepares its rows once, with one halo (each
-/// preparation re-reads 2r halo rows of all K frames: 19% more reading for r = 3 with one
-/// 32-row band, 5% with four). Mode shift prepares K frames per band, too much memory to
-/// hold more than one band's worth.
+/// The most bands per task in mode noshift: a task prepares its rows once, with one halo
+/// (each preparation re-reads 2r halo rows of all K frames: 19% more reading for r = 3 with
+/// one 32-row band, 5% with four). Mode shift prepares K frames per band, too much memory
+/// to hold more than one band's worth.
 const NOSHIFT_GROUP: usize = 4;
 
 /// Filtered frames (K of them in mode `Shift`, 1 in mode `NoShift`) and what was replaced.
@@ -108,7 +108,12 @@ pub fn filter_rows(
     // Tasks: image rows cut at multiples of BAND_ROWS (mode shift's bands: its sums depend
     // on them) or of NOSHIFT_GROUP times that (mode noshift: any cut gives the same bits),
     // clipped to `out`.
-    let task_rows = if mode == Mode::Shift { BAND_ROWS } else { NOSHIFT_GROUP * BAND_ROWS };
+    let task_rows = match mode {
+        Mode::Shift => BAND_ROWS,
+        // Up to NOSHIFT_GROUP bands, but at least one task per worker (out-of-core strips
+        // are as short as one band per worker).
+        _ => out.len().div_ceil(exec.workers()).next_multiple_of(BAND_ROWS).clamp(BAND_ROWS, NOSHIFT_GROUP * BAND_ROWS),
+    };
     let mut cuts = vec![out.start];
     cuts.extend((out.start / task_rows + 1..).map(|b| b * task_rows).take_while(|&c| c < out.end));
     cuts.push(out.end);
