@@ -21,7 +21,7 @@ use crate::kernel::{spatial_exponent, WEIGHT_MIN};
 use crate::params::{ColorSpace, FilterParams};
 #[cfg(target_arch = "x86_64")]
 use crate::shift::Separate;
-use crate::shift::{accumulate, weights, Factors, Feat, Fused, MulAdd, ShiftPlanes};
+use crate::shift::{accumulate, load_plane, weights, Factors, Feat, Fused, MulAdd, ShiftPlanes};
 use crate::simd::{Isa, LANES};
 
 /// Mode noshift's kernel bound to one parameter set.
@@ -40,6 +40,11 @@ pub struct NoShiftScratch {
     ring: Vec<f32>,
 }
 
+/// 2^100 and 2^-100 (decimal literals: `f32::from_bits` is const only from Rust 1.83, past
+/// the crate's minimum version; the tests check that they are exact).
+const UP: f32 = 1.267_650_6e30;
+const DOWN: f32 = 7.888_609e-31;
+
 /// `w * p` per lane, 0 below `WEIGHT_MIN`. Both factors are 0 or at least ~1e-35, so the
 /// product can fall far below the smallest normal float, and a denormal result costs a
 /// microcode assist (it made the bench's K = 4 stack, whose spreads are large, 1.15x
@@ -47,23 +52,12 @@ pub struct NoShiftScratch {
 /// scaled back. Scaling by a power of two is exact, so the bits are those of `w * p`.
 #[inline(always)]
 fn scaled(w: &[f32; LANES], p: &[f32; LANES]) -> [f32; LANES] {
-    const UP: f32 = f32::from_bits((127 + 100) << 23); // 2^100
-    const DOWN: f32 = f32::from_bits((127 - 100) << 23); // 2^-100
     let mut out = [0.0_f32; LANES];
     for l in 0..LANES {
         let v = (w[l] * UP) * p[l];
         out[l] = if v >= WEIGHT_MIN * UP { v * DOWN } else { 0.0 };
     }
     out
-}
-
-/// `LANES` values of `data` from `i`.
-///
-/// # Safety
-/// `i + LANES <= data.len()`.
-#[inline(always)]
-unsafe fn lanes(data: &[f32], i: usize) -> [f32; LANES] {
-    *(data.as_ptr().add(i) as *const [f32; LANES])
 }
 
 impl NoShiftKernel {
@@ -178,7 +172,7 @@ impl NoShiftKernel {
                             let at_ring = slot(y, f + i, xc as isize);
                             ring[at_ring..at_ring + LANES].copy_from_slice(&b[i]);
                         }
-                        let p = unsafe { lanes(data, qi[i] + pen * s) };
+                        let p = unsafe { load_plane(data, qi[i], s, pen) };
                         accumulate::<M>(&mut acc, &scaled(&b[i], &p), &q.c);
                     }
                     f += n;
@@ -195,17 +189,17 @@ impl NoShiftKernel {
                     let qi = at(qy, qx);
                     let b = if dy > 0 && qy >= rows.start {
                         let i = slot(qy, f, qx);
-                        unsafe { lanes(ring, i) }
+                        unsafe { load_plane(ring, i, s, 0) }
                     } else {
                         let q = unsafe { Feat::load::<GUIDE>(data, qi, s) };
                         weights::<M, 1>(&self.factors, [[nsp; LANES]], [(&c, &q)])[0]
                     };
-                    let (qc, p) = unsafe { ([lanes(data, qi), lanes(data, qi + s), lanes(data, qi + 2 * s)], lanes(data, qi + pen * s)) };
+                    let (qc, p) = unsafe { (Feat::load_color(data, qi, s), load_plane(data, qi, s, pen)) };
                     accumulate::<M>(&mut acc, &scaled(&b, &p), &qc);
                 }
                 // The centre's own weight is its penalty factor; where every weight is 0 the
                 // output is its own colour (as in the reference).
-                let own = unsafe { lanes(data, ci + pen * s) };
+                let own = unsafe { load_plane(data, ci, s, pen) };
                 let dst = &mut out[((y - rows.start) * w + xc) * 3..((y - rows.start) * w + (xc + LANES).min(w)) * 3];
                 for (l, px) in dst.chunks_exact_mut(3).enumerate() {
                     let own = if own[l] >= WEIGHT_MIN { own[l] } else { 0.0 };
@@ -217,5 +211,21 @@ impl NoShiftKernel {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scaling_constants_are_exact_powers_of_two() {
+        assert_eq!(UP, 2.0_f32.powi(100));
+        assert_eq!(DOWN, 2.0_f32.powi(-100));
+        assert_eq!(UP * DOWN, 1.0);
+        // A product far below the smallest normal float is 0, one above the cut-off exact.
+        assert_eq!(scaled(&[1e-20; LANES], &[1e-25; LANES]), [0.0; LANES]);
+        assert_eq!(scaled(&[0.5; LANES], &[0.25; LANES]), [0.125; LANES]);
+        assert_eq!(scaled(&[3e-16; LANES], &[7e-15; LANES])[0], 3e-16_f32 * 7e-15_f32);
     }
 }

@@ -288,7 +288,7 @@ impl ShiftPlanes {
             f::AR..=f::AB => A + (p - f::AR),
             f::NX..=f::NZ => N + (p - f::NX),
             f::Z => Z,
-            f::GR..=f::GB if self.planes > G + 1 => G + (p - f::GR),
+            f::GR..=f::GB if self.planes - usize::from(self.penalty > 0) > G => G + (p - f::GR),
             f::PEN if self.penalty > 0 => self.penalty,
             _ => panic!("plane {p} is not stored in this layout"),
         }
@@ -425,7 +425,7 @@ impl Feat {
     /// `i + (planes - 1) * s + LANES <= data.len()`, with 13 planes if `GUIDE`, else 10.
     #[inline(always)]
     pub(crate) unsafe fn load<const GUIDE: bool>(data: &[f32], i: usize, s: usize) -> Feat {
-        let v = |p: usize| -> [f32; LANES] { *(data.as_ptr().add(i + p * s) as *const [f32; LANES]) };
+        let v = |p: usize| load_plane(data, i, s, p);
         let c = [v(C), v(C + 1), v(C + 2)];
         Feat {
             c,
@@ -441,10 +441,18 @@ impl Feat {
     /// # Safety
     /// As for [`Feat::load`].
     #[inline(always)]
-    unsafe fn load_color(data: &[f32], i: usize, s: usize) -> [[f32; LANES]; 3] {
-        let v = |p: usize| -> [f32; LANES] { *(data.as_ptr().add(i + p * s) as *const [f32; LANES]) };
-        [v(C), v(C + 1), v(C + 2)]
+    pub(crate) unsafe fn load_color(data: &[f32], i: usize, s: usize) -> [[f32; LANES]; 3] {
+        [load_plane(data, i, s, C), load_plane(data, i, s, C + 1), load_plane(data, i, s, C + 2)]
     }
+}
+
+/// Plane `p` of the chunk at `i` (plane 0) of `data`, whose planes are `s` apart.
+///
+/// # Safety
+/// `i + p * s + LANES <= data.len()`.
+#[inline(always)]
+pub(crate) unsafe fn load_plane(data: &[f32], i: usize, s: usize, p: usize) -> [f32; LANES] {
+    *(data.as_ptr().add(i + p * s) as *const [f32; LANES])
 }
 
 /// Sums of one sample chunk: weight, then weighted r, g, b.
