@@ -77,23 +77,41 @@ impl MulAdd for Separate {
 }
 
 /// `exp(x)` of `N` values in [-80, 0], branch-free, step by step side by side (so that
-/// the independent chains interleave): Cody-Waite reduction to r in [-ln2/2, ln2/2], a
-/// degree-7 Taylor polynomial (truncation < 6e-9 relative) by Estrin's scheme (three
-/// levels of multiply-adds instead of Horner's seven in a row), the power of two built in
-/// the exponent bits (see `simd::exp_neg`, of which this is the multiply-add form).
+/// the independent chains interleave): Cody-Waite reduction to r in [-ln2/2, ln2/2], then
+/// 1 + r + r^2 (p2 + p3 r + p4 r^2 + p5 r^3), a degree-5 polynomial fitted for the least
+/// maximum relative error on that range (1.05e-7; 2.4e-7 with float rounding, against
+/// 6e-9 and ~1e-7 for the degree-7 Taylor polynomial of `simd::exp_neg`, for two fused
+/// multiply-adds fewer), by Estrin's scheme (three levels of multiply-adds instead of
+/// five in a row), and the power of two built in the exponent bits. The rounding constant
+/// carries the exponent bias, so that shifting the bits of `t` alone makes 2^n.
 #[inline(always)]
 pub(crate) fn exp_fma<M: MulAdd, const N: usize>(x: [f32; N]) -> [f32; N] {
-    use crate::simd::{LN2_HI, LN2_LO, LOG2E, ROUND};
-    let t = x.map(|x| M::fma(x, LOG2E, ROUND));
-    let n = t.map(|t| t - ROUND);
-    let r: [f32; N] = std::array::from_fn(|i| M::fma(n[i], -LN2_LO, M::fma(n[i], -LN2_HI, x[i])));
-    let r2 = r.map(|r| r * r);
-    let r4 = r2.map(|r2| r2 * r2);
-    let lo: [f32; N] = std::array::from_fn(|i| M::fma(M::fma(r[i], 1.0 / 6.0, 0.5), r2[i], M::fma(r[i], 1.0, 1.0)));
-    let hi: [f32; N] = std::array::from_fn(|i| M::fma(M::fma(r[i], 1.0 / 5040.0, 1.0 / 720.0), r2[i], M::fma(r[i], 1.0 / 120.0, 1.0 / 24.0)));
-    let bias = 127_u32.wrapping_sub(ROUND.to_bits());
-    std::array::from_fn(|i| M::fma(hi[i], r4[i], lo[i]) * f32::from_bits(t[i].to_bits().wrapping_add(bias) << 23))
+    use crate::simd::{LN2_HI, LN2_LO, LOG2E};
+    let t = x.map(|x| M::fma(x, LOG2E, ROUND_BIASED));
+    let mut out = [0.0_f32; N];
+    // Loops, not std::array::from_fn, which LLVM does not always inline (it then turns
+    // the fused multiply-adds into calls to libm's fmaf).
+    for i in 0..N {
+        let n = t[i] - ROUND_BIASED;
+        let r = M::fma(n, -LN2_LO, M::fma(n, -LN2_HI, x[i]));
+        let r2 = r * r;
+        let lo = M::fma(M::fma(r, EXP_P3, EXP_P2), r2, r + 1.0);
+        let hi = M::fma(r, EXP_P5, EXP_P4);
+        let p = M::fma(hi, r2 * r2, lo);
+        out[i] = p * f32::from_bits(t[i].to_bits() << 23);
+    }
+    out
 }
+
+/// 1.5 * 2^23 + 127: `fma(x, log2 e, ROUND_BIASED)` rounds x log2 e to the nearest integer
+/// n and leaves n + 127 (in [11, 127] for x in [-80, 0]) in the low mantissa bits, which a
+/// shift by 23 moves into the exponent field: the bits of 2^n.
+const ROUND_BIASED: f32 = 12_583_039.0;
+/// The fitted coefficients of `exp_fma`'s polynomial (see there; p0 = p1 = 1).
+const EXP_P2: f32 = 0.499_992_3;
+const EXP_P3: f32 = 0.166_671_14;
+const EXP_P4: f32 = 0.041_890_148;
+const EXP_P5: f32 = 0.008_312_522;
 
 /// The constants of a weight's factors (METHOD.md section 2), negated where they scale an
 /// exponent.
@@ -123,35 +141,56 @@ impl Factors {
 /// interleave.
 #[inline(always)]
 pub(crate) fn weights<M: MulAdd, const N: usize>(f: &Factors, base: [[f32; LANES]; N], pairs: [(&Feat, &Feat); N]) -> [[f32; LANES]; N] {
-    let mut w = [[0.0_f32; LANES]; N];
+    weights_end::<M, N>(f, &weights_begin::<M, N>(f, base, pairs))
+}
+
+/// The first half of `weights` (the same steps, so the same bits): from the features, the
+/// clamped exponents, the squared normal distances and the depth factors of `N` pairs.
+#[inline(always)]
+fn weights_begin<M: MulAdd, const N: usize>(f: &Factors, base: [[f32; LANES]; N], pairs: [(&Feat, &Feat); N]) -> [Stage; N] {
+    let mut out = [[[0.0_f32; LANES]; 3]; N];
     for l in 0..LANES {
         let dist2 = |u: &[[f32; LANES]; 3], v: &[[f32; LANES]; 3]| {
             let (d0, d1, d2) = (u[0][l] - v[0][l], u[1][l] - v[1][l], u[2][l] - v[2][l]);
             M::fma(d2, d2, M::fma(d1, d1, d0 * d0))
         };
-        let x: [f32; N] = std::array::from_fn(|i| {
-            let (c, q) = pairs[i];
-            let x = M::fma(dist2(&c.g, &q.g), f.neg_inv_2kcol2, M::fma(dist2(&c.a, &q.a), f.neg_inv_2ktex2, base[i][l]));
-            if x > -EXPONENT_CLAMP {
-                x
-            } else {
-                -EXPONENT_CLAMP
-            }
-        });
-        let e = exp_fma::<M, N>(x);
         for i in 0..N {
             let (c, q) = pairs[i];
+            let x = M::fma(dist2(&c.g, &q.g), f.neg_inv_2kcol2, M::fma(dist2(&c.a, &q.a), f.neg_inv_2ktex2, base[i][l]));
+            out[i][0][l] = if x > -EXPONENT_CLAMP { x } else { -EXPONENT_CLAMP };
+            out[i][1][l] = dist2(&c.n, &q.n);
             let fz = M::fma(-(c.z[l] - q.z[l]).abs(), f.inv_zmax, 1.0);
-            let fnrm = M::fma(-dist2(&c.n, &q.n).sqrt(), f.inv_nmax, 1.0);
-            let fz = if fz > 0.0 { fz } else { 0.0 };
-            let fnrm = if fnrm > 0.0 { fnrm } else { 0.0 };
+            out[i][2][l] = if fz > 0.0 { fz } else { 0.0 };
+        }
+    }
+    out
+}
+
+/// The second half of `weights`: the weights from what `weights_begin` left.
+#[inline(always)]
+fn weights_end<M: MulAdd, const N: usize>(f: &Factors, st: &[Stage; N]) -> [[f32; LANES]; N] {
+    let mut w = [[0.0_f32; LANES]; N];
+    for l in 0..LANES {
+        let mut x = [0.0_f32; N];
+        for i in 0..N {
+            x[i] = st[i][0][l];
+        }
+        let e = exp_fma::<M, N>(x);
+        for i in 0..N {
+            // The normal factor is not clamped at 0: where it is negative, so is the
+            // product (the depth factor is >= 0), its root is NaN (or -0), and the test
+            // below, false for NaN, sets the weight to 0 as the clamp would.
+            let fnrm = M::fma(-st[i][1][l].sqrt(), f.inv_nmax, 1.0);
             // sqrt(fz) * sqrt(fn) as sqrt(fz * fn): one square root fewer per weight.
-            let wl = e[i] * (fz * fnrm).sqrt();
+            let wl = e[i] * (st[i][2][l] * fnrm).sqrt();
             w[i][l] = if wl >= WEIGHT_MIN { wl } else { 0.0 };
         }
     }
     w
 }
+
+/// A pair's exponent, squared normal distance and depth factor (see `weights_begin`).
+type Stage = [[f32; LANES]; 3];
 
 /// Asks for the cache lines the next chunk of centres will read first: the window rows
 /// of every frame and plane (some 1,100 streams for K = 16, r = 3, far more than the
@@ -521,6 +560,17 @@ impl ShiftKernel {
         }
     }
 
+    /// The first half of the weights of partner `q` against centres `k` and `k + 1` (see
+    /// `partner`). A method rather than a closure: closures do not inherit the
+    /// `target_feature` of the function they are written in.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn begin_pair<M: MulAdd, const GUIDE: bool>(&self, data: &[f32], s: usize, q: &Feat, nsp: &[f32], centre: usize, frame_step: usize, k: usize) -> [Stage; 2] {
+        // SAFETY: `band_impl` checked that every centre chunk of the band lies in `data`.
+        let (c0, c1) = unsafe { (Feat::load::<GUIDE>(data, centre + k * frame_step, s), Feat::load::<GUIDE>(data, centre + (k + 1) * frame_step, s)) };
+        weights_begin::<M, 2>(&self.factors, [[nsp[k]; LANES], [nsp[k + 1]; LANES]], [(&c0, q), (&c1, q)])
+    }
+
     /// Partner chunk `q` (frame j, offset index `spatial`) against centres 0..`k_end` of the
     /// chunk at `centre` (plane-0 index of frame 0; frames `frame_step` apart). `BOTH`: add
     /// each weight to the partner's sums too (returned).
@@ -533,12 +583,22 @@ impl ShiftKernel {
         // 68 cycles per 16 weights, against 47 in two passes).
         let wbuf = &mut wbuf[..nsp.len()];
         let n = nsp.len();
-        for k in (0..n / 2).map(|i| 2 * i) {
-            // SAFETY: `band_impl` checked that every centre chunk of the band lies in `data`.
-            let (c0, c1) = unsafe { (Feat::load::<GUIDE>(data, centre + k * frame_step, s), Feat::load::<GUIDE>(data, centre + (k + 1) * frame_step, s)) };
-            let [w0, w1] = weights::<M, 2>(&self.factors, [[nsp[k]; LANES], [nsp[k + 1]; LANES]], [(&c0, q), (&c1, q)]);
-            wbuf[k] = w0;
-            wbuf[k + 1] = w1;
+        // Software-pipelined: the first half of pair k + 2's weights is issued next to the
+        // second half of pair k's, so that the out-of-order core always has short chains
+        // ready instead of two long ones.
+        if n >= 2 {
+            let mut pending = self.begin_pair::<M, GUIDE>(data, s, q, nsp, centre, frame_step, 0);
+            for k in (1..n / 2).map(|i| 2 * i) {
+                let next = self.begin_pair::<M, GUIDE>(data, s, q, nsp, centre, frame_step, k);
+                let [w0, w1] = weights_end::<M, 2>(&self.factors, &pending);
+                wbuf[k - 2] = w0;
+                wbuf[k - 1] = w1;
+                pending = next;
+            }
+            let k = n / 2 * 2;
+            let [w0, w1] = weights_end::<M, 2>(&self.factors, &pending);
+            wbuf[k - 2] = w0;
+            wbuf[k - 1] = w1;
         }
         if n % 2 == 1 {
             // SAFETY: as above.
@@ -678,3 +738,28 @@ impl ShiftKernel {
     }
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fitted polynomial's error with float rounding, on every exponent the kernels
+    /// pass it (clamped to [-80, 0]), fused or not: what `exp_fma`'s comment states.
+    #[test]
+    fn exp_fma_is_within_its_stated_error() {
+        fn worst<M: MulAdd>() -> f64 {
+            let (steps, mut worst) = (1 << 20, 0.0_f64);
+            for i in (0..=steps).step_by(4) {
+                let x = [-80.0 * i as f32 / steps as f32, -(i as f32) * 1e-6, -80.0 + i as f32 * 1e-6, 0.0];
+                let e = exp_fma::<M, 4>(x);
+                for (x, e) in x.iter().zip(e) {
+                    worst = worst.max((f64::from(e) / f64::from(*x).exp() - 1.0).abs());
+                }
+            }
+            worst
+        }
+        let (fused, separate) = (worst::<Fused>(), worst::<Separate>());
+        assert!(fused < 4e-7 && separate < 4e-7, "fused {fused:e}, separate {separate:e}");
+        assert_eq!(exp_fma::<Fused, 1>([0.0]), [1.0]);
+    }
+}
