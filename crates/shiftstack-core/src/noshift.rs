@@ -133,8 +133,8 @@ impl NoShiftKernel {
         assert_eq!(out.len(), rows.len() * w * 3);
         let data = &pl.data[..];
         // Every chunk read starts at x in [-pad, w) and reads LANES values of each plane:
-        // inside its row block (stride = w + 2 pad + LANES), so inside `data`.
-        assert_eq!(data.len(), pl.rows * pl.planes * s);
+        // inside its row block (stride >= w + 2 pad + LANES), so inside `data`.
+        assert!(data.len() >= pl.origin() + pl.rows * pl.planes * s);
         let nf = self.forward.len();
         let ring_rows = r + 1;
         scratch.ring.clear();

@@ -8,17 +8,22 @@
 //!   the spatial term is one scalar per (d, j, k), and a lane's sums need no reduction
 //!   across lanes.
 //! - The weight is symmetric in its two samples. Within a band, the pair (k, p; j, p + d)
-//!   is weighed once, by the centre for which (j - k, d) points forward (j > k, or j = k and
-//!   d after (0, 0) in row order), and added to both samples' sums: the centre's in
-//!   registers, the partner's in band accumulators. Partners in halo rows are no band's
-//!   centres here: their pairs are weighed from this side only, in full.
+//!   is weighed once, by the centre from which d points forward (after (0, 0) in row order;
+//!   for d = 0, by the lower frame, k < j), and added to both samples' sums: the centre's
+//!   in registers, the partner's in band accumulators. So a forward offset weighs every
+//!   partner frame against every centre frame (K by K, no weight left alone for want of a
+//!   second one to interleave with: the earlier rule, by (j - k, d), left triangles of
+//!   1..K centres per partner, and was 1.03-1.14x slower for K = 4), and a backward offset
+//!   nothing. Partners in halo rows are no band's centres here: their pairs are weighed
+//!   from this side only, in full.
 //! - For one chunk of centres the loops run over offsets, then partner frames j, then centre
 //!   frames k: a partner's features are loaded once for all k, and the K centres' features
 //!   and sums (a few KB) stay in the L1 cache.
 //! - Rows are padded with `radius` sentinel samples on either side (a depth no real sample
 //!   comes within z_max of, and zeros), and with a chunk more on the right, so that no
 //!   lane needs a mask: a sentinel weighs 0 with every real sample, and what sentinels add
-//!   to each other's sums is never read.
+//!   to each other's sums is never read. Rows are whole chunks long, and x = 0 of every
+//!   row starts a cache line, so that the centre chunks' loads never span two lines.
 //!
 //! Its padded planes ([`ShiftPlanes`], with one frame and a penalty plane) and its weight
 //! function (`weights`) also serve mode noshift's kernel ([`crate::noshift`]).
@@ -239,6 +244,12 @@ fn zeroed(v: &mut Vec<f32>, len: usize) {
     v.resize(len, 0.0);
 }
 
+/// The first index `o` below `LANES` at which `v[o + pad]` starts a 64-byte cache line.
+fn aligned(v: &[f32], pad: usize) -> usize {
+    let at = (v.as_ptr() as usize / 4 + pad) % LANES;
+    (LANES - at) % LANES
+}
+
 /// Asks Linux to back the (not yet touched) capacity of `v` with transparent huge pages.
 fn advise_huge_pages(v: &mut Vec<f32>) {
     #[cfg(target_os = "linux")]
@@ -260,7 +271,7 @@ fn advise_huge_pages(v: &mut Vec<f32>) {
 }
 
 /// The features of a band's rows of every frame, padded: plane `p` of frame `j`'s row `y`
-/// at x is `data[((y - first_row) * frames + j) * planes * stride + p * stride + pad + x]`.
+/// at x is `data[origin + ((y - first_row) * frames + j) * planes * stride + p * stride + pad + x]`.
 #[derive(Debug, Clone, Default)]
 pub struct ShiftPlanes {
     pub frames: usize,
@@ -273,6 +284,8 @@ pub struct ShiftPlanes {
     penalty: usize,
     pub(crate) pad: usize,
     pub(crate) stride: usize,
+    /// Index of the first block in `data`: where x = 0 falls on a cache line.
+    origin: usize,
     pub(crate) data: Vec<f32>,
     /// Colour samples (frame, pixel) of the counted rows with a non-finite channel.
     pub nonfinite: usize,
@@ -292,10 +305,13 @@ impl ShiftPlanes {
         self.planes = features + usize::from(penalty);
         self.penalty = if penalty { features } else { 0 };
         self.pad = params.radius;
-        self.stride = width + 2 * self.pad + LANES;
+        // Rows a whole number of chunks long, and x = 0 on a cache line (see `aligned`):
+        // the centre chunks' loads, most of the kernel's, then never span two lines.
+        self.stride = (width + 2 * self.pad + LANES).next_multiple_of(LANES);
         self.nonfinite = 0;
         self.nonfinite_aux = 0;
-        zeroed(&mut self.data, self.rows * frames * self.planes * self.stride);
+        zeroed(&mut self.data, self.rows * frames * self.planes * self.stride + LANES);
+        self.origin = aligned(&self.data, self.pad);
     }
 
     /// Mode noshift: rows `rows` of the average of every frame of `stack` with the spread
@@ -311,6 +327,11 @@ impl ShiftPlanes {
                 *v = crate::simd::exp_neg(-v.min(EXPONENT_CLAMP));
             }
         }
+    }
+
+    /// Index of the first row block in `data`.
+    pub(crate) fn origin(&self) -> usize {
+        self.origin
     }
 
     /// Mode noshift: the plane of the penalty factor (0 where there is none).
@@ -336,7 +357,7 @@ impl ShiftPlanes {
     /// Index of plane 0 of frame `j`'s row `y` (an image row) at x = 0.
     #[inline(always)]
     pub(crate) fn base(&self, y: usize, j: usize) -> usize {
-        ((y - self.first_row) * self.frames + j) * self.planes * self.stride + self.pad
+        self.origin + ((y - self.first_row) * self.frames + j) * self.planes * self.stride + self.pad
     }
 
     /// Rows `rows` of every frame of `stack` for a window of `radius`; non-finite values
@@ -628,10 +649,12 @@ impl ShiftKernel {
         let data = &pl.data[..];
         let frame_step = np * s;
         // Every chunk read starts at x in [-pad, w) and reads LANES values of each plane:
-        // inside its row block (stride = w + 2 pad + LANES), so inside `data`.
-        assert_eq!(data.len(), pl.rows * kf * frame_step);
+        // inside its row block (stride >= w + 2 pad + LANES), so inside `data`.
+        assert!(data.len() >= pl.origin() + pl.rows * kf * frame_step);
         let sums_row = kf * 4 * s;
-        zeroed(&mut scratch.sums, band.len() * sums_row);
+        zeroed(&mut scratch.sums, band.len() * sums_row + LANES);
+        // The band sums, laid out like the planes (4 per frame), also from a cache line.
+        let so = aligned(&scratch.sums, pl.pad);
         scratch.centre.clear();
         scratch.centre.resize(kf, [[0.0; LANES]; 4]);
         scratch.weights.resize(kf, [0.0; LANES]);
@@ -640,7 +663,7 @@ impl ShiftKernel {
             for xc in (0..w).step_by(LANES) {
                 centre_sums.iter_mut().for_each(|c| *c = [[0.0; LANES]; 4]);
                 let centre = pl.base(y, 0) + xc;
-                prefetch_next_chunk(pl, sums, band.clone(), y, xc, height);
+                prefetch_next_chunk(pl, &sums[so..], band.clone(), y, xc, height);
                 for dy in -r..=r {
                     let qy = y as isize + dy;
                     if qy < 0 || qy >= height as isize {
@@ -650,11 +673,17 @@ impl ShiftKernel {
                     let in_band = band.contains(&qy);
                     for dx in -r..=r {
                         let forward = dy > 0 || (dy == 0 && dx > 0);
+                        let own = dy == 0 && dx == 0;
+                        if in_band && !forward && !own {
+                            // Weighed by the partner, whose offset to this centre points forward.
+                            continue;
+                        }
                         let at = ((dy + r) as usize * d + (dx + r) as usize) * kf;
                         for j in 0..kf {
                             // Centres this partner is weighed against from here: all of them
-                            // in the halo; in the band, those it points forward from.
-                            let k_end = if !in_band { kf } else if forward { j + 1 } else { j };
+                            // (halo partners, forward offsets), or at the centre's own pixel
+                            // the frames below the partner's.
+                            let k_end = if own && in_band { j } else { kf };
                             if k_end == 0 {
                                 continue;
                             }
@@ -667,20 +696,20 @@ impl ShiftKernel {
                                 continue;
                             }
                             let qs = self.partner::<M, GUIDE, true>(data, s, &q, nsp, centre, frame_step, centre_sums, weights);
-                            let m = (qy - band.start) * sums_row + j * 4 * s + pl.pad + xc + (dx + r) as usize - self.radius;
+                            let m = so + (qy - band.start) * sums_row + j * 4 * s + pl.pad + xc + (dx + r) as usize - self.radius;
                             add_into(sums, m, s, &qs);
                         }
                     }
                 }
                 for (k, cs) in centre_sums.iter().enumerate() {
-                    add_into(sums, (y - band.start) * sums_row + k * 4 * s + pl.pad + xc, s, cs);
+                    add_into(sums, so + (y - band.start) * sums_row + k * 4 * s + pl.pad + xc, s, cs);
                 }
             }
         }
         // Each sample's own weight (1) and colour, then the division.
         for (k, out) in outputs.iter_mut().enumerate() {
             for (yb, row) in out.chunks_exact_mut(3 * w).enumerate() {
-                let m = yb * sums_row + k * 4 * s + pl.pad;
+                let m = so + yb * sums_row + k * 4 * s + pl.pad;
                 let c = pl.base(band.start + yb, k);
                 for (x, px) in row.chunks_exact_mut(3).enumerate() {
                     let den = 1.0 + sums[m + x];
@@ -763,3 +792,4 @@ mod tests {
         assert_eq!(exp_fma::<Fused, 1>([0.0]), [1.0]);
     }
 }
+
