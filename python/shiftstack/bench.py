@@ -28,17 +28,19 @@ __all__ = ["BenchConfig", "run_bench", "flops_per_weight", "synthetic_stack"]
 
 def flops_per_weight(mode: str, radius: int) -> float:
     """Floating-point operations per weight of the definition, counted from the fast
-    kernels' source (a fused multiply-add counts 2). Computing one pair's weight costs 67:
-    three distances 24, exponent and clamp 5, exp 24, depth and normal factors, their
-    square root and the cut-off 14. Mode shift (`shift.rs`) adds each computed pair to both
-    samples' sums (7 each): 81 for two weights of the definition. Mode noshift
-    (`noshift.rs`) computes the forward half of the window and the centre row's backward
-    offsets, 2r^2 + 3r of the (2r + 1)^2 pairs, and spends 8 per weight on the penalty and
-    the sums."""
+    kernels' source (a fused multiply-add counts 2). Computing one pair's weight costs 61:
+    three distances 24, exponent and clamp 5, exp 19 (the fitted degree-5 polynomial of
+    `shift::exp_fma`), depth and normal factors, their square root and the cut-off 13.
+    Mode shift (`shift.rs`) adds each computed pair to both samples' sums (7 each): 75 for
+    two weights of the definition. Mode noshift (`noshift.rs`) computes the forward half
+    of the window and the centre row's backward offsets, 2r^2 + 3r of the (2r + 1)^2
+    pairs, and spends 8 per weight on the penalty and the sums."""
     if mode == "shift":
-        return 81 / 2
+        return 75 / 2
     d = 2 * radius + 1
-    return 67 * (2 * radius * radius + 3 * radius) / (d * d) + 8
+    return 61 * (2 * radius * radius + 3 * radius) / (d * d) + 8
+
+
 _LANES = {"baseline": 4, "avx2": 8, "avx512": 16}
 
 
