@@ -6,6 +6,8 @@ from __future__ import annotations
 import json
 import math
 
+import pytest
+
 from shiftstack.bench import BenchConfig, run_bench, write_json
 
 
@@ -27,6 +29,16 @@ def test_bench_reports_every_configuration(tmp_path):
     write_json(res, tmp_path / "b.json")
     data = json.loads((tmp_path / "b.json").read_text())
     assert data["kernel"] == res.kernel and len(data["rows"]) == 7
+
+
+def test_each_ratio_is_against_oidn_timed_next_to_it():
+    pytest.importorskip("pyoidn", reason="pyoidn is not installed")
+    cfg = BenchConfig(size=32, frames=(4,), radii=(1,), sizes=(8,), repeats=2, crop=8)
+    res = run_bench(cfg, log=lambda m: None)
+    assert res.oidn_seconds and res.oidn_seconds > 0
+    assert [r["mode"] for r in res.rows] == ["shift", "noshift", "adaptive"]
+    for r in res.rows:
+        assert r["oidn_seconds"] > 0 and r["oidn_ratio"] == r["seconds"] / r["oidn_seconds"]
 
 
 def test_out_of_core_bench_compares_the_same_filter(tmp_path):

@@ -79,11 +79,15 @@ def _best(fn: Callable[[], Any], repeats: int) -> float:
     return best
 
 
+def _filter(stack: Stack, radius: int, *, mode: str = "shift", threads: int = 0,
+            kernel: str = "auto") -> Callable[[], Any]:
+    args = (stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets)
+    return lambda: _core.denoise(*args, mode=mode, radius=radius, threads=threads, kernel=kernel)
+
+
 def _filter_seconds(stack: Stack, radius: int, repeats: int, *, mode: str = "shift",
                     threads: int = 0, kernel: str = "auto") -> float:
-    args = (stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets)
-    return _best(lambda: _core.denoise(*args, mode=mode, radius=radius, threads=threads,
-                                       kernel=kernel), repeats)
+    return _best(_filter(stack, radius, mode=mode, threads=threads, kernel=kernel), repeats)
 
 
 def _weights(k: int, radius: int, mode: str = "shift") -> int:
@@ -116,7 +120,9 @@ def vector_peak(cpu: dict[str, Any], isa: str, threads: int) -> float | None:
     return threads * mhz * 1e6 * lanes * 2 * 2
 
 
-def _oidn_seconds(stack: Stack, repeats: int) -> tuple[float | None, str]:
+def _oidn_runner(stack: Stack) -> tuple[Callable[[], Any] | None, str]:
+    """One OIDN denoise of the stack's average (what the filter's time is compared with),
+    or None and why not."""
     try:
         import pyoidn
     except ImportError as e:
@@ -124,9 +130,22 @@ def _oidn_seconds(stack: Stack, repeats: int) -> tuple[float | None, str]:
     color = np.ascontiguousarray(stack.color.mean(axis=0))
     albedo = np.ascontiguousarray(stack.albedo.mean(axis=0))
     normal = np.ascontiguousarray(stack.normal.mean(axis=0))
-    t = _best(lambda: pyoidn.denoise(color, albedo=albedo, normal=normal, hdr=True,
-                                     quality="high"), repeats)
-    return t, "pyoidn, quality high, HDR, albedo + normal"
+    return (lambda: pyoidn.denoise(color, albedo=albedo, normal=normal, hdr=True, quality="high"),
+            "pyoidn, quality high, HDR, albedo + normal")
+
+
+def _side_by_side(fn: Callable[[], Any], oidn: Callable[[], Any] | None,
+                  repeats: int) -> tuple[float, float | None]:
+    """The best of `repeats` runs of `fn` and, alternating with them, of OIDN: this
+    machine's speed drifts by tens of percent within minutes, so each row's ratio is taken
+    against OIDN timed right next to it, not once at the start."""
+    if oidn is None:
+        return _best(fn, repeats), None
+    best_fn = best_oidn = float("inf")
+    for _ in range(repeats):
+        best_fn = min(best_fn, _best(fn, 1))
+        best_oidn = min(best_oidn, _best(oidn, 1))
+    return best_fn, best_oidn
 
 
 @dataclass
@@ -155,21 +174,24 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
     log(f"shiftstack bench: {n}x{n} ({mp:.2f} MP), kernel {best}, {threads} threads, "
         f"best of {cfg.repeats}")
     big = {k: synthetic_stack(k, n, n, seed=k) for k in sorted(set(cfg.frames))}
+    oidn = None
     if cfg.oidn:
-        res.oidn_seconds, res.oidn_note = _oidn_seconds(big[max(big)], cfg.repeats)
-        log(f"OIDN: {res.oidn_seconds:.3f} s ({res.oidn_note})" if res.oidn_seconds
-            else f"OIDN: {res.oidn_note}")
+        oidn, res.oidn_note = _oidn_runner(big[max(big)])
+        if oidn is not None:
+            res.oidn_seconds = _best(oidn, cfg.repeats)
+        log(f"OIDN: {res.oidn_seconds:.3f} s at the start ({res.oidn_note}); each row's ratio "
+            "is against OIDN timed alternately with it" if oidn else f"OIDN: {res.oidn_note}")
     peak = vector_peak(cpu, best, threads)
     for mode in ("shift", "noshift"):
         for k in cfg.frames:
             if mode == "noshift" and k == 1:
                 continue
             for r in cfg.radii:
-                t = _filter_seconds(big[k], r, cfg.repeats, mode=mode)
+                t, t_oidn = _side_by_side(_filter(big[k], r, mode=mode), oidn, cfg.repeats)
                 w = _weights(k, r, mode) * n * n
                 row = {"mode": mode, "frames": k, "radius": r, "seconds": t,
-                       "mpix_per_s": mp / t, "weights_per_s": w / t,
-                       "oidn_ratio": t / res.oidn_seconds if res.oidn_seconds else None,
+                       "mpix_per_s": mp / t, "weights_per_s": w / t, "oidn_seconds": t_oidn,
+                       "oidn_ratio": t / t_oidn if t_oidn else None,
                        "peak_fraction": w / t * flops_per_weight(mode, r) / peak if peak else None}
                 res.rows.append(row)
                 log(_fmt_row(row))
@@ -178,16 +200,16 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
     for k in cfg.frames:
         if k < 2:
             continue
-        t = _best(lambda: _core.denoise(big[k].color, big[k].albedo, big[k].normal,
-                                        big[k].depth, big[k].offsets, mode="adaptive"),
-                  cfg.repeats)
+        t, t_oidn = _side_by_side(lambda: _core.denoise(big[k].color, big[k].albedo, big[k].normal,
+                                                        big[k].depth, big[k].offsets, mode="adaptive"),
+                                  oidn, cfg.repeats)
         shift = next((r["seconds"] for r in res.rows
                       if r["mode"] == "shift" and r["frames"] == k and r["radius"] == 3), None)
         r_a = DEFAULTS["search_radius"]
         w = 3 * (2 * r_a + 1) ** 2 * n * n
         row = {"mode": "adaptive", "frames": k, "radius": r_a, "seconds": t, "mpix_per_s": mp / t,
-               "weights_per_s": w / t,
-               "oidn_ratio": t / res.oidn_seconds if res.oidn_seconds else None,
+               "weights_per_s": w / t, "oidn_seconds": t_oidn,
+               "oidn_ratio": t / t_oidn if t_oidn else None,
                "peak_fraction": None, "shift_ratio": t / shift if shift else None}
         res.rows.append(row)
         log(_fmt_row(row) + (f" {row['shift_ratio']:.2f}x shift r=3" if shift else ""))
@@ -211,9 +233,13 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
         log(f"  size {s:5d}x{s:<5d} K=4 r=3: {t:8.3f} s, {t / (s * s) * 1e9:8.1f} ns/pixel")
         del st
     st = big[4] if 4 in big else synthetic_stack(4, n, n)
-    for th in sorted({1, threads}):
-        t = _filter_seconds(st, 3, cfg.repeats, threads=th)
-        res.thread_scaling.append({"threads": th, "seconds": t})
+    # Alternating the thread counts, run by run, for the same reason as OIDN's timings.
+    counts = sorted({1, threads})
+    best_of = dict.fromkeys(counts, float("inf"))
+    for _ in range(cfg.repeats):
+        for th in counts:
+            best_of[th] = min(best_of[th], _filter_seconds(st, 3, 1, threads=th))
+    res.thread_scaling = [{"threads": th, "seconds": best_of[th]} for th in counts]
     if len(res.thread_scaling) > 1:
         t1, tn = res.thread_scaling[0]["seconds"], res.thread_scaling[-1]["seconds"]
         log(f"  threads 1 -> {threads} (K=4 r=3): {t1:.3f} s -> {tn:.3f} s, speed-up {t1 / tn:.2f}x")
@@ -223,7 +249,8 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
 
 
 def _fmt_row(row: dict[str, Any]) -> str:
-    ratio = f"{row['oidn_ratio']:6.2f}x OIDN" if row["oidn_ratio"] else ""
+    ratio = (f"{row['oidn_ratio']:6.2f}x OIDN ({row['oidn_seconds']:.3f} s)"
+             if row["oidn_ratio"] else "")
     peak = f"{100 * row['peak_fraction']:5.1f}% of peak" if row["peak_fraction"] else ""
     return (f"  {row['mode']:8s} K={row['frames']:<2d} r={row['radius']}: {row['seconds']:8.3f} s "
             f"{row['mpix_per_s']:7.3f} MP/s {row['weights_per_s'] / 1e9:6.3f} Gw/s {ratio} {peak}")
