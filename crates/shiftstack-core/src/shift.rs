@@ -767,13 +767,13 @@ impl ShiftKernel {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// The fitted polynomial's error with float rounding, on every exponent the kernels
-    /// pass it (clamped to [-80, 0]), fused or not: what `exp_fma`'s comment states.
+    /// The fitted polynomial's error with float rounding, on a dense sample of the range
+    /// the kernels pass it (exponents clamped to [-80, 0]; finest near both ends), fused or
+    /// not: what `exp_fma`'s comment states, and exp(0) exactly 1.
     #[test]
     fn exp_fma_is_within_its_stated_error() {
         fn worst<M: MulAdd>() -> f64 {

@@ -86,7 +86,8 @@ impl Isa {
     }
 }
 
-/// Cody-Waite constants of the vectorisable `exp`s (this one and `shift::exp_fma`): ln 2 in
+/// Cody-Waite constants of the vectorisable `exp`s (this one and `shift::exp_fma`, which
+/// has its own rounding constant and polynomial): ln 2 in
 /// two parts, so that n * LN2_HI is exact for the n that occur.
 pub(crate) const LOG2E: f32 = std::f32::consts::LOG2_E;
 pub(crate) const LN2_HI: f32 = 0.693_145_75;
