@@ -157,7 +157,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="time the filter next to Open Image Denoise",
                        description="Time the filter on synthetic stacks (K in 1, 4, 16; r in "
-                                   "2, 3, 5) and OIDN on the same image, in one run.")
+                                   "2, 3, 5) and OIDN on the same image, in one run: each "
+                                   "row's ratio is against OIDN timed alternately with it.")
     b.add_argument("--size", type=_positive_int, default=None,
                    help="image side in pixels (default: 1024, i.e. 1 MP)")
     b.add_argument("--quick", action="store_true", help="small images, for a smoke test")
