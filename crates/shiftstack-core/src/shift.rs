@@ -610,8 +610,8 @@ impl ShiftKernel {
         if n >= 2 {
             let mut pending = self.begin_pair::<M, GUIDE>(data, s, q, nsp, centre, frame_step, 0);
             for k in (1..n / 2).map(|i| 2 * i) {
-                let next = self.begin_pair::<M, GUIDE>(data, s, q, nsp, centre, frame_step, k);
                 let [w0, w1] = weights_end::<M, 2>(&self.factors, &pending);
+                let next = self.begin_pair::<M, GUIDE>(data, s, q, nsp, centre, frame_step, k);
                 wbuf[k - 2] = w0;
                 wbuf[k - 1] = w1;
                 pending = next;
