@@ -226,12 +226,18 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
                           "peak_fraction": w / t * flops_per_weight("shift", 3) / pk if pk else None})
         log(f"  path {path:9s} K=16 r=3: {w / t / 1e9:6.3f} Gweights/s "
             f"({scaled:7.2f} s at {n}x{n}, from a {c}x{c} crop)")
+    # Round-robin over the sizes, so that the machine's drift during these runs reaches every
+    # size alike (one after the other, a drift of 30% read as a 30% change of cost per pixel).
+    stacks = {s: synthetic_stack(4, s, s, seed=s) for s in cfg.sizes}
+    best_of = dict.fromkeys(cfg.sizes, float("inf"))
+    for _ in range(cfg.repeats):
+        for s in cfg.sizes:
+            best_of[s] = min(best_of[s], _filter_seconds(stacks[s], 3, 1))
+    del stacks
     for s in cfg.sizes:
-        st = synthetic_stack(4, s, s, seed=s)
-        t = _filter_seconds(st, 3, cfg.repeats)
+        t = best_of[s]
         res.size_scaling.append({"size": s, "seconds": t, "ns_per_pixel": t / (s * s) * 1e9})
         log(f"  size {s:5d}x{s:<5d} K=4 r=3: {t:8.3f} s, {t / (s * s) * 1e9:8.1f} ns/pixel")
-        del st
     st = big[4] if 4 in big else synthetic_stack(4, n, n)
     # Alternating the thread counts, run by run, for the same reason as OIDN's timings.
     counts = sorted({1, threads})
