@@ -226,6 +226,8 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
                           "peak_fraction": w / t * flops_per_weight("shift", 3) / pk if pk else None})
         log(f"  path {path:9s} K=16 r=3: {w / t / 1e9:6.3f} Gweights/s "
             f"({scaled:7.2f} s at {n}x{n}, from a {c}x{c} crop)")
+    for k in [k for k in big if k != 4]:
+        del big[k]  # only K = 4 is timed again below: the size stacks need the memory
     # Round-robin over the sizes, so that the machine's drift during these runs reaches every
     # size alike (one after the other, a drift of 30% read as a 30% change of cost per pixel).
     stacks = {s: synthetic_stack(4, s, s, seed=s) for s in cfg.sizes}
