@@ -6,13 +6,19 @@ numbers against the previous kernel). Build the other one from any commit with
     CARGO_TARGET_DIR=/tmp/old-target cargo build --release -p shiftstack-py \\
         --manifest-path /tmp/old/Cargo.toml
     .venv/bin/python scripts/compare_builds.py /tmp/old-target/release/lib_core.so \\
-        [--mode shift] [--frames 16] [--size 1024] [--height H] [--threads 0] [--rounds 2]
+        [--mode shift] [--frames 16] [--size 1024] [--height H] [--threads 0] [--rounds 2] \\
+        [--clock wall|process]
+
+Besides the best of each build, it prints the ratio of their lower quartiles and medians:
+on a noisy machine the three disagree when the difference is within the noise. The order
+of the two builds alternates from round to round.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -43,24 +49,39 @@ def main() -> int:
     ap.add_argument("--radius", type=int, default=3)
     ap.add_argument("--threads", type=int, default=0, help="0: all cores")
     ap.add_argument("--rounds", type=int, default=2, help="alternations of the two builds")
+    ap.add_argument("--clock", default="wall", choices=["wall", "process"],
+                    help="wall time, or the process's CPU time (sums the threads' time)")
     args = ap.parse_args()
     other = _load(args.other)
     h = args.height or args.size
     s = synthetic_stack(args.frames, h, args.size, seed=args.frames)
 
+    clock = time.perf_counter if args.clock == "wall" else time.process_time
+
     def seconds(module) -> float:
-        t = time.perf_counter()
+        t = clock()
         module.denoise(s.color, s.albedo, s.normal, s.depth, s.offsets, mode=args.mode,
                        radius=args.radius, threads=args.threads)
-        return time.perf_counter() - t
+        return clock() - t
 
-    best_other, best_this = float("inf"), float("inf")
-    for _ in range(args.rounds):
-        best_other = min(best_other, seconds(other))
-        best_this = min(best_this, seconds(_core))
+    times: dict[str, list[float]] = {"other": [], "installed": []}
+    for i in range(args.rounds):
+        pair = [("other", other), ("installed", _core)]
+        for name, module in pair if i % 2 == 0 else pair[::-1]:
+            times[name].append(seconds(module))
+
+    def ratio(stat) -> float:
+        return stat(times["other"]) / stat(times["installed"])
+
+    def q25(v: list[float]) -> float:
+        return statistics.quantiles(v, n=4)[0] if len(v) > 1 else v[0]
+
+    best_other, best_this = min(times["other"]), min(times["installed"])
     print(f"mode {args.mode} K={args.frames} r={args.radius} {args.size}x{h} threads={args.threads}: "
           f"other {best_other:.3f} s, installed {best_this:.3f} s, "
-          f"installed is {best_other / best_this:.2f}x as fast (best of {args.rounds} each)")
+          f"installed is {best_other / best_this:.2f}x as fast (best of {args.rounds} each; "
+          f"{ratio(q25):.2f}x by lower quartiles, {ratio(statistics.median):.2f}x by medians, "
+          f"{args.clock} clock)")
     return 0
 
 

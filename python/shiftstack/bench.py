@@ -134,18 +134,25 @@ def _oidn_runner(stack: Stack) -> tuple[Callable[[], Any] | None, str]:
             "pyoidn, quality high, HDR, albedo + normal")
 
 
+def _interleaved(fns: dict[Any, Callable[[], Any]], repeats: int) -> dict[Any, float]:
+    """The best of `repeats` runs of each of `fns`, taken in turns (one run of each per
+    round) rather than one after the other: this machine's speed drifts by tens of percent
+    within minutes, and taking turns lets the drift reach every one alike."""
+    best = dict.fromkeys(fns, float("inf"))
+    for _ in range(repeats):
+        for key, fn in fns.items():
+            best[key] = min(best[key], _best(fn, 1))
+    return best
+
+
 def _side_by_side(fn: Callable[[], Any], oidn: Callable[[], Any] | None,
                   repeats: int) -> tuple[float, float | None]:
-    """The best of `repeats` runs of `fn` and, alternating with them, of OIDN: this
-    machine's speed drifts by tens of percent within minutes, so each row's ratio is taken
-    against OIDN timed right next to it, not once at the start."""
+    """The best of `fn` and, in turns with it, of OIDN: each row's ratio is taken against
+    OIDN timed right next to it, not once at the start."""
     if oidn is None:
         return _best(fn, repeats), None
-    best_fn = best_oidn = float("inf")
-    for _ in range(repeats):
-        best_fn = min(best_fn, _best(fn, 1))
-        best_oidn = min(best_oidn, _best(oidn, 1))
-    return best_fn, best_oidn
+    best = _interleaved({"fn": fn, "oidn": oidn}, repeats)
+    return best["fn"], best["oidn"]
 
 
 @dataclass
@@ -228,26 +235,20 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
             f"({scaled:7.2f} s at {n}x{n}, from a {c}x{c} crop)")
     for k in [k for k in big if k != 4]:
         del big[k]  # only K = 4 is timed again below: the size stacks need the memory
-    # Round-robin over the sizes, so that the machine's drift during these runs reaches every
+    # In turns over the sizes, so that the machine's drift during these runs reaches every
     # size alike (one after the other, a drift of 30% read as a 30% change of cost per pixel).
     stacks = {s: synthetic_stack(4, s, s, seed=s) for s in cfg.sizes}
-    best_of = dict.fromkeys(cfg.sizes, float("inf"))
-    for _ in range(cfg.repeats):
-        for s in cfg.sizes:
-            best_of[s] = min(best_of[s], _filter_seconds(stacks[s], 3, 1))
+    best_of = _interleaved({s: _filter(stacks[s], 3) for s in cfg.sizes}, cfg.repeats)
     del stacks
     for s in cfg.sizes:
         t = best_of[s]
         res.size_scaling.append({"size": s, "seconds": t, "ns_per_pixel": t / (s * s) * 1e9})
         log(f"  size {s:5d}x{s:<5d} K=4 r=3: {t:8.3f} s, {t / (s * s) * 1e9:8.1f} ns/pixel")
     st = big[4] if 4 in big else synthetic_stack(4, n, n)
-    # Alternating the thread counts, run by run, for the same reason as OIDN's timings.
+    # In turns, for the same reason as OIDN's timings.
     counts = sorted({1, threads})
-    best_of = dict.fromkeys(counts, float("inf"))
-    for _ in range(cfg.repeats):
-        for th in counts:
-            best_of[th] = min(best_of[th], _filter_seconds(st, 3, 1, threads=th))
-    res.thread_scaling = [{"threads": th, "seconds": best_of[th]} for th in counts]
+    best_of_threads = _interleaved({th: _filter(st, 3, threads=th) for th in counts}, cfg.repeats)
+    res.thread_scaling = [{"threads": th, "seconds": best_of_threads[th]} for th in counts]
     if len(res.thread_scaling) > 1:
         t1, tn = res.thread_scaling[0]["seconds"], res.thread_scaling[-1]["seconds"]
         log(f"  threads 1 -> {threads} (K=4 r=3): {t1:.3f} s -> {tn:.3f} s, speed-up {t1 / tn:.2f}x")
