@@ -85,11 +85,6 @@ def _filter(stack: Stack, radius: int, *, mode: str = "shift", threads: int = 0,
     return lambda: _core.denoise(*args, mode=mode, radius=radius, threads=threads, kernel=kernel)
 
 
-def _filter_seconds(stack: Stack, radius: int, repeats: int, *, mode: str = "shift",
-                    threads: int = 0, kernel: str = "auto") -> float:
-    return _best(_filter(stack, radius, mode=mode, threads=threads, kernel=kernel), repeats)
-
-
 def _weights(k: int, radius: int, mode: str = "shift") -> int:
     d = 2 * radius + 1
     return (k * k if mode == "shift" else 1) * d * d
@@ -224,7 +219,7 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
     c = cfg.crop
     crop = synthetic_stack(16, c, c, seed=99)
     for path in names:
-        t = _filter_seconds(crop, 3, 1 if path == "reference" else cfg.repeats, kernel=path)
+        t = _best(_filter(crop, 3, kernel=path), 1 if path == "reference" else cfg.repeats)
         scaled = t * (n * n) / (c * c)
         w = _weights(16, 3) * c * c
         pk = vector_peak(cpu, path, threads)

@@ -592,9 +592,10 @@ impl ShiftKernel {
         weights_begin::<M, 2>(&self.factors, [[nsp[k]; LANES], [nsp[k + 1]; LANES]], [(&c0, q), (&c1, q)])
     }
 
-    /// Partner chunk `q` (frame j, offset index `spatial`) against centres 0..`k_end` of the
-    /// chunk at `centre` (plane-0 index of frame 0; frames `frame_step` apart). `BOTH`: add
-    /// each weight to the partner's sums too (returned).
+    /// Partner chunk `q` against centre frames 0..`nsp.len()` of the chunk at `centre`
+    /// (plane-0 index of frame 0; frames `frame_step` apart), `nsp[k]` being the negated
+    /// spatial exponent of the pair with frame k. `BOTH`: add each weight to the partner's
+    /// sums too (returned).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn partner<M: MulAdd, const GUIDE: bool, const BOTH: bool>(&self, data: &[f32], s: usize, q: &Feat, nsp: &[f32], centre: usize, frame_step: usize, sums: &mut [Sums], wbuf: &mut [[f32; LANES]]) -> Sums {
@@ -682,8 +683,8 @@ impl ShiftKernel {
                         for j in 0..kf {
                             // Centres this partner is weighed against from here: all of them
                             // (halo partners, forward offsets), or at the centre's own pixel
-                            // the frames below the partner's.
-                            let k_end = if own && in_band { j } else { kf };
+                            // (always in the band) the frames below the partner's.
+                            let k_end = if own { j } else { kf };
                             if k_end == 0 {
                                 continue;
                             }
