@@ -21,8 +21,43 @@ use crate::kernel::{spatial_exponent, WEIGHT_MIN};
 use crate::params::{ColorSpace, FilterParams};
 #[cfg(target_arch = "x86_64")]
 use crate::shift::Separate;
-use crate::shift::{accumulate, load_plane, weights, Factors, Feat, Fused, MulAdd, ShiftPlanes};
+use crate::shift::{accumulate, load_plane, pipelined, weights, weights_begin, Factors, Feat, Fused, MulAdd, PairList, ShiftPlanes, Stage};
 use crate::simd::{Isa, LANES};
+
+/// Centre chunk `c` (at x = `xc`) against the partners `pairs` of its row (index at x = 0,
+/// negated spatial term).
+struct Partners<'a, const GUIDE: bool> {
+    factors: &'a Factors,
+    data: &'a [f32],
+    s: usize,
+    c: &'a Feat,
+    pairs: &'a [(usize, f32)],
+    xc: usize,
+}
+
+impl<const GUIDE: bool> Partners<'_, GUIDE> {
+    /// Partner `i`'s chunk and negated spatial term.
+    #[inline(always)]
+    fn load(&self, i: usize) -> (Feat, f32) {
+        let (qi, nsp) = self.pairs[i];
+        // SAFETY: `rows_impl` checked that every chunk it reads lies in `data`.
+        (unsafe { Feat::load::<GUIDE>(self.data, qi + self.xc, self.s) }, nsp)
+    }
+}
+
+impl<const GUIDE: bool> PairList for Partners<'_, GUIDE> {
+    #[inline(always)]
+    fn begin<M: MulAdd>(&self, i: usize) -> [Stage; 2] {
+        let ((q0, n0), (q1, n1)) = (self.load(i), self.load(i + 1));
+        weights_begin::<M, 2>(self.factors, [[n0; LANES], [n1; LANES]], [(self.c, &q0), (self.c, &q1)])
+    }
+
+    #[inline(always)]
+    fn single<M: MulAdd>(&self, i: usize) -> [f32; LANES] {
+        let (q, nsp) = self.load(i);
+        weights::<M, 1>(self.factors, [[nsp; LANES]], [(self.c, &q)])[0]
+    }
+}
 
 /// Mode noshift's kernel bound to one parameter set.
 pub struct NoShiftKernel {
@@ -33,12 +68,24 @@ pub struct NoShiftKernel {
     guide: bool,
 }
 
-/// Scratch space of one call: the ring of forward pair weights.
+/// Scratch space of one call: the ring of forward pair weights, and one chunk's pairs.
 #[derive(Debug, Clone, Default)]
 pub struct NoShiftScratch {
     /// `[centre row mod (r + 1)][forward offset][padded x]`, rows as long as the planes'.
     ring: Vec<f32>,
+    /// One row's computed pairs at x = 0: the partner's index (plane 0) and negated spatial
+    /// term (see `rows_impl`).
+    pairs: Vec<(usize, f32)>,
+    /// One chunk's weights of `pairs`, in the same order.
+    weights: Vec<[f32; LANES]>,
+    /// Where each forward pair of the row goes in the ring at x = 0, or `KEPT_HERE`.
+    keep: Vec<usize>,
+    /// Each backward offset's partner index and ring index at x = 0, or `KEPT_HERE`.
+    back: Vec<(usize, usize)>,
 }
+
+/// The ring index of a pair whose weight is not in the ring.
+const KEPT_HERE: usize = usize::MAX;
 
 /// 2^100 and 2^-100 (decimal literals: `f32::from_bits` is const only from Rust 1.83, past
 /// the crate's minimum version; the tests check that they are exact).
@@ -140,77 +187,94 @@ impl NoShiftKernel {
         scratch.ring.clear();
         scratch.ring.resize(ring_rows * nf * s, 0.0);
         let ring = &mut scratch.ring[..];
-        // Ring index of offset `f`'s pair weight of centre row `y` at x (x may be < 0).
-        let slot = |y: usize, f: usize, x: isize| ((y % ring_rows) * nf + f) * s + (r as isize + x) as usize;
-        let at = |y: usize, x: isize| (pl.base(y, 0) as isize + x) as usize;
+        // Ring index of offset `f`'s pair weight of centre row `y` at x = 0 (chunks add their
+        // x). The row's index is taken once per row, not per pair: an integer division.
+        let slot = |y: usize, f: usize| ((y % ring_rows) * nf + f) * s + r;
+        let at = |y: usize, dx: isize| (pl.base(y, 0) as isize + dx) as usize;
+        let (mut pairs, mut keep, mut back) = (std::mem::take(&mut scratch.pairs), std::mem::take(&mut scratch.keep), std::mem::take(&mut scratch.back));
         for y in rows.clone() {
-            // The forward offsets whose rows are inside the image (they come in row order).
+            // Per row, at x = 0: the pairs computed here (partner index, negated spatial
+            // term): the forward offsets whose rows are inside the image (they come in row
+            // order), then the backward offsets whose pair no neighbour kept: in the
+            // centre's own row (reading back a pair stored just now, shifted by dx, would
+            // wait for the store to retire), and where the neighbour's row was not a centre
+            // row of this call. `keep`: where a forward pair goes in the ring (not in the
+            // centre's own row). `back`: each backward offset's partner and where its
+            // weight is (the ring, or `KEPT_HERE`: computed here, in order).
             let valid = self.forward.iter().take_while(|(dy, _, _)| y + dy < height).count();
+            pairs.clear();
+            keep.clear();
+            back.clear();
+            for (f, &(dy, dx, nsp)) in self.forward[..valid].iter().enumerate() {
+                pairs.push((at(y + dy, dx), nsp));
+                keep.push(if dy > 0 { slot(y, f) } else { KEPT_HERE });
+            }
+            for (f, &(dy, dx, nsp)) in self.forward.iter().enumerate() {
+                if dy > y {
+                    continue;
+                }
+                let qy = y - dy;
+                if dy > 0 && qy >= rows.start {
+                    back.push((at(qy, -dx), (slot(qy, f) as isize - dx) as usize));
+                } else {
+                    pairs.push((at(qy, -dx), nsp));
+                    back.push((at(qy, -dx), KEPT_HERE));
+                }
+            }
             for xc in (0..w).step_by(LANES) {
                 let ci = at(y, xc as isize);
                 // SAFETY (every load from `data`): see the assertion on its length above;
                 // the ring's loads and stores are inside rows of length `s` likewise.
                 let c = unsafe { Feat::load::<GUIDE>(data, ci, s) };
+                // Every weight is written: a resize only where the row has more pairs.
+                scratch.weights.resize(pairs.len(), [0.0; LANES]);
+                let partners = Partners::<GUIDE> { factors: &self.factors, data, s, c: &c, pairs: &pairs, xc };
+                pipelined::<M, _>(&partners, &mut scratch.weights);
+                let b = &scratch.weights[..];
                 let mut acc = [[0.0_f32; LANES]; 4];
-                // The forward half: computed (two offsets at a time) and, but for the
-                // centre's own row, kept for the rows below.
-                let mut f = 0;
-                while f < valid {
-                    let n = if f + 1 < valid { 2 } else { 1 };
-                    let qi: [usize; 2] = std::array::from_fn(|i| {
-                        let (dy, dx, _) = self.forward[(f + i).min(valid - 1)];
-                        at(y + dy, xc as isize + dx)
-                    });
-                    let (q0, q1) = unsafe { (Feat::load::<GUIDE>(data, qi[0], s), Feat::load::<GUIDE>(data, qi[1], s)) };
-                    let b = if n == 2 {
-                        weights::<M, 2>(&self.factors, [[self.forward[f].2; LANES], [self.forward[f + 1].2; LANES]], [(&c, &q0), (&c, &q1)])
-                    } else {
-                        [weights::<M, 1>(&self.factors, [[self.forward[f].2; LANES]], [(&c, &q0)])[0], [0.0; LANES]]
-                    };
-                    for (i, q) in [q0, q1].iter().enumerate().take(n) {
-                        if self.forward[f + i].0 > 0 {
-                            let at_ring = slot(y, f + i, xc as isize);
-                            ring[at_ring..at_ring + LANES].copy_from_slice(&b[i]);
-                        }
-                        let p = unsafe { load_plane(data, qi[i], s, pen) };
-                        accumulate::<M>(&mut acc, &scaled(&b[i], &p), &q.c);
+                // The forward half, kept (but for the centre's own row) for the rows below.
+                for (f, (&(qi, _), &ki)) in pairs[..valid].iter().zip(&keep).enumerate() {
+                    let qi = qi + xc;
+                    if ki != KEPT_HERE {
+                        ring[ki + xc..ki + xc + LANES].copy_from_slice(&b[f]);
                     }
-                    f += n;
+                    let (qc, p) = unsafe { (Feat::load_color(data, qi, s), load_plane(data, qi, s, pen)) };
+                    accumulate::<M>(&mut acc, &scaled(&b[f], &p), &qc);
                 }
-                // The backward half: what the neighbour kept, or computed here where the
-                // neighbour's row was not a centre row of this call, and in the centre's own
-                // row (reading back a pair stored just now, shifted by dx, would wait for
-                // the store to retire).
-                for (f, &(dy, dx, nsp)) in self.forward.iter().enumerate() {
-                    if dy > y {
-                        continue;
-                    }
-                    let (qy, qx) = (y - dy, xc as isize - dx);
-                    let qi = at(qy, qx);
-                    let b = if dy > 0 && qy >= rows.start {
-                        let i = slot(qy, f, qx);
-                        unsafe { load_plane(ring, i, s, 0) }
+                // The backward half: what the neighbour kept, or what was computed above.
+                let mut next_direct = valid;
+                for &(qi, ki) in &back {
+                    let qi = qi + xc;
+                    let w = if ki != KEPT_HERE {
+                        unsafe { load_plane(ring, ki + xc, s, 0) }
                     } else {
-                        let q = unsafe { Feat::load::<GUIDE>(data, qi, s) };
-                        weights::<M, 1>(&self.factors, [[nsp; LANES]], [(&c, &q)])[0]
+                        next_direct += 1;
+                        b[next_direct - 1]
                     };
                     let (qc, p) = unsafe { (Feat::load_color(data, qi, s), load_plane(data, qi, s, pen)) };
-                    accumulate::<M>(&mut acc, &scaled(&b, &p), &qc);
+                    accumulate::<M>(&mut acc, &scaled(&w, &p), &qc);
                 }
                 // The centre's own weight is its penalty factor; where every weight is 0 the
-                // output is its own colour (as in the reference).
+                // output is its own colour (as in the reference). Divided as vectors, then
+                // interleaved.
                 let own = unsafe { load_plane(data, ci, s, pen) };
-                let dst = &mut out[((y - rows.start) * w + xc) * 3..((y - rows.start) * w + (xc + LANES).min(w)) * 3];
-                for (l, px) in dst.chunks_exact_mut(3).enumerate() {
+                let mut rgb = [[0.0_f32; LANES]; 3];
+                for l in 0..LANES {
                     let own = if own[l] >= WEIGHT_MIN { own[l] } else { 0.0 };
                     let den = own + acc[0][l];
                     for ch in 0..3 {
                         let colour = c.c[ch][l];
-                        px[ch] = if den > 0.0 { M::fma(own, colour, acc[1 + ch][l]) / den } else { colour };
+                        let v = M::fma(own, colour, acc[1 + ch][l]) / den;
+                        rgb[ch][l] = if den > 0.0 { v } else { colour };
                     }
+                }
+                let dst = &mut out[((y - rows.start) * w + xc) * 3..((y - rows.start) * w + (xc + LANES).min(w)) * 3];
+                for (l, px) in dst.chunks_exact_mut(3).enumerate() {
+                    px.copy_from_slice(&[rgb[0][l], rgb[1][l], rgb[2][l]]);
                 }
             }
         }
+        (scratch.pairs, scratch.keep, scratch.back) = (pairs, keep, back);
     }
 }
 

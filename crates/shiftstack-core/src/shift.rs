@@ -155,7 +155,7 @@ pub(crate) fn weights<M: MulAdd, const N: usize>(f: &Factors, base: [[f32; LANES
 /// (some 25 cycles of latency) then fall in different stages of `partner`'s pipeline
 /// (1.07-1.09x for K = 16).
 #[inline(always)]
-fn weights_begin<M: MulAdd, const N: usize>(f: &Factors, base: [[f32; LANES]; N], pairs: [(&Feat, &Feat); N]) -> [Stage; N] {
+pub(crate) fn weights_begin<M: MulAdd, const N: usize>(f: &Factors, base: [[f32; LANES]; N], pairs: [(&Feat, &Feat); N]) -> [Stage; N] {
     let mut out = [[[0.0_f32; LANES]; 2]; N];
     for l in 0..LANES {
         let dist2 = |u: &[[f32; LANES]; 3], v: &[[f32; LANES]; 3]| {
@@ -181,7 +181,7 @@ fn weights_begin<M: MulAdd, const N: usize>(f: &Factors, base: [[f32; LANES]; N]
 
 /// The second half of `weights`: the weights from what `weights_begin` left.
 #[inline(always)]
-fn weights_end<M: MulAdd, const N: usize>(st: &[Stage; N]) -> [[f32; LANES]; N] {
+pub(crate) fn weights_end<M: MulAdd, const N: usize>(st: &[Stage; N]) -> [[f32; LANES]; N] {
     let mut w = [[0.0_f32; LANES]; N];
     for l in 0..LANES {
         let mut x = [0.0_f32; N];
@@ -199,13 +199,52 @@ fn weights_end<M: MulAdd, const N: usize>(st: &[Stage; N]) -> [[f32; LANES]; N] 
 }
 
 /// A pair's exponent and product of its depth and normal factors (see `weights_begin`).
-type Stage = [[f32; LANES]; 2];
+pub(crate) type Stage = [[f32; LANES]; 2];
 
-/// Asks for the cache lines the next chunk of centres will read first: the window rows
-/// of every frame and plane (some 1,100 streams for K = 16, r = 3, far more than the
-/// hardware prefetchers follow) and the partners' sums, one chunk ahead.
+/// A list of chunk pairs whose weights `pipelined` computes: pair `i`'s features.
+pub(crate) trait PairList {
+    /// `weights_begin` of pairs `i` and `i + 1`.
+    fn begin<M: MulAdd>(&self, i: usize) -> [Stage; 2];
+    /// The weights of pair `i` alone.
+    fn single<M: MulAdd>(&self, i: usize) -> [f32; LANES];
+}
+
+/// The weights of pairs 0..`out.len()` of `pairs`, into `out`, two at a time and
+/// software-pipelined: the first half of pairs i + 2 and i + 3 is issued next to the second
+/// half of pairs i and i + 1 (source order is issue order here), so that the out-of-order
+/// core always has short chains ready instead of two long ones. The weights are the same
+/// bits as `weights` gives each pair.
 #[inline(always)]
-fn prefetch_next_chunk(pl: &ShiftPlanes, sums: &[f32], band: Range<usize>, y: usize, xc: usize, height: usize) {
+pub(crate) fn pipelined<M: MulAdd, P: PairList>(pairs: &P, out: &mut [[f32; LANES]]) {
+    let n = out.len();
+    if n >= 2 {
+        let mut pending = pairs.begin::<M>(0);
+        for i in (1..n / 2).map(|i| 2 * i) {
+            let [w0, w1] = weights_end::<M, 2>(&pending);
+            let next = pairs.begin::<M>(i);
+            out[i - 2] = w0;
+            out[i - 1] = w1;
+            pending = next;
+        }
+        let i = n / 2 * 2;
+        let [w0, w1] = weights_end::<M, 2>(&pending);
+        out[i - 2] = w0;
+        out[i - 1] = w1;
+    }
+    if n % 2 == 1 {
+        out[n - 1] = pairs.single::<M>(n - 1);
+    }
+}
+
+/// Asks for share `slot` of `slots` of the cache lines that the next chunk of centres will
+/// read first in partner row `qy` of frame `j`: its planes and, in the band, its sums, one
+/// chunk ahead. No hardware prefetcher follows the some 1,100 streams of a chunk (K = 16,
+/// r = 3), and asking for all of a chunk's lines at once, when it starts, held the core up
+/// waiting for fill buffers (7.5% of the kernel's samples for K = 4): each visit of a
+/// partner asks for a few instead.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn prefetch_share(pl: &ShiftPlanes, sums: &[f32], band: &Range<usize>, qy: usize, j: usize, xc: usize, slot: usize, slots: usize) {
     #[cfg(target_arch = "x86_64")]
     {
         use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
@@ -213,27 +252,22 @@ fn prefetch_next_chunk(pl: &ShiftPlanes, sums: &[f32], band: Range<usize>, y: us
         if ahead >= pl.width + pl.pad {
             return;
         }
-        let (s, r) = (pl.stride, pl.pad);
-        let rows = y.saturating_sub(r)..(y + r + 1).min(height);
-        for qy in rows {
-            for j in 0..pl.frames {
-                let b = pl.base(qy, j) + ahead;
-                for p in 0..pl.planes {
-                    // SAFETY: prefetching has no effect on memory; the address is inside `data`.
-                    unsafe { _mm_prefetch::<_MM_HINT_T0>(pl.data.as_ptr().add(b + p * s) as *const i8) };
-                }
-                if band.contains(&qy) {
-                    let m = ((qy - band.start) * pl.frames + j) * 4 * s + ahead;
-                    for p in 0..4 {
-                        // SAFETY: as above, inside `sums`.
-                        unsafe { _mm_prefetch::<_MM_HINT_T0>(sums.as_ptr().add(m + p * s) as *const i8) };
-                    }
-                }
+        let s = pl.stride;
+        let b = pl.base(qy, j) + ahead;
+        for p in (slot..pl.planes).step_by(slots) {
+            // SAFETY: prefetching has no effect on memory; the address is inside `data`.
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(pl.data.as_ptr().add(b + p * s) as *const i8) };
+        }
+        if band.contains(&qy) {
+            let m = ((qy - band.start) * pl.frames + j) * 4 * s + ahead;
+            for p in (slot..4).step_by(slots) {
+                // SAFETY: as above, inside `sums`.
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(sums.as_ptr().add(m + p * s) as *const i8) };
             }
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (pl, sums, band, y, xc, height);
+    let _ = (pl, sums, band, qy, j, xc, slot, slots);
 }
 
 /// Sets `v` to `len` zeros, reusing its allocation. A new allocation is backed by 2 MB
@@ -241,6 +275,17 @@ fn prefetch_next_chunk(pl: &ShiftPlanes, sums: &[f32], band: Range<usize>, y: us
 /// (7 rows x K frames x 10 planes), each in its own 4 KB page, far more than the TLB holds.
 fn zeroed(v: &mut Vec<f32>, len: usize) {
     v.clear();
+    if v.capacity() < len {
+        *v = Vec::with_capacity(len);
+        advise_huge_pages(v);
+    }
+    v.resize(len, 0.0);
+}
+
+/// Sets `v` to `len` values, reusing its allocation and keeping what it held (zeros where
+/// it grows), for buffers whose every value read is written first. A new allocation is
+/// backed by 2 MB pages where the system allows (see `zeroed`).
+fn sized(v: &mut Vec<f32>, len: usize) {
     if v.capacity() < len {
         *v = Vec::with_capacity(len);
         advise_huge_pages(v);
@@ -299,7 +344,7 @@ pub struct ShiftPlanes {
 
 impl ShiftPlanes {
     /// Sets the shape for rows `first_row..first_row + rows` of `frames` frames (with a
-    /// penalty plane for mode noshift's one averaged frame), zeroed.
+    /// penalty plane for mode noshift's one averaged frame), its padding set (sentinel depths, zeros).
     fn layout(&mut self, params: &FilterParams, frames: usize, width: usize, first_row: usize, rows: usize, penalty: bool) {
         self.frames = frames;
         self.width = width;
@@ -314,8 +359,20 @@ impl ShiftPlanes {
         self.stride = (width + 2 * self.pad + LANES).next_multiple_of(LANES);
         self.nonfinite = 0;
         self.nonfinite_aux = 0;
-        zeroed(&mut self.data, self.rows * frames * self.planes * self.stride + LANES);
+        // Not zeroed: the fill writes every value a kernel reads but the padding, set here
+        // (zeroing the whole buffer first was a memset of the planes' size per band: 2-6%
+        // of the denoise's samples).
+        sized(&mut self.data, self.rows * frames * self.planes * self.stride + LANES);
         self.origin = aligned(&self.data, self.pad);
+        let (s, pad) = (self.stride, self.pad);
+        for block in 0..self.rows * frames {
+            for p in 0..self.planes {
+                let row = self.origin + (block * self.planes + p) * s;
+                let v = if p == Z { SENTINEL_DEPTH } else { 0.0 };
+                self.data[row..row + pad].fill(v);
+                self.data[row + pad + width..row + s].fill(v);
+            }
+        }
     }
 
     /// Mode noshift: rows `rows` of the average of every frame of `stack` with the spread
@@ -416,8 +473,6 @@ impl ShiftPlanes {
                 let bad = split_rgb::<true>(&stack.color[3 * i..3 * (i + w)], three_planes(c, s, pad, w));
                 let bad_aux = split_rgb::<false>(&stack.albedo[3 * i..3 * (i + w)], three_planes(a, s, pad, w))
                     + split_rgb::<false>(&stack.normal[3 * i..3 * (i + w)], three_planes(n, s, pad, w));
-                z[..pad].fill(SENTINEL_DEPTH);
-                z[pad + w..s].fill(SENTINEL_DEPTH);
                 normalise_row(&stack.depth[i..i + w], &mut z[pad..pad + w], scale, params.z_max);
                 if np > G {
                     for (src, dst) in three_planes(c, s, pad, w).into_iter().zip(three_planes(g, s, pad, w)) {
@@ -436,12 +491,6 @@ impl ShiftPlanes {
 impl AverageSink for ShiftPlanes {
     fn reset_average(&mut self, params: &FilterParams, width: usize, first_row: usize, rows: usize) {
         self.layout(params, 1, width, first_row, rows, true);
-        let (s, pad) = (self.stride, self.pad);
-        for y in 0..rows {
-            let z = self.base(first_row + y, 0) - pad + Z * s;
-            self.data[z..z + pad].fill(SENTINEL_DEPTH);
-            self.data[z + pad + width..z + s].fill(SENTINEL_DEPTH);
-        }
     }
 
     #[inline(always)]
@@ -553,6 +602,41 @@ pub struct ShiftScratch {
     weights: Vec<[f32; LANES]>,
 }
 
+/// Partner chunk `q` against the centre chunks of frames 0..`nsp.len()` at `centre`
+/// (plane-0 index of frame 0; frames `frame_step` apart), `nsp[k]` being the negated spatial
+/// exponent of the pair with frame k.
+struct Centres<'a, const GUIDE: bool> {
+    factors: &'a Factors,
+    data: &'a [f32],
+    s: usize,
+    q: &'a Feat,
+    nsp: &'a [f32],
+    centre: usize,
+    frame_step: usize,
+}
+
+impl<const GUIDE: bool> Centres<'_, GUIDE> {
+    /// Centre chunk `k`.
+    #[inline(always)]
+    fn load(&self, k: usize) -> Feat {
+        // SAFETY: `band_impl` checked that every centre chunk of the band lies in `data`.
+        unsafe { Feat::load::<GUIDE>(self.data, self.centre + k * self.frame_step, self.s) }
+    }
+}
+
+impl<const GUIDE: bool> PairList for Centres<'_, GUIDE> {
+    #[inline(always)]
+    fn begin<M: MulAdd>(&self, k: usize) -> [Stage; 2] {
+        let (c0, c1) = (self.load(k), self.load(k + 1));
+        weights_begin::<M, 2>(self.factors, [[self.nsp[k]; LANES], [self.nsp[k + 1]; LANES]], [(&c0, self.q), (&c1, self.q)])
+    }
+
+    #[inline(always)]
+    fn single<M: MulAdd>(&self, k: usize) -> [f32; LANES] {
+        weights::<M, 1>(self.factors, [[self.nsp[k]; LANES]], [(&self.load(k), self.q)])[0]
+    }
+}
+
 /// Mode `Shift`'s kernel bound to one stack's offsets and one parameter set.
 pub struct ShiftKernel {
     frames: usize,
@@ -585,17 +669,6 @@ impl ShiftKernel {
         }
     }
 
-    /// The first half of the weights of partner `q` against centres `k` and `k + 1` (see
-    /// `partner`). A method rather than a closure: closures do not inherit the
-    /// `target_feature` of the function they are written in.
-    #[allow(clippy::too_many_arguments)]
-    #[inline(always)]
-    fn begin_pair<M: MulAdd, const GUIDE: bool>(&self, data: &[f32], s: usize, q: &Feat, nsp: &[f32], centre: usize, frame_step: usize, k: usize) -> [Stage; 2] {
-        // SAFETY: `band_impl` checked that every centre chunk of the band lies in `data`.
-        let (c0, c1) = unsafe { (Feat::load::<GUIDE>(data, centre + k * frame_step, s), Feat::load::<GUIDE>(data, centre + (k + 1) * frame_step, s)) };
-        weights_begin::<M, 2>(&self.factors, [[nsp[k]; LANES], [nsp[k + 1]; LANES]], [(&c0, q), (&c1, q)])
-    }
-
     /// Partner chunk `q` against centre frames 0..`nsp.len()` of the chunk at `centre`
     /// (plane-0 index of frame 0; frames `frame_step` apart), `nsp[k]` being the negated
     /// spatial exponent of the pair with frame k. `BOTH`: add each weight to the partner's
@@ -608,34 +681,13 @@ impl ShiftKernel {
         // for the end of a chain, and the core stalled (a microbenchmark of this function:
         // 68 cycles per 16 weights, against 47 in two passes).
         let wbuf = &mut wbuf[..nsp.len()];
-        let n = nsp.len();
-        // Software-pipelined: the first half of pair k + 2's weights is issued next to the
-        // second half of pair k's, so that the out-of-order core always has short chains
-        // ready instead of two long ones.
-        if n >= 2 {
-            let mut pending = self.begin_pair::<M, GUIDE>(data, s, q, nsp, centre, frame_step, 0);
-            for k in (1..n / 2).map(|i| 2 * i) {
-                let [w0, w1] = weights_end::<M, 2>(&pending);
-                let next = self.begin_pair::<M, GUIDE>(data, s, q, nsp, centre, frame_step, k);
-                wbuf[k - 2] = w0;
-                wbuf[k - 1] = w1;
-                pending = next;
-            }
-            let k = n / 2 * 2;
-            let [w0, w1] = weights_end::<M, 2>(&pending);
-            wbuf[k - 2] = w0;
-            wbuf[k - 1] = w1;
-        }
-        if n % 2 == 1 {
-            // SAFETY: as above.
-            let c = unsafe { Feat::load::<GUIDE>(data, centre + (n - 1) * frame_step, s) };
-            wbuf[n - 1] = weights::<M, 1>(&self.factors, [[nsp[n - 1]; LANES]], [(&c, q)])[0];
-        }
+        let centres = Centres::<GUIDE> { factors: &self.factors, data, s, q, nsp, centre, frame_step };
+        pipelined::<M, _>(&centres, wbuf);
         let mut qs: Sums = [[0.0; LANES]; 4];
         for (k, (w, cs)) in wbuf.iter().zip(sums.iter_mut()).enumerate() {
             accumulate::<M>(cs, w, &q.c);
             if BOTH {
-                // SAFETY: as above.
+                // SAFETY: `band_impl` checked that every centre chunk of the band lies in `data`.
                 let c = unsafe { Feat::load_color(data, centre + k * frame_step, s) };
                 accumulate::<M>(&mut qs, w, &c);
             }
@@ -668,7 +720,6 @@ impl ShiftKernel {
             for xc in (0..w).step_by(LANES) {
                 centre_sums.iter_mut().for_each(|c| *c = [[0.0; LANES]; 4]);
                 let centre = pl.base(y, 0) + xc;
-                prefetch_next_chunk(pl, &sums[so..], band.clone(), y, xc, height);
                 for dy in -r..=r {
                     let qy = y as isize + dy;
                     if qy < 0 || qy >= height as isize {
@@ -684,7 +735,11 @@ impl ShiftKernel {
                             continue;
                         }
                         let at = ((dy + r) as usize * d + (dx + r) as usize) * kf;
+                        // The visits of this row share its prefetches: 2r + 1 of them, or
+                        // r + 1 in the centre's own row (its own pixel, then forward).
+                        let (slot, slots) = if in_band && dy == 0 { (dx as usize, self.radius + 1) } else { ((dx + r) as usize, d) };
                         for j in 0..kf {
+                            prefetch_share(pl, &sums[so..], &band, qy, j, xc, slot, slots);
                             // Centres this partner is weighed against from here: all of them
                             // (halo partners, forward offsets), or at the centre's own pixel
                             // (always in the band) the frames below the partner's.
