@@ -92,3 +92,20 @@ def test_targets_say_what_was_met_and_what_could_not_be_told():
     assert targets(res)[-1]["measured"] == pytest.approx(1 / 0.6) and targets(res)[-1]["met"] is False
     res.thread_scaling = [{"threads": 1, "seconds": 1.0}]  # one core: nothing to compare
     assert targets(res)[-1]["met"] is None
+
+
+def test_small_sizes_get_more_runs_per_round():
+    from shiftstack.bench import _interleaved, _size_runs
+
+    assert _size_runs([256, 512, 1024, 2048]) == {256: 10, 512: 4, 1024: 1, 2048: 1}
+    assert _size_runs([64, 128]) == {64: 1, 128: 1}
+    calls = {"a": 0, "b": 0}
+
+    def count(key):
+        def run():
+            calls[key] += 1
+        return run
+
+    best = _interleaved({"a": count("a"), "b": count("b")}, 3, {"a": 4})
+    assert calls == {"a": 12, "b": 3}
+    assert set(best) == {"a", "b"} and all(math.isfinite(t) for t in best.values())

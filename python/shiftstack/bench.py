@@ -147,15 +147,26 @@ def _oidn_runner(stack: Stack) -> tuple[Callable[[], Any] | None, str]:
             "pyoidn, quality high, HDR, albedo + normal")
 
 
-def _interleaved(fns: dict[Any, Callable[[], Any]], repeats: int) -> dict[Any, float]:
-    """The best of `repeats` runs of each of `fns`, taken in turns (one run of each per
-    round) rather than one after the other: this machine's speed drifts by tens of percent
-    within minutes, and taking turns lets the drift reach every one alike."""
+def _interleaved(fns: dict[Any, Callable[[], Any]], repeats: int,
+                 runs: dict[Any, int] | None = None) -> dict[Any, float]:
+    """The best of `repeats` rounds of each of `fns`, taken in turns (each round runs every
+    one, `runs[key]` times in a row, default once) rather than one after the other: this
+    machine's speed drifts by tens of percent within minutes, and taking turns lets the
+    drift reach every one alike."""
     best = dict.fromkeys(fns, float("inf"))
     for _ in range(repeats):
         for key, fn in fns.items():
-            best[key] = min(best[key], _best(fn, 1))
+            best[key] = min(best[key], _best(fn, (runs or {}).get(key, 1)))
     return best
+
+
+def _size_runs(sizes: list[int]) -> dict[int, int]:
+    """Runs per round for each size of the size scaling: a small image takes milliseconds,
+    and the best of 3 such runs on this noisy machine read up to 25% above the cost per
+    pixel of the others. Smaller sizes get more runs (a quarter of their pixel ratio to the
+    largest, 1 to 10), so that each size's best is taken over a similar span of time."""
+    top = max(sizes)
+    return {s: max(1, min(10, (top // s) ** 2 // 4)) for s in sizes}
 
 
 def _side_by_side(fn: Callable[[], Any], oidn: Callable[[], Any] | None,
@@ -251,7 +262,8 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
     # In turns over the sizes, so that the machine's drift during these runs reaches every
     # size alike (one after the other, a drift of 30% read as a 30% change of cost per pixel).
     stacks = {s: synthetic_stack(4, s, s, seed=s) for s in cfg.sizes}
-    best_of = _interleaved({s: _filter(stacks[s], 3) for s in cfg.sizes}, cfg.repeats)
+    best_of = _interleaved({s: _filter(stacks[s], 3) for s in cfg.sizes}, cfg.repeats,
+                           _size_runs(list(cfg.sizes)))
     del stacks
     for s in cfg.sizes:
         t = best_of[s]
