@@ -25,6 +25,7 @@ def test_bench_reports_every_configuration(tmp_path):
         assert r["seconds"] > 0 and math.isfinite(r["weights_per_s"]) and r["oidn_ratio"] is None
     assert [p["kernel"] for p in res.paths][0] == "reference"
     assert [s["size"] for s in res.size_scaling] == [8, 16]
+    assert all(s["relative_cost"] > 0 for s in res.size_scaling)
     assert res.thread_scaling[0]["threads"] == 1
     write_json(res, tmp_path / "b.json")
     data = json.loads((tmp_path / "b.json").read_text())
@@ -94,18 +95,24 @@ def test_targets_say_what_was_met_and_what_could_not_be_told():
     assert targets(res)[-1]["met"] is None
 
 
-def test_small_sizes_get_more_runs_per_round():
-    from shiftstack.bench import _interleaved, _size_runs
+def test_size_costs_are_compared_within_each_round():
+    from shiftstack.bench import _relative_costs, _size_rounds, _size_runs
 
     assert _size_runs([256, 512, 1024, 2048]) == {256: 10, 512: 4, 1024: 1, 2048: 1}
     assert _size_runs([64, 128]) == {64: 1, 128: 1}
-    calls = {"a": 0, "b": 0}
+    calls = {64: 0, 128: 0}
 
-    def count(key):
+    def count(size):
         def run():
-            calls[key] += 1
+            calls[size] += 1
         return run
 
-    best = _interleaved({"a": count("a"), "b": count("b")}, 3, {"a": 4})
-    assert calls == {"a": 12, "b": 3}
-    assert set(best) == {"a", "b"} and all(math.isfinite(t) for t in best.values())
+    rounds = _size_rounds({64: count(64), 128: count(128)}, 3)
+    assert len(rounds) == 3 and calls == {64: 3, 128: 3}
+    # The machine twice as slow in the second round: the same cost per pixel each round,
+    # so both sizes read 1, though the best times alone would say nothing of the kind.
+    rounds = [{100: 1.0, 200: 4.0}, {100: 2.0, 200: 8.0}, {100: 1.0, 200: 4.0}]
+    assert _relative_costs(rounds) == pytest.approx({100: 1.0, 200: 1.0})
+    # Size 200 costs 1.5x per pixel in every round: 0.8 and 1.2 of the mean.
+    rounds = [{100: 1.0, 200: 6.0}, {100: 3.0, 200: 18.0}, {100: 1.0, 200: 6.0}]
+    assert _relative_costs(rounds) == pytest.approx({100: 0.8, 200: 1.2})

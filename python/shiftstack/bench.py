@@ -12,6 +12,7 @@ import json
 import os
 import platform
 import resource
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -147,26 +148,46 @@ def _oidn_runner(stack: Stack) -> tuple[Callable[[], Any] | None, str]:
             "pyoidn, quality high, HDR, albedo + normal")
 
 
-def _interleaved(fns: dict[Any, Callable[[], Any]], repeats: int,
-                 runs: dict[Any, int] | None = None) -> dict[Any, float]:
-    """The best of `repeats` rounds of each of `fns`, taken in turns (each round runs every
-    one, `runs[key]` times in a row, default once) rather than one after the other: this
-    machine's speed drifts by tens of percent within minutes, and taking turns lets the
-    drift reach every one alike."""
+def _interleaved(fns: dict[Any, Callable[[], Any]], repeats: int) -> dict[Any, float]:
+    """The best of `repeats` runs of each of `fns`, taken in turns (one run of each per
+    round) rather than one after the other: this machine's speed drifts by tens of percent
+    within minutes, and taking turns lets the drift reach every one alike."""
     best = dict.fromkeys(fns, float("inf"))
     for _ in range(repeats):
         for key, fn in fns.items():
-            best[key] = min(best[key], _best(fn, (runs or {}).get(key, 1)))
+            best[key] = min(best[key], _best(fn, 1))
     return best
 
 
 def _size_runs(sizes: list[int]) -> dict[int, int]:
-    """Runs per round for each size of the size scaling: a small image takes milliseconds,
-    and the best of 3 such runs on this noisy machine read up to 25% above the cost per
-    pixel of the others. Smaller sizes get more runs (a quarter of their pixel ratio to the
-    largest, 1 to 10), so that each size's best is taken over a similar span of time."""
+    """Runs in a row, of which a round keeps the best, for each size of the size scaling:
+    a quarter of its pixel ratio to the largest, 1 to 10, so that a run of a few
+    milliseconds is not one sample of the machine's jitter."""
     top = max(sizes)
     return {s: max(1, min(10, (top // s) ** 2 // 4)) for s in sizes}
+
+
+def _size_rounds(fns: dict[int, Callable[[], Any]], rounds: int) -> list[dict[int, float]]:
+    """Each round's time of every size (in turns: the best of `_size_runs` runs in a row),
+    so that every round sees one phase of the machine's drift, which moves it by tens of
+    percent within minutes."""
+    runs = _size_runs(list(fns))
+    return [{s: _best(fn, runs[s]) for s, fn in fns.items()} for _ in range(rounds)]
+
+
+def _relative_costs(rounds: list[dict[int, float]]) -> dict[int, float]:
+    """Each size's cost per pixel against the mean of the sizes' in the same round, the
+    median over the rounds, scaled so that the sizes' mean is 1. The best time of each size
+    alone compared sizes measured in different phases of the drift: with the best of 3, a
+    size read 14-15% off the others' mean in both directions in two runs of one hour."""
+    per_round = []
+    for r in rounds:
+        ns = {s: t / (s * s) for s, t in r.items()}
+        mean = sum(ns.values()) / len(ns)
+        per_round.append({s: v / mean for s, v in ns.items()})
+    med = {s: statistics.median(r[s] for r in per_round) for s in rounds[0]}
+    mean = sum(med.values()) / len(med)
+    return {s: v / mean for s, v in med.items()}
 
 
 def _side_by_side(fn: Callable[[], Any], oidn: Callable[[], Any] | None,
@@ -259,16 +280,17 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
             f"({scaled:7.2f} s at {n}x{n}, from a {c}x{c} crop)")
     for k in [k for k in big if k != 4]:
         del big[k]  # only K = 4 is timed again below: the size stacks need the memory
-    # In turns over the sizes, so that the machine's drift during these runs reaches every
-    # size alike (one after the other, a drift of 30% read as a 30% change of cost per pixel).
     stacks = {s: synthetic_stack(4, s, s, seed=s) for s in cfg.sizes}
-    best_of = _interleaved({s: _filter(stacks[s], 3) for s in cfg.sizes}, cfg.repeats,
-                           _size_runs(list(cfg.sizes)))
+    rounds = _size_rounds({s: _filter(stacks[s], 3) for s in cfg.sizes}, max(cfg.repeats, _SIZE_ROUNDS))
     del stacks
+    relative = _relative_costs(rounds)
     for s in cfg.sizes:
-        t = best_of[s]
-        res.size_scaling.append({"size": s, "seconds": t, "ns_per_pixel": t / (s * s) * 1e9})
-        log(f"  size {s:5d}x{s:<5d} K=4 r=3: {t:8.3f} s, {t / (s * s) * 1e9:8.1f} ns/pixel")
+        t = min(r[s] for r in rounds)
+        res.size_scaling.append({"size": s, "seconds": t, "ns_per_pixel": t / (s * s) * 1e9,
+                                 "relative_cost": relative[s]})
+        log(f"  size {s:5d}x{s:<5d} K=4 r=3: {t:8.3f} s, {t / (s * s) * 1e9:8.1f} ns/pixel "
+            f"(best of {len(rounds)} rounds), {relative[s]:.3f} of the sizes' mean by the "
+            "median round")
     st = big[4] if 4 in big else synthetic_stack(4, n, n)
     # In turns, for the same reason as OIDN's timings: 1 thread, 2 (the speed issue's
     # target) and every core.
@@ -291,6 +313,7 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
 # The speed issue's targets on the ratio to OIDN's time: (mode, K, r, at most).
 _RATIO_TARGETS = (("shift", 16, 3, 1.0), ("shift", 4, 3, 0.25), ("noshift", 16, 3, 0.1))
 # Cost per pixel within this fraction of the sizes' mean; 2 threads at least this much faster.
+_SIZE_ROUNDS = 5
 _SIZE_TOLERANCE = 0.15
 _THREAD_SPEEDUP = 1.8
 
@@ -305,7 +328,9 @@ def targets(res: BenchResult) -> list[dict[str, Any]]:
         ratio = row["oidn_ratio"] if row else None
         out.append({"name": f"{mode} K={k} r={r} time / OIDN's", "target": f"<= {most:g}",
                     "measured": ratio, "met": None if ratio is None else ratio <= most})
-    ns = [s["ns_per_pixel"] for s in res.size_scaling]
+    # The relative costs (`_relative_costs`); a run that has none (older JSON) has the best
+    # times.
+    ns = [s.get("relative_cost", s["ns_per_pixel"]) for s in res.size_scaling]
     spread = max(abs(v / (sum(ns) / len(ns)) - 1) for v in ns) if len(ns) > 1 else None
     out.append({"name": "cost per pixel across sizes, K=4 r=3, largest deviation from the mean",
                 "target": f"<= {_SIZE_TOLERANCE:g}", "measured": spread,
