@@ -7,7 +7,7 @@ use crate::kernel::KernelPath;
 use crate::simd::Isa;
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// Work done so far, readable from another thread while a filter runs (for progress bars).
 #[derive(Debug, Default)]
@@ -34,6 +34,28 @@ impl Progress {
     pub(crate) fn step(&self) {
         self.done.fetch_add(1, Ordering::Relaxed);
     }
+}
+
+/// A kept pool and its number of threads.
+type SizedPool = (usize, Arc<rayon::ThreadPool>);
+
+/// The pool of `n` threads, made on first use and kept: a denoise runs four parallel
+/// loops, and a new pool for each (two thread starts, and cold stacks) cost 7% of mode
+/// noshift's K = 16 denoise at 1 MP against rayon's global pool of the same size. Pools of
+/// other sizes are kept beside it, so that a process asks for few distinct counts.
+fn pool(n: usize) -> Result<Arc<rayon::ThreadPool>> {
+    static POOLS: OnceLock<Mutex<Vec<SizedPool>>> = OnceLock::new();
+    // A panic while the lock was held leaves only a complete list behind.
+    let mut pools = POOLS.get_or_init(Mutex::default).lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((_, p)) = pools.iter().find(|(size, _)| *size == n) {
+        return Ok(Arc::clone(p));
+    }
+    let p = Arc::new(rayon::ThreadPoolBuilder::new().num_threads(n).build().map_err(|e| Error::Threads {
+        threads: n,
+        why: e.to_string(),
+    })?);
+    pools.push((n, Arc::clone(&p)));
+    Ok(p)
 }
 
 /// How heavy work runs. `threads`: 0 = rayon's default (all cores), 1 = serial,
@@ -93,16 +115,7 @@ impl Exec {
     fn run_in_pool<R: Send>(&self, job: impl FnOnce() -> R + Send) -> Result<R> {
         match self.threads {
             0 | 1 => Ok(job()),
-            n => {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(n)
-                    .build()
-                    .map_err(|e| Error::Threads {
-                        threads: n,
-                        why: e.to_string(),
-                    })?;
-                Ok(pool.install(job))
-            }
+            n => Ok(pool(n)?.install(job)),
         }
     }
 
@@ -125,8 +138,8 @@ impl Exec {
         // `for_each_init` makes one per split of the work, many more than there are
         // threads, and every new scratch of tens of MB is page faults on both cores.
         self.run_in_pool(|| {
-            let scratch: Vec<std::sync::Mutex<Option<S>>> =
-                (0..rayon::current_num_threads() + 1).map(|_| std::sync::Mutex::new(None)).collect();
+            let scratch: Vec<Mutex<Option<S>>> =
+                (0..rayon::current_num_threads() + 1).map(|_| Mutex::new(None)).collect();
             items.into_par_iter().enumerate().for_each(|(i, item)| {
                 let slot = rayon::current_thread_index().map_or(scratch.len() - 1, |t| t.min(scratch.len() - 1));
                 // Each worker locks only its own slot, so the lock never waits; a task that
@@ -155,5 +168,24 @@ impl Exec {
                 .enumerate()
                 .for_each(|(i, row)| f(i, row))
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pool is made once per size and kept; work on it from several threads at once still
+    /// runs on that size.
+    #[test]
+    fn pools_are_kept_per_size() {
+        let (a, b, c) = (pool(3).unwrap(), pool(3).unwrap(), pool(5).unwrap());
+        assert!(Arc::ptr_eq(&a, &b) && !Arc::ptr_eq(&a, &c));
+        assert_eq!((a.current_num_threads(), c.current_num_threads()), (3, 5));
+        let sizes: Vec<usize> = std::thread::scope(|s| {
+            let runs: Vec<_> = (0..4).map(|_| s.spawn(|| Exec::with_threads(3).run_in_pool(rayon::current_num_threads).unwrap())).collect();
+            runs.into_iter().map(|r| r.join().unwrap()).collect()
+        });
+        assert_eq!(sizes, [3; 4]);
     }
 }
