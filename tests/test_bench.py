@@ -27,6 +27,7 @@ def test_bench_reports_every_configuration(tmp_path):
     assert [s["size"] for s in res.size_scaling] == [8, 16]
     assert all(s["relative_cost"] > 0 for s in res.size_scaling)
     assert res.thread_scaling[0]["threads"] == 1
+    assert all(t["speedup"] > 0 for t in res.thread_scaling)
     write_json(res, tmp_path / "b.json")
     data = json.loads((tmp_path / "b.json").read_text())
     assert data["kernel"] == res.kernel and len(data["rows"]) == 7
@@ -91,6 +92,10 @@ def test_targets_say_what_was_met_and_what_could_not_be_told():
     res.thread_scaling = [{"threads": 1, "seconds": 1.0}, {"threads": 2, "seconds": 0.6},
                           {"threads": 8, "seconds": 0.2}]
     assert targets(res)[-1]["measured"] == pytest.approx(1 / 0.6) and targets(res)[-1]["met"] is False
+    # The median round's speed-up where the run has one, not the ratio of the best times.
+    res.thread_scaling = [{"threads": 1, "seconds": 1.0, "speedup": 1.0},
+                          {"threads": 2, "seconds": 0.5, "speedup": 1.7}]
+    assert targets(res)[-1]["measured"] == pytest.approx(1.7) and targets(res)[-1]["met"] is False
     res.thread_scaling = [{"threads": 1, "seconds": 1.0}]  # one core: nothing to compare
     assert targets(res)[-1]["met"] is None
 

@@ -167,12 +167,18 @@ def _size_runs(sizes: list[int]) -> dict[int, int]:
     return {s: max(1, min(10, (top // s) ** 2 // 4)) for s in sizes}
 
 
+def _rounds(fns: dict[Any, Callable[[], Any]], rounds: int,
+            runs: dict[Any, int] | None = None) -> list[dict[Any, float]]:
+    """Each round's time of every one of `fns` (in turns; the best of `runs[key]` runs in a
+    row, default 1), so that every round sees one phase of the machine's drift, which moves
+    it by tens of percent within minutes: what is compared is compared within a round."""
+    return [{key: _best(fn, (runs or {}).get(key, 1)) for key, fn in fns.items()}
+            for _ in range(rounds)]
+
+
 def _size_rounds(fns: dict[int, Callable[[], Any]], rounds: int) -> list[dict[int, float]]:
-    """Each round's time of every size (in turns: the best of `_size_runs` runs in a row),
-    so that every round sees one phase of the machine's drift, which moves it by tens of
-    percent within minutes."""
-    runs = _size_runs(list(fns))
-    return [{s: _best(fn, runs[s]) for s, fn in fns.items()} for _ in range(rounds)]
+    """`_rounds` of the size scaling, small sizes the best of `_size_runs` in a row."""
+    return _rounds(fns, rounds, _size_runs(list(fns)))
 
 
 def _relative_costs(rounds: list[dict[int, float]]) -> dict[int, float]:
@@ -294,13 +300,17 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
     st = big[4] if 4 in big else synthetic_stack(4, n, n)
     # In turns, for the same reason as OIDN's timings: 1 thread, 2 (the speed issue's
     # target) and every core.
+    # The speed-up is the median over rounds of each round's ratio, as for the sizes.
     counts = sorted({1, min(2, threads), threads})
-    best_of_threads = _interleaved({th: _filter(st, 3, threads=th) for th in counts}, cfg.repeats)
-    res.thread_scaling = [{"threads": th, "seconds": best_of_threads[th]} for th in counts]
-    t1 = best_of_threads[1]
+    t_rounds = _rounds({th: _filter(st, 3, threads=th) for th in counts}, max(cfg.repeats, _SIZE_ROUNDS))
+    t1 = min(r[1] for r in t_rounds)
+    res.thread_scaling = [{"threads": 1, "seconds": t1, "speedup": 1.0}]
     for th in counts[1:]:
-        tn = best_of_threads[th]
-        log(f"  threads 1 -> {th} (K=4 r=3): {t1:.3f} s -> {tn:.3f} s, speed-up {t1 / tn:.2f}x")
+        tn = min(r[th] for r in t_rounds)
+        speedup = statistics.median(r[1] / r[th] for r in t_rounds)
+        res.thread_scaling.append({"threads": th, "seconds": tn, "speedup": speedup})
+        log(f"  threads 1 -> {th} (K=4 r=3): {t1:.3f} s -> {tn:.3f} s (best of {len(t_rounds)} "
+            f"rounds each), speed-up {speedup:.2f}x by the median round")
     res.targets = targets(res)
     log("targets of the speed issue (ratios at this run's size; the issue's are at 1024x1024):")
     for t in res.targets:
@@ -335,8 +345,13 @@ def targets(res: BenchResult) -> list[dict[str, Any]]:
     out.append({"name": "cost per pixel across sizes, K=4 r=3, largest deviation from the mean",
                 "target": f"<= {_SIZE_TOLERANCE:g}", "measured": spread,
                 "met": None if spread is None else spread <= _SIZE_TOLERANCE})
-    by_threads = {t["threads"]: t["seconds"] for t in res.thread_scaling}
-    speedup = by_threads[1] / by_threads[2] if 1 in by_threads and 2 in by_threads else None
+    # The median round's speed-up (see `run_bench`); from the best times where a run has
+    # none (older JSON).
+    by_threads = {t["threads"]: t for t in res.thread_scaling}
+    speedup = None
+    if 1 in by_threads and 2 in by_threads:
+        two = by_threads[2]
+        speedup = two.get("speedup", by_threads[1]["seconds"] / two["seconds"])
     out.append({"name": "2 threads against 1, K=4 r=3, speed-up",
                 "target": f">= {_THREAD_SPEEDUP:g}", "measured": speedup,
                 "met": None if speedup is None else speedup >= _THREAD_SPEEDUP})
