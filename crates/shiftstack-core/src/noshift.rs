@@ -78,14 +78,15 @@ pub struct NoShiftScratch {
     pairs: Vec<(usize, f32)>,
     /// One chunk's weights of `pairs`, in the same order.
     weights: Vec<[f32; LANES]>,
-    /// Where each forward pair of the row goes in the ring at x = 0, or `KEPT_HERE`.
+    /// Where each forward pair of the row goes in the ring at x = 0, or `NOT_IN_RING`.
     keep: Vec<usize>,
-    /// Each backward offset's partner index and ring index at x = 0, or `KEPT_HERE`.
+    /// Each backward offset's partner index and ring index at x = 0, or `NOT_IN_RING`.
     back: Vec<(usize, usize)>,
 }
 
-/// The ring index of a pair whose weight is not in the ring.
-const KEPT_HERE: usize = usize::MAX;
+/// The ring index of a pair whose weight is not in the ring: not kept (the centre's own
+/// row), or computed in the chunk that uses it.
+const NOT_IN_RING: usize = usize::MAX;
 
 /// 2^100 and 2^-100 (decimal literals: `f32::from_bits` is const only from Rust 1.83, past
 /// the crate's minimum version; the tests check that they are exact).
@@ -200,14 +201,14 @@ impl NoShiftKernel {
             // wait for the store to retire), and where the neighbour's row was not a centre
             // row of this call. `keep`: where a forward pair goes in the ring (not in the
             // centre's own row). `back`: each backward offset's partner and where its
-            // weight is (the ring, or `KEPT_HERE`: computed here, in order).
+            // weight is (the ring, or `NOT_IN_RING`: computed here, in the order of `pairs`).
             let valid = self.forward.iter().take_while(|(dy, _, _)| y + dy < height).count();
             pairs.clear();
             keep.clear();
             back.clear();
             for (f, &(dy, dx, nsp)) in self.forward[..valid].iter().enumerate() {
                 pairs.push((at(y + dy, dx), nsp));
-                keep.push(if dy > 0 { slot(y, f) } else { KEPT_HERE });
+                keep.push(if dy > 0 { slot(y, f) } else { NOT_IN_RING });
             }
             for (f, &(dy, dx, nsp)) in self.forward.iter().enumerate() {
                 if dy > y {
@@ -218,16 +219,16 @@ impl NoShiftKernel {
                     back.push((at(qy, -dx), (slot(qy, f) as isize - dx) as usize));
                 } else {
                     pairs.push((at(qy, -dx), nsp));
-                    back.push((at(qy, -dx), KEPT_HERE));
+                    back.push((at(qy, -dx), NOT_IN_RING));
                 }
             }
+            // Every weight is written for each chunk: a resize only where the row has more.
+            scratch.weights.resize(pairs.len(), [0.0; LANES]);
             for xc in (0..w).step_by(LANES) {
                 let ci = at(y, xc as isize);
                 // SAFETY (every load from `data`): see the assertion on its length above;
                 // the ring's loads and stores are inside rows of length `s` likewise.
                 let c = unsafe { Feat::load::<GUIDE>(data, ci, s) };
-                // Every weight is written: a resize only where the row has more pairs.
-                scratch.weights.resize(pairs.len(), [0.0; LANES]);
                 let partners = Partners::<GUIDE> { factors: &self.factors, data, s, c: &c, pairs: &pairs, xc };
                 pipelined::<M, _>(&partners, &mut scratch.weights);
                 let b = &scratch.weights[..];
@@ -235,7 +236,7 @@ impl NoShiftKernel {
                 // The forward half, kept (but for the centre's own row) for the rows below.
                 for (f, (&(qi, _), &ki)) in pairs[..valid].iter().zip(&keep).enumerate() {
                     let qi = qi + xc;
-                    if ki != KEPT_HERE {
+                    if ki != NOT_IN_RING {
                         ring[ki + xc..ki + xc + LANES].copy_from_slice(&b[f]);
                     }
                     let (qc, p) = unsafe { (Feat::load_color(data, qi, s), load_plane(data, qi, s, pen)) };
@@ -245,7 +246,7 @@ impl NoShiftKernel {
                 let mut next_direct = valid;
                 for &(qi, ki) in &back {
                     let qi = qi + xc;
-                    let w = if ki != KEPT_HERE {
+                    let w = if ki != NOT_IN_RING {
                         unsafe { load_plane(ring, ki + xc, s, 0) }
                     } else {
                         next_direct += 1;
