@@ -152,7 +152,7 @@ pub(crate) fn weights<M: MulAdd, const N: usize>(f: &Factors, base: [[f32; LANES
 /// The first half of `weights` (the same steps, so the same bits): from the features, the
 /// clamped exponents and the products of the depth and normal factors of `N` pairs. The
 /// normal factor's root is taken here, not next to the product's: the two roots in a row
-/// (some 25 cycles of latency) then fall in different stages of `partner`'s pipeline
+/// (some 25 cycles of latency) then fall in different stages of `pipelined`
 /// (1.07-1.09x for K = 16).
 #[inline(always)]
 pub(crate) fn weights_begin<M: MulAdd, const N: usize>(f: &Factors, base: [[f32; LANES]; N], pairs: [(&Feat, &Feat); N]) -> [Stage; N] {
@@ -181,7 +181,7 @@ pub(crate) fn weights_begin<M: MulAdd, const N: usize>(f: &Factors, base: [[f32;
 
 /// The second half of `weights`: the weights from what `weights_begin` left.
 #[inline(always)]
-pub(crate) fn weights_end<M: MulAdd, const N: usize>(st: &[Stage; N]) -> [[f32; LANES]; N] {
+fn weights_end<M: MulAdd, const N: usize>(st: &[Stage; N]) -> [[f32; LANES]; N] {
     let mut w = [[0.0_f32; LANES]; N];
     for l in 0..LANES {
         let mut x = [0.0_f32; N];
@@ -239,9 +239,10 @@ pub(crate) fn pipelined<M: MulAdd, P: PairList>(pairs: &P, out: &mut [[f32; LANE
 /// Asks for share `slot` of `slots` of the cache lines that the next chunk of centres will
 /// read first in partner row `qy` of frame `j`: its planes and, in the band, its sums, one
 /// chunk ahead. No hardware prefetcher follows the some 1,100 streams of a chunk (K = 16,
-/// r = 3), and asking for all of a chunk's lines at once, when it starts, held the core up
-/// waiting for fill buffers (7.5% of the kernel's samples for K = 4): each visit of a
-/// partner asks for a few instead.
+/// r = 3). Each visit of a partner asks for a few: asked for all at once when a chunk
+/// started, the prefetches had 7.5% of the kernel's samples for K = 4 (spread, the kernel
+/// measured the same side by side, 0.97-1.03x; the rows above a chunk inside its band,
+/// which it never reads, are no longer asked for).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn prefetch_share(pl: &ShiftPlanes, sums: &[f32], band: &Range<usize>, qy: usize, j: usize, xc: usize, slot: usize, slots: usize) {
