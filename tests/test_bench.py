@@ -79,8 +79,10 @@ def test_targets_say_what_was_met_and_what_could_not_be_told():
     res.rows = [{"mode": "shift", "frames": 16, "radius": 3, "oidn_ratio": 4.1},
                 {"mode": "shift", "frames": 4, "radius": 3, "oidn_ratio": 0.2},
                 {"mode": "noshift", "frames": 16, "radius": 3, "oidn_ratio": None}]
-    res.size_scaling = [{"ns_per_pixel": 100.0}, {"ns_per_pixel": 120.0}]
-    res.thread_scaling = [{"threads": 1, "seconds": 1.0}, {"threads": 2, "seconds": 0.5}]
+    res.size_scaling = [{"ns_per_pixel": 100.0, "relative_cost": 100 / 110},
+                        {"ns_per_pixel": 120.0, "relative_cost": 120 / 110}]
+    res.thread_scaling = [{"threads": 1, "seconds": 1.0, "speedup": 1.0},
+                          {"threads": 2, "seconds": 0.5, "speedup": 2.0}]
     got = {t["name"].split(" time")[0].split(",")[0]: t for t in targets(res)}
     assert got["shift K=16 r=3"]["met"] is False and got["shift K=4 r=3"]["met"] is True
     assert got["noshift K=16 r=3"]["met"] is None  # no OIDN next to it
@@ -89,14 +91,15 @@ def test_targets_say_what_was_met_and_what_could_not_be_told():
     threads = got["2 threads against 1"]
     assert threads["measured"] == 2.0 and threads["met"] is True
     # More cores: the target is about 2 threads, whatever all of them give.
-    res.thread_scaling = [{"threads": 1, "seconds": 1.0}, {"threads": 2, "seconds": 0.6},
-                          {"threads": 8, "seconds": 0.2}]
+    res.thread_scaling = [{"threads": 1, "seconds": 1.0, "speedup": 1.0},
+                          {"threads": 2, "seconds": 0.6, "speedup": 1 / 0.6},
+                          {"threads": 8, "seconds": 0.2, "speedup": 5.0}]
     assert targets(res)[-1]["measured"] == pytest.approx(1 / 0.6) and targets(res)[-1]["met"] is False
-    # The median round's speed-up where the run has one, not the ratio of the best times.
+    # The median round's speed-up, not the ratio of the best times (here 2.0).
     res.thread_scaling = [{"threads": 1, "seconds": 1.0, "speedup": 1.0},
                           {"threads": 2, "seconds": 0.5, "speedup": 1.7}]
     assert targets(res)[-1]["measured"] == pytest.approx(1.7) and targets(res)[-1]["met"] is False
-    res.thread_scaling = [{"threads": 1, "seconds": 1.0}]  # one core: nothing to compare
+    res.thread_scaling = [{"threads": 1, "seconds": 1.0, "speedup": 1.0}]  # one core: nothing to compare
     assert targets(res)[-1]["met"] is None
 
 

@@ -287,7 +287,7 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
     for k in [k for k in big if k != 4]:
         del big[k]  # only K = 4 is timed again below: the size stacks need the memory
     stacks = {s: synthetic_stack(4, s, s, seed=s) for s in cfg.sizes}
-    rounds = _size_rounds({s: _filter(stacks[s], 3) for s in cfg.sizes}, max(cfg.repeats, _SIZE_ROUNDS))
+    rounds = _size_rounds({s: _filter(stacks[s], 3) for s in cfg.sizes}, max(cfg.repeats, _MIN_ROUNDS))
     del stacks
     relative = _relative_costs(rounds)
     for s in cfg.sizes:
@@ -298,11 +298,10 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
             f"(best of {len(rounds)} rounds), {relative[s]:.3f} of the sizes' mean by the "
             "median round")
     st = big[4] if 4 in big else synthetic_stack(4, n, n)
-    # In turns, for the same reason as OIDN's timings: 1 thread, 2 (the speed issue's
-    # target) and every core.
-    # The speed-up is the median over rounds of each round's ratio, as for the sizes.
+    # 1 thread, 2 (the speed issue's target) and every core, in rounds as the sizes: the
+    # speed-up is the median over the rounds of each round's ratio.
     counts = sorted({1, min(2, threads), threads})
-    t_rounds = _rounds({th: _filter(st, 3, threads=th) for th in counts}, max(cfg.repeats, _SIZE_ROUNDS))
+    t_rounds = _rounds({th: _filter(st, 3, threads=th) for th in counts}, max(cfg.repeats, _MIN_ROUNDS))
     t1 = min(r[1] for r in t_rounds)
     res.thread_scaling = [{"threads": 1, "seconds": t1, "speedup": 1.0}]
     for th in counts[1:]:
@@ -322,8 +321,9 @@ def run_bench(cfg: BenchConfig, log: Callable[[str], None] = print) -> BenchResu
 
 # The speed issue's targets on the ratio to OIDN's time: (mode, K, r, at most).
 _RATIO_TARGETS = (("shift", 16, 3, 1.0), ("shift", 4, 3, 0.25), ("noshift", 16, 3, 0.1))
+# Rounds, at least, of the size and thread scaling (see `_rounds`).
+_MIN_ROUNDS = 5
 # Cost per pixel within this fraction of the sizes' mean; 2 threads at least this much faster.
-_SIZE_ROUNDS = 5
 _SIZE_TOLERANCE = 0.15
 _THREAD_SPEEDUP = 1.8
 
@@ -338,20 +338,15 @@ def targets(res: BenchResult) -> list[dict[str, Any]]:
         ratio = row["oidn_ratio"] if row else None
         out.append({"name": f"{mode} K={k} r={r} time / OIDN's", "target": f"<= {most:g}",
                     "measured": ratio, "met": None if ratio is None else ratio <= most})
-    # The relative costs (`_relative_costs`); a run that has none (older JSON) has the best
-    # times.
-    ns = [s.get("relative_cost", s["ns_per_pixel"]) for s in res.size_scaling]
+    # Each size's cost relative to the others' within a round (`_relative_costs`).
+    ns = [s["relative_cost"] for s in res.size_scaling]
     spread = max(abs(v / (sum(ns) / len(ns)) - 1) for v in ns) if len(ns) > 1 else None
     out.append({"name": "cost per pixel across sizes, K=4 r=3, largest deviation from the mean",
                 "target": f"<= {_SIZE_TOLERANCE:g}", "measured": spread,
                 "met": None if spread is None else spread <= _SIZE_TOLERANCE})
-    # The median round's speed-up (see `run_bench`); from the best times where a run has
-    # none (older JSON).
-    by_threads = {t["threads"]: t for t in res.thread_scaling}
-    speedup = None
-    if 1 in by_threads and 2 in by_threads:
-        two = by_threads[2]
-        speedup = two.get("speedup", by_threads[1]["seconds"] / two["seconds"])
+    # The median round's speed-up of 2 threads (see `run_bench`), where 2 were timed.
+    by_threads = {t["threads"]: t["speedup"] for t in res.thread_scaling}
+    speedup = by_threads.get(2)
     out.append({"name": "2 threads against 1, K=4 r=3, speed-up",
                 "target": f">= {_THREAD_SPEEDUP:g}", "measured": speedup,
                 "met": None if speedup is None else speedup >= _THREAD_SPEEDUP})

@@ -271,21 +271,17 @@ fn prefetch_share(pl: &ShiftPlanes, sums: &[f32], band: &Range<usize>, qy: usize
     let _ = (pl, sums, band, qy, j, xc, slot, slots);
 }
 
-/// Sets `v` to `len` zeros, reusing its allocation. A new allocation is backed by 2 MB
-/// pages where the system allows: a chunk of centres reads some 1,100 rows of planes
-/// (7 rows x K frames x 10 planes), each in its own 4 KB page, far more than the TLB holds.
+/// Sets `v` to `len` zeros, reusing its allocation (see `sized`).
 fn zeroed(v: &mut Vec<f32>, len: usize) {
     v.clear();
-    if v.capacity() < len {
-        *v = Vec::with_capacity(len);
-        advise_huge_pages(v);
-    }
-    v.resize(len, 0.0);
+    sized(v, len);
 }
 
 /// Sets `v` to `len` values, reusing its allocation and keeping what it held (zeros where
 /// it grows), for buffers whose every value read is written first. A new allocation is
-/// backed by 2 MB pages where the system allows (see `zeroed`).
+/// backed by 2 MB pages where the system allows: a chunk of centres reads some 1,100 rows
+/// of planes (7 rows x K frames x 10 planes), each in its own 4 KB page, far more than the
+/// TLB holds.
 fn sized(v: &mut Vec<f32>, len: usize) {
     if v.capacity() < len {
         *v = Vec::with_capacity(len);
