@@ -9,13 +9,14 @@ OUT_BENCH ?= out/bench.json
 DEMO_SCENE ?= grille
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build demo test test-rust test-python bench bench-ooc bench-rust llvm browser cycles clean help
+.PHONY: all venv build demo test test-rust test-python lint bench bench-ooc bench-rust llvm browser cycles clean help
 
 all: demo
 
 help:
 	@echo "make demo   render $(DEMO_SCENE) (256x256, K=16 frames x 4 spp) and denoise it into $(OUT)/"
-	@echo "make test   build, then run the Rust and Python tests"
+	@echo "make test   build, then run the lint step and the Rust and Python tests"
+	@echo "make lint   rustfmt, clippy, ruff and mypy (make test runs it)"
 	@echo "make bench  time the filter next to Open Image Denoise (writes $(OUT_BENCH))"
 	@echo "make bench-ooc  time the streamed denoise of a 4K, 16-frame stack against in-memory"
 	@echo "make llvm   install Debian's libllvm19 (optional: Mitsuba's faster llvm_ad_rgb variant)"
@@ -50,7 +51,14 @@ test-rust:
 test-python: build browser cycles
 	$(PY) -m pytest -q
 
-test: test-rust test-python
+test: lint test-rust test-python
+
+# rustfmt and clippy on the crates, ruff and mypy on the package, the tests and the tools.
+lint: venv
+	cargo fmt --all --check
+	cargo clippy --workspace --all-targets --release --quiet -- -D warnings
+	$(VENV)/bin/ruff check python tests tools fuzz
+	$(VENV)/bin/mypy
 
 bench: build
 	@mkdir -p $(dir $(OUT_BENCH))
@@ -68,9 +76,16 @@ llvm:
 	apt-get update -qq && apt-get install -y -qq libllvm19
 
 # Blender as a Python module for `--renderer cycles`, in its own environment: bpy pins
-# numpy 1.26 and needs CPython 3.11. Where it cannot be installed, the Cycles tests skip.
+# numpy 1.26 and needs CPython 3.11. shiftstack finds it as the command
+# shiftstack-bpy-python, a wrapper written into .venv/bin (not a symbolic link: a venv's
+# Python finds its environment from the path it is started by). Where bpy cannot be
+# installed, the Cycles tests skip.
 BPY_VENV := .venv-blender
-cycles: $(BPY_VENV)/.deps
+BPY_COMMAND := $(VENV)/bin/shiftstack-bpy-python
+cycles: $(BPY_VENV)/.deps venv
+	@if [ -f $(BPY_VENV)/.deps ]; then \
+		printf '#!/bin/sh\nexec "%s" "$$@"\n' "$(abspath $(BPY_VENV))/bin/python" > $(BPY_COMMAND) \
+		&& chmod +x $(BPY_COMMAND); fi
 
 $(BPY_VENV)/.deps:
 	@if python3.11 -c "" 2>/dev/null; then \

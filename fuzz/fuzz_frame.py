@@ -19,7 +19,7 @@ import atheris
 
 with atheris.instrument_imports():
     from shiftstack.errors import StackFormatError
-    from shiftstack.stackdir import load_frame, parse_manifest
+    from shiftstack.io.stackdir import load_frame, parse_manifest
 
 WIDTH, HEIGHT = 8, 6
 _TMP = Path(tempfile.mkdtemp(prefix="shiftstack-fuzz-")) / "frame.exr"

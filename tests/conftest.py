@@ -16,10 +16,11 @@ HAVE_MITSUBA = importlib.util.find_spec("mitsuba") is not None
 REPO = Path(__file__).resolve().parents[1]
 
 
-def shared_scenes() -> Path | None:
-    """Third-party scenes: $SHIFTSTACK_SCENES, else ../shared/scenes next to the clone."""
+def shipped_scenes() -> Path | None:
+    """Third-party scenes: the first folder of $SHIFTSTACK_SCENES, else the project's own
+    `scenes/`."""
     env = os.environ.get("SHIFTSTACK_SCENES")
-    for p in ([Path(env)] if env else []) + [REPO.parent / "shared" / "scenes"]:
+    for p in ([Path(env.split(os.pathsep)[0])] if env else []) + [REPO / "scenes"]:
         if p.is_dir():
             return p
     return None

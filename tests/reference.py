@@ -1,9 +1,9 @@
-"""A plain numpy implementation of METHOD.md sections 2 to 4, written from the text line by
+"""A plain numpy implementation of docs/method.md sections 2 to 4, written from the text line by
 line (float64 throughout, loops over frames and window offsets, vectorised over pixels).
 
-It shares no code with the Rust core; tests compare the fast path against it. The one rule
-not in METHOD.md is the core's documented weight floor: weights below WEIGHT_MIN = 1e-30
-are exactly 0 (they cannot change any output at float32 precision).
+It shares no code with the Rust core; tests compare the fast path against it. It applies
+the specification's weight floor too: weights below WEIGHT_MIN = 1e-30 are exactly 0 (they
+cannot change any output at float32 precision).
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def reference_denoise(color, albedo, normal, depth, offsets, *, mode="shift", ra
 
 
 # ---------------------------------------------------------------------------------------
-# mode "adaptive" (README "The adaptive mode"): written from that text, float64, loops over
+# mode "adaptive" (docs/adaptive.md): written from that text, float64, loops over
 # window offsets, vectorised over pixels.
 
 ADAPTIVE = {"search_radius": 7, "patch_radius": 1, "k_c": (0.45, 1.0), "k_f": 0.6,
@@ -175,7 +175,7 @@ def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="s
                        exposure=1.0, demodulate=True, feature_variance=True, select=True,
                        noise="pixel", features="mean", **overrides):
     """The shipped mode with every switch on its default; the switches turn one idea off
-    each, for the ablation study (scripts/ablation_adaptive.py): `demodulate=False` filters
+    each, for the ablation study (tools/figures/ablation_adaptive.py): `demodulate=False` filters
     colour, not colour / albedo; `feature_variance=False` ignores the features' spread;
     `select=False` keeps the first candidate everywhere; `noise="global"` normalises colour
     distances by the image's mean variance instead of each pixel's; `features="first"` takes

@@ -7,11 +7,12 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import synthetic_stack
-from reference import reference_adaptive
 
 import shiftstack
 from shiftstack import _core
+
+from conftest import synthetic_stack
+from reference import reference_adaptive
 
 
 def _compare(stack, search_radius=7, **ref_kw):
@@ -94,7 +95,7 @@ def test_bad_search_radius_is_refused():
 def test_the_command_line_runs_adaptive_unless_told_otherwise(tmp_path):
     s = synthetic_stack(k=4, h=20, w=22, seed=10)
     d = tmp_path / "stack"
-    s.save(d)
+    shiftstack.save_stack(s, d)
     run = lambda *a: subprocess.run([sys.executable, "-m", "shiftstack", *a], capture_output=True,
                                     text=True)
     r = run("denoise", str(d), "--out", str(tmp_path / "a.exr"))
@@ -102,7 +103,7 @@ def test_the_command_line_runs_adaptive_unless_told_otherwise(tmp_path):
     assert "mode adaptive" in r.stdout + r.stderr
     r = run("denoise", str(d), "--out", str(tmp_path / "s.exr"), "--mode", "shift")
     assert r.returncode == 0 and "mode shift" in r.stdout + r.stderr, r.stderr
-    from shiftstack.exr import read_channels
+    from shiftstack.io.exr import read_channels
     a = read_channels(tmp_path / "a.exr")["R"]
     want = shiftstack.denoise(s, mode="adaptive").hdr[..., 0]
     np.testing.assert_array_equal(a, want)

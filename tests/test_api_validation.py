@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import synthetic_stack
 
 import shiftstack
+
+from conftest import synthetic_stack
 
 
 def _arrays(k=2, h=3, w=4):
@@ -64,12 +65,12 @@ def test_stack_rejects_zero_frames_and_empty_frames():
 )
 def test_denoise_rejects(kwargs, message):
     with pytest.raises(ValueError, match=message):
-        shiftstack.denoise(synthetic_stack(k=2, h=4, w=4), **kwargs)
+        shiftstack.denoise(synthetic_stack(k=2, h=4, w=4), **{"mode": "shift", **kwargs})
 
 
 def test_denoise_rejects_non_stack():
     with pytest.raises(ValueError, match="shiftstack.Stack"):
-        shiftstack.denoise(np.zeros((1, 2, 2, 3), np.float32))
+        shiftstack.denoise(np.zeros((1, 2, 2, 3), np.float32), mode="shift")
 
 
 @pytest.mark.parametrize("k", [0, -3, 1.5, True])
@@ -80,7 +81,7 @@ def test_hammersley_rejects(k):
 
 def test_result_fields():
     s = synthetic_stack(k=3, h=5, w=6)
-    r = shiftstack.denoise(s)
+    r = shiftstack.denoise(s, mode="shift")
     assert r.ldr.shape == r.hdr.shape == (5, 6, 3)
     assert r.ldr.dtype == r.hdr.dtype == np.float32
     assert r.frames.shape == (3, 5, 6, 3) and r.frames.dtype == np.float32

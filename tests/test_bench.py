@@ -3,12 +3,15 @@ slow, busy machine)."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 
 import pytest
 
-from shiftstack.bench import BenchConfig, run_bench, write_json
+from shiftstack.bench.filter import BenchConfig, run_bench, write_json
+
+from conftest import REPO
 
 
 def test_bench_reports_every_configuration(tmp_path):
@@ -46,7 +49,7 @@ def test_each_ratio_is_against_oidn_timed_next_to_it():
 def test_out_of_core_bench_compares_the_same_filter(tmp_path):
     """Both paths of `bench --out-of-core` run the same mode, so their outputs are bitwise
     equal (the CLI's default mode differs from the API's: naming none made them differ)."""
-    from shiftstack.bench_stream import OutOfCoreConfig, run_out_of_core
+    from shiftstack.bench.out_of_core import OutOfCoreConfig, run_out_of_core
 
     for mode in ("shift", "adaptive"):
         cfg = OutOfCoreConfig(width=40, height=70, frames=3, tile_rows=32, mode=mode,
@@ -60,7 +63,7 @@ def test_peak_uses_the_measured_clock():
     """The fraction of peak is taken against the clock the core runs at where it could be
     measured, not /proc/cpuinfo's nominal one (a VM reports its host's counter there)."""
     from shiftstack import _core
-    from shiftstack.bench import vector_peak
+    from shiftstack.bench.filter import vector_peak
 
     hz = _core.clock_hz(20_000, 3)
     if hz is None:
@@ -72,16 +75,24 @@ def test_peak_uses_the_measured_clock():
     assert vector_peak({}, "avx2", 1) is None
 
 
-def test_targets_say_what_was_met_and_what_could_not_be_told():
-    from shiftstack.bench import BenchResult, targets
+def _speed_targets():
+    """tools/perf/speed_targets.py, the developers' gate on a bench record."""
+    path = REPO / "tools" / "perf" / "speed_targets.py"
+    spec = importlib.util.spec_from_file_location("speed_targets", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
-    res = BenchResult(machine={}, config={}, kernel="avx2")
-    res.rows = [{"mode": "shift", "frames": 16, "radius": 3, "oidn_ratio": 4.1},
+
+def test_speed_targets_say_what_was_met_and_what_could_not_be_told():
+    targets = _speed_targets().targets
+    res = {}
+    res["rows"] = [{"mode": "shift", "frames": 16, "radius": 3, "oidn_ratio": 4.1},
                 {"mode": "shift", "frames": 4, "radius": 3, "oidn_ratio": 0.2},
                 {"mode": "noshift", "frames": 16, "radius": 3, "oidn_ratio": None}]
-    res.size_scaling = [{"ns_per_pixel": 100.0, "relative_cost": 100 / 110},
+    res["size_scaling"] = [{"ns_per_pixel": 100.0, "relative_cost": 100 / 110},
                         {"ns_per_pixel": 120.0, "relative_cost": 120 / 110}]
-    res.thread_scaling = [{"threads": 1, "seconds": 1.0, "speedup": 1.0},
+    res["thread_scaling"] = [{"threads": 1, "seconds": 1.0, "speedup": 1.0},
                           {"threads": 2, "seconds": 0.5, "speedup": 2.0}]
     got = {t["name"].split(" time")[0].split(",")[0]: t for t in targets(res)}
     assert got["shift K=16 r=3"]["met"] is False and got["shift K=4 r=3"]["met"] is True
@@ -91,20 +102,20 @@ def test_targets_say_what_was_met_and_what_could_not_be_told():
     threads = got["2 threads against 1"]
     assert threads["measured"] == 2.0 and threads["met"] is True
     # More cores: the target is about 2 threads, whatever all of them give.
-    res.thread_scaling = [{"threads": 1, "seconds": 1.0, "speedup": 1.0},
+    res["thread_scaling"] = [{"threads": 1, "seconds": 1.0, "speedup": 1.0},
                           {"threads": 2, "seconds": 0.6, "speedup": 1 / 0.6},
                           {"threads": 8, "seconds": 0.2, "speedup": 5.0}]
     assert targets(res)[-1]["measured"] == pytest.approx(1 / 0.6) and targets(res)[-1]["met"] is False
     # The median round's speed-up, not the ratio of the best times (here 2.0).
-    res.thread_scaling = [{"threads": 1, "seconds": 1.0, "speedup": 1.0},
+    res["thread_scaling"] = [{"threads": 1, "seconds": 1.0, "speedup": 1.0},
                           {"threads": 2, "seconds": 0.5, "speedup": 1.7}]
     assert targets(res)[-1]["measured"] == pytest.approx(1.7) and targets(res)[-1]["met"] is False
-    res.thread_scaling = [{"threads": 1, "seconds": 1.0, "speedup": 1.0}]  # one core: nothing to compare
+    res["thread_scaling"] = [{"threads": 1, "seconds": 1.0, "speedup": 1.0}]  # one core: nothing to compare
     assert targets(res)[-1]["met"] is None
 
 
 def test_size_costs_are_compared_within_each_round():
-    from shiftstack.bench import _relative_costs, _size_rounds, _size_runs
+    from shiftstack.bench.filter import _relative_costs, _size_rounds, _size_runs
 
     assert _size_runs([256, 512, 1024, 2048]) == {256: 10, 512: 4, 1024: 1, 2048: 1}
     assert _size_runs([64, 128]) == {64: 1, 128: 1}

@@ -8,12 +8,13 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import synthetic_stack
 from PIL import Image
 
 import shiftstack
 from shiftstack.cli import main
-from shiftstack.exr import read_channels
+from shiftstack.io.exr import read_channels
+
+from conftest import synthetic_stack
 
 
 def run(*args):
@@ -24,7 +25,7 @@ def run(*args):
 @pytest.fixture
 def stack_dir(tmp_path):
     s = synthetic_stack(k=3, h=8, w=9, seed=30)
-    s.save(tmp_path / "stack")
+    shiftstack.save_stack(s, tmp_path / "stack")
     return s, tmp_path / "stack"
 
 
@@ -35,14 +36,14 @@ def test_denoise_writes_exr_and_pngs_equal_to_the_api(tmp_path, stack_dir):
             "--noisy-png", tmp_path / "noisy.png", "--mode", "shift", "--radius", "2",
             "--k-col", "0.5")
     assert r.returncode == 0, r.stderr
-    want = shiftstack.denoise(s, radius=2, k_col=0.5)
+    want = shiftstack.denoise(s, radius=2, k_col=0.5, mode="shift")
     ch = read_channels(out)
     np.testing.assert_array_equal(np.stack([ch["R"], ch["G"], ch["B"]], -1), want.hdr)
     png = np.asarray(Image.open(tmp_path / "den.png"))
     assert png.shape == (8, 9, 3)
-    np.testing.assert_array_equal(png, shiftstack.images.to_uint8(want.ldr))
+    np.testing.assert_array_equal(png, shiftstack.core.images.to_uint8(want.ldr))
     noisy = np.asarray(Image.open(tmp_path / "noisy.png"))
-    np.testing.assert_array_equal(noisy, shiftstack.images.to_uint8(shiftstack.tonemap(s.average())))
+    np.testing.assert_array_equal(noisy, shiftstack.core.images.to_uint8(shiftstack.tonemap(s.average())))
 
 
 def test_denoise_noshift_and_frames_out(tmp_path, stack_dir):

@@ -12,15 +12,16 @@ import time
 
 import numpy as np
 import pytest
+
 from conftest import synthetic_stack
 
 pytest.importorskip("dask.distributed")
 
 import shiftstack  # noqa: E402
-from shiftstack.cluster import connect, render_on_cluster  # noqa: E402
-from shiftstack.exr import read_channels  # noqa: E402
+from shiftstack.distributed import ClusterStrips, connect, render_on_cluster  # noqa: E402
+from shiftstack.io.exr import read_channels  # noqa: E402
+from shiftstack.outofcore import denoise_stack_dir  # noqa: E402
 from shiftstack.render import RenderJob, render_stack  # noqa: E402
-from shiftstack.stream import denoise_stack_dir  # noqa: E402
 
 SCENE = dict(frames=6, spp=4, width=40, reference_spp=24, seed=3, threads=1)
 
@@ -66,11 +67,11 @@ def test_cluster_render_equals_local_render_bitwise(tmp_path, client, local_rend
 @pytest.mark.parametrize("transfer", ["shared", "send"])
 def test_cluster_denoise_equals_local_bitwise(tmp_path, client, transfer):
     s = synthetic_stack(k=3, h=70, w=11, seed=8)
-    s.save(tmp_path / "s")
-    want = shiftstack.denoise(s, radius=2)
+    shiftstack.save_stack(s, tmp_path / "s")
+    want = shiftstack.denoise(s, radius=2, mode="shift")
     res = denoise_stack_dir(tmp_path / "s", out=tmp_path / "o.exr", frames_out=tmp_path / "f",
                             noisy_out=tmp_path / "n.exr", tile_rows=32, radius=2,
-                            cluster=client, transfer=transfer)
+                            runner=ClusterStrips(client, transfer), mode="shift")
     assert res.strips == 3
     ch = read_channels(tmp_path / "o.exr")
     np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)
@@ -137,7 +138,8 @@ def test_a_failing_frame_is_reported_and_the_rest_finish(tmp_path, monkeypatch):
 def test_batch_renders_many_stacks_and_reports(tmp_path):
     jobs = {"jobs": [
         {"scene": "cornell", "out": "a", "frames": 3, "spp": 2, "width": 32,
-         "denoise": {"out": "denoised.exr", "png": "denoised.png", "radius": 2}},
+         "denoise": {"out": "denoised.exr", "png": "denoised.png", "radius": 2,
+                     "mode": "shift"}},
         {"scene": "grille", "out": "b", "frames": 2, "spp": 2, "width": 32},
         {"scene": "missing.xml", "out": "c", "frames": 2},
     ]}
@@ -152,7 +154,7 @@ def test_batch_renders_many_stacks_and_reports(tmp_path):
     assert by["b"]["status"] == "done" and by["b"]["rendered"] == 2
     assert by["c"]["status"] == "refused" and "missing.xml" in by["c"]["error"]
     assert (tmp_path / "a" / "denoised.png").is_file()
-    want = shiftstack.denoise(shiftstack.load_stack(tmp_path / "a"), radius=2)
+    want = shiftstack.denoise(shiftstack.load_stack(tmp_path / "a"), radius=2, mode="shift")
     ch = read_channels(tmp_path / "a" / "denoised.exr")
     np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)
     assert "refused" in r.stdout and "3 jobs, 1 with failures" in r.stdout
@@ -168,10 +170,10 @@ def test_bad_cluster_specs_are_refused():
 def test_cluster_denoise_in_mode_adaptive_equals_local_bitwise(tmp_path, client):
     """The mode's wider halo (11 rows) travels with the strips to the workers."""
     s = synthetic_stack(k=4, h=75, w=13, seed=9)
-    s.save(tmp_path / "s")
+    shiftstack.save_stack(s, tmp_path / "s")
     want = shiftstack.denoise(s, mode="adaptive")
     res = denoise_stack_dir(tmp_path / "s", out=tmp_path / "o.exr", tile_rows=32,
-                            mode="adaptive", cluster=client, transfer="send")
+                            mode="adaptive", runner=ClusterStrips(client, "send"))
     assert res.strips == 3
     ch = read_channels(tmp_path / "o.exr")
     np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import shiftstack
-from shiftstack.cycles import bpy_python
+from shiftstack.render.cycles import bpy_python
 
 BPY = bpy_python()
 pytestmark = [
@@ -50,7 +50,7 @@ MAKE_SCENE = textwrap.dedent("""
 
 RENDER_SHIFTS = textwrap.dedent("""
     import sys, json, numpy as np
-    from shiftstack.cycles import CyclesRenderer
+    from shiftstack.render.cycles import CyclesRenderer
     r = CyclesRenderer(sys.argv[1], threads=1)
     out = {}
     for name, off in {"x+": (0.5, 0.0), "x-": (-0.5, 0.0), "y+": (0.0, 0.5), "y-": (0.0, -0.5)}.items():
@@ -100,7 +100,7 @@ def test_render_a_stack_with_cycles(tmp_path, blend):
     assert (s.albedo[hit] > 0.3).all() and np.median(s.albedo[~hit]) == 0.0  # edges: partial
     assert np.median(np.linalg.norm(s.normal[hit], axis=-1)) == pytest.approx(1.0, abs=1e-3)
     assert not np.array_equal(s.color[0], s.color[1])
-    res = shiftstack.denoise(s)
+    res = shiftstack.denoise(s, mode="shift")
     assert np.isfinite(res.hdr).all()
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import re
@@ -23,7 +24,9 @@ def study(tmp_path_factory):
 
     out = tmp_path_factory.mktemp("eval")
     cfg = load_config("quick")
-    return out, run_eval(default_scenes(cfg), out, cfg, progress=False, log=lambda m: None)
+    # The quick study on the built-in scenes only (its scene folders would add minutes).
+    scenes = default_scenes(dataclasses.replace(cfg, folder_scenes=False))
+    return out, run_eval(scenes, out, cfg, progress=False, log=lambda m: None)
 
 
 @pytest.mark.render
@@ -100,7 +103,7 @@ def test_rerun_reuses_the_cache(study, tmp_path):
     before = {p: p.stat().st_mtime_ns for p in cache.rglob("*.exr")}
     assert len(before) > 8
     cfg = EvalConfig(name="test", width=96, budgets=[16], frames=[4], reference_spp=1024,
-                     methods=["average"], crop=16, shared_scenes=False)
+                     methods=["average"], crop=16, folder_scenes=False)
     run_eval(["cornell"], out, cfg, progress=False, log=lambda m: None)
     after = {p: p.stat().st_mtime_ns for p in cache.rglob("*.exr")}
     assert {p: after[p] for p in before} == before

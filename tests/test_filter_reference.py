@@ -1,13 +1,14 @@
-"""The Rust filter against the plain numpy reference of METHOD.md (tests/reference.py)."""
+"""The Rust filter against the plain numpy reference of docs/method.md (tests/reference.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import synthetic_stack
-from reference import reference_denoise
 
 import shiftstack
+
+from conftest import synthetic_stack
+from reference import reference_denoise
 
 PARAM_SETS = [
     {},  # the paper's defaults
@@ -36,7 +37,8 @@ def _compare(stack, params, mode):
     assert got.nonfinite_aux == want["nonfinite_aux"]
 
 
-@pytest.mark.parametrize("params", PARAM_SETS, ids=lambda p: ",".join(f"{k}={v}" for k, v in p.items()) or "defaults")
+@pytest.mark.parametrize("params", PARAM_SETS,
+                         ids=lambda p: ",".join(f"{k}={v}" for k, v in p.items()) or "defaults")
 @pytest.mark.parametrize("mode", ["shift", "noshift"])
 def test_matches_reference(params, mode):
     stack = synthetic_stack(k=4, h=11, w=13, seed=1, offsets="hammersley" if mode == "shift" else "none")
@@ -62,7 +64,7 @@ def test_the_window_spans_all_frames():
     stack = synthetic_stack(k=4, features="flat", seed=4)
     stack.color[:] = 0.0
     stack.color[1:] = 1.0
-    res = shiftstack.denoise(stack, radius=1, k_col=100.0)
+    res = shiftstack.denoise(stack, radius=1, k_col=100.0, mode="shift")
     assert 0.5 < res.frames[0].mean() < 1.0
 
 
@@ -70,7 +72,7 @@ def test_the_window_spans_all_frames():
 def test_every_kernel_matches_the_numpy_reference(kernel):
     stack = synthetic_stack(k=16, h=10, w=12, seed=5)
     params = {"radius": 2, "k_col": 0.6}
-    got = shiftstack.denoise(stack, kernel=kernel, **params)
+    got = shiftstack.denoise(stack, kernel=kernel, **params, mode="shift")
     assert got.kernel == kernel
     want = reference_denoise(stack.color, stack.albedo, stack.normal, stack.depth,
                              stack.offsets, **params)
@@ -82,7 +84,7 @@ def test_instruction_sets_with_fused_multiply_add_give_identical_bits():
     no fused multiply-add and agrees to rounding."""
     names = [k for k in shiftstack.kernels()[0] if k != "reference"]
     stack = synthetic_stack(k=4, h=20, w=17, seed=6)
-    results = {k: shiftstack.denoise(stack, kernel=k, k_col=0.5).frames for k in names}
+    results = {k: shiftstack.denoise(stack, kernel=k, k_col=0.5, mode="shift").frames for k in names}
     fused = [k for k in names if k in ("avx2", "avx512")]
     for k in fused[1:]:
         assert results[k].tobytes() == results[fused[0]].tobytes(), k
@@ -93,7 +95,7 @@ def test_instruction_sets_with_fused_multiply_add_give_identical_bits():
 def test_auto_is_the_best_kernel():
     names, best = shiftstack.kernels()
     assert best in names and names[0] == "reference"
-    assert shiftstack.denoise(synthetic_stack(k=2, h=4, w=4)).kernel == best
+    assert shiftstack.denoise(synthetic_stack(k=2, h=4, w=4), mode="shift").kernel == best
 
 
 @pytest.mark.parametrize("mode", ["shift", "noshift"])

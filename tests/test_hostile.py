@@ -13,15 +13,17 @@ import sys
 from pathlib import Path
 
 import pytest
+
 from conftest import REPO, synthetic_stack
 
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
+import shiftstack  # noqa: E402
 from shiftstack.errors import StackFormatError  # noqa: E402
-from shiftstack.exr import MAX_PIXELS, read_channels  # noqa: E402
-from shiftstack.stackdir import load_frame, load_stack, parse_manifest  # noqa: E402
+from shiftstack.io.exr import MAX_PIXELS, read_channels  # noqa: E402
+from shiftstack.io.stackdir import load_frame, load_stack, parse_manifest  # noqa: E402
 
 W, H = 8, 6
 
@@ -29,7 +31,7 @@ W, H = 8, 6
 @pytest.fixture(scope="module")
 def frame_bytes(tmp_path_factory):
     d = tmp_path_factory.mktemp("valid")
-    synthetic_stack(k=1, h=H, w=W, seed=1).save(d / "s")
+    shiftstack.save_stack(synthetic_stack(k=1, h=H, w=W, seed=1), d / "s")
     return (d / "s" / "frame_0000.exr").read_bytes()
 
 
@@ -116,7 +118,7 @@ def test_headers_that_lie_about_the_size_are_refused_before_allocating(tmp_path,
     p.write_bytes(data)
     # In a child limited to 1 GB of address space: an allocation for 60000 x 60000 pixels
     # would fail there with a MemoryError instead of our error.
-    code = (f"import sys; from pathlib import Path; from shiftstack.stackdir import load_frame\n"
+    code = (f"import sys; from pathlib import Path; from shiftstack.io.stackdir import load_frame\n"
             f"from shiftstack.errors import StackFormatError\n"
             f"try:\n    load_frame(Path({str(p)!r}), {W}, {H})\n"
             f"except StackFormatError as e:\n    print('refused:', e); sys.exit(0)\n"
@@ -141,7 +143,7 @@ def test_a_header_larger_than_the_limit_is_refused_without_a_manifest(tmp_path, 
 
 def _stack(tmp_path, name, edit=None, manifest=None):
     d = tmp_path / name
-    synthetic_stack(k=2, h=H, w=W, seed=2).save(d)
+    shiftstack.save_stack(synthetic_stack(k=2, h=H, w=W, seed=2), d)
     m = json.loads((d / "stack.json").read_text())
     if edit:
         edit(m, d)
@@ -183,12 +185,21 @@ HOSTILE = {
     "file-truncated": (lambda m, d: (d / "frame_0001.exr").write_bytes(
         (d / "frame_0001.exr").read_bytes()[:700]), None),
     "file-folder": (lambda m, d: ((d / "frame_0001.exr").unlink(), (d / "frame_0001.exr").mkdir()), None),
+    "file-symlink-loop": (lambda m, d: ((d / "frame_0001.exr").unlink(),
+                                        os.symlink("frame_0001.exr", d / "frame_0001.exr")), None),
+    "file-symlink-broken": (lambda m, d: ((d / "frame_0001.exr").unlink(),
+                                          os.symlink("gone.exr", d / "frame_0001.exr")), None),
     "channel-missing": (lambda m, d: _drop_channel(d / "frame_0000.exr", "N.Y"), None),
 }
 
+#: What the one line says, where it must say what the path is.
+SAYS = {"file-folder": "is a folder, not a file", "file-symlink-loop": "symbolic link loop",
+        "file-symlink-broken": "symbolic link to gone.exr, which does not exist",
+        "frame-missing": "file not found"}
+
 
 def _drop_channel(path, name):
-    from shiftstack.exr import read_channels, write_channels
+    from shiftstack.io.exr import read_channels, write_channels
 
     ch = read_channels(path)
     del ch[name]
@@ -208,6 +219,7 @@ def test_hostile_stacks_get_one_clean_line(tmp_path, case, command):
     assert r.stderr.count("\n") == 1 and r.stderr.startswith(f"shiftstack {command}: error: ")
     assert "Traceback" not in r.stderr and r.stdout == ""
     assert str(d) in r.stderr or "stack.json" in r.stderr
+    assert SAYS.get(case, "") in r.stderr
     assert not (tmp_path / "o.exr").exists()
 
 

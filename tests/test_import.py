@@ -11,7 +11,7 @@ import OpenEXR
 import pytest
 
 import shiftstack
-from shiftstack.importers import import_frames
+from shiftstack.io.importers import import_frames
 
 H, W = 6, 7
 

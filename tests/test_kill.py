@@ -14,12 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import synthetic_stack
 from PIL import Image
 
 import shiftstack
-from shiftstack.exr import read_channels
-from shiftstack.stream import denoise_stack_dir
+from shiftstack.io.exr import read_channels
+from shiftstack.outofcore import denoise_stack_dir
+
+from conftest import synthetic_stack
 
 pytestmark = pytest.mark.slow
 
@@ -97,7 +98,7 @@ def big_stack(tmp_path_factory):
     # Large enough that denoising takes a few seconds, so kills land mid-run.
     s = synthetic_stack(k=8, h=400, w=300, seed=11)
     d = tmp_path_factory.mktemp("big") / "stack"
-    s.save(d)
+    shiftstack.save_stack(s, d)
     return d
 
 
@@ -105,7 +106,7 @@ def test_denoise_killed_at_random_leaves_old_or_complete_outputs(tmp_path, big_s
     rng = random.Random(3)
     out, png = tmp_path / "o.exr", tmp_path / "o.png"
     want = tmp_path / "want.exr"
-    denoise_stack_dir(big_stack, out=want, png=tmp_path / "want.png", tile_rows=32)
+    denoise_stack_dir(big_stack, out=want, png=tmp_path / "want.png", tile_rows=32, mode="shift")
     out.write_bytes(b"old exr")
     png.write_bytes(b"old png")
     cmd = [sys.executable, "-m", "shiftstack", "denoise", str(big_stack), "--out", str(out),
@@ -141,7 +142,7 @@ def test_preview_writer_killed_at_random_leaves_readable_previews(tmp_path, big_
            "--radius", "8"]
     full = timed(cmd)
     kills = 0
-    for i in range(8):
+    for _ in range(8):
         rc = kill_after(cmd, rng.uniform(0.05, 0.9) * full)
         kills += rc == -9
         pv = d / "preview"
@@ -157,6 +158,6 @@ def test_preview_writer_killed_at_random_leaves_readable_previews(tmp_path, big_
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert not litter(d)
-    want = shiftstack.denoise(shiftstack.load_stack(d), radius=8)
+    want = shiftstack.denoise(shiftstack.load_stack(d), radius=8, mode="shift")
     ch = read_channels(d / "preview" / "filtered.exr")
     np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)

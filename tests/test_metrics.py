@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from shiftstack import metrics
+from shiftstack.core import metrics
 
 
 def test_psnr_by_hand():

@@ -10,13 +10,14 @@ import time
 
 import numpy as np
 import pytest
-from conftest import synthetic_stack
 from PIL import Image
 
 import shiftstack
-from shiftstack.exr import read_channels, write_rgb
-from shiftstack.images import to_uint8
+from shiftstack.core.images import to_uint8
+from shiftstack.io.exr import read_channels, write_rgb
 from shiftstack.preview import read_progress, update_preview, watch
+
+from conftest import synthetic_stack
 
 
 def rgb(path):
@@ -27,19 +28,20 @@ def rgb(path):
 def test_update_preview_writes_the_images_over_the_frames_so_far(tmp_path):
     s = synthetic_stack(k=4, h=18, w=20, seed=3)
     d = tmp_path / "s"
-    s.subset([0, 1]).save(d)
-    rec = update_preview(d, radius=2)
+    shiftstack.save_stack(s.subset([0, 1]), d)
+    rec = update_preview(d, radius=2, mode="shift")
     assert rec["frames_done"] == 2 and rec["metrics"] is None and rec["reference"] is None
     two = s.subset([0, 1])
     pv = d / "preview"
-    np.testing.assert_array_equal(rgb(pv / "filtered.exr"), shiftstack.denoise(two, radius=2).hdr)
+    np.testing.assert_array_equal(rgb(pv / "filtered.exr"),
+                                  shiftstack.denoise(two, radius=2, mode="shift").hdr)
     np.testing.assert_array_equal(rgb(pv / "average.exr"), two.average())
     np.testing.assert_array_equal(np.asarray(Image.open(pv / "filtered.png")),
-                                  to_uint8(shiftstack.denoise(two, radius=2).ldr))
+                                  to_uint8(shiftstack.denoise(two, radius=2, mode="shift").ldr))
     # A reference appears, and two more frames: metrics, and a history of both updates.
     write_rgb(d / "reference.exr", s.average())
-    s.save(d)
-    rec = update_preview(d, radius=2)
+    shiftstack.save_stack(s, d)
+    rec = update_preview(d, radius=2, mode="shift")
     assert rec["frames_done"] == 4 and rec["reference"] == "reference.exr"
     m = rec["metrics"]
     assert set(m) == {"average", "filtered"}
@@ -53,9 +55,9 @@ def test_update_preview_writes_the_images_over_the_frames_so_far(tmp_path):
 
 def test_a_reference_of_another_size_is_noted_not_fatal(tmp_path):
     s = synthetic_stack(k=2, h=10, w=12, seed=1)
-    s.save(tmp_path / "s")
+    shiftstack.save_stack(s, tmp_path / "s")
     write_rgb(tmp_path / "s" / "reference.exr", np.zeros((5, 5, 3), np.float32))
-    rec = update_preview(tmp_path / "s")
+    rec = update_preview(tmp_path / "s", mode="shift")
     assert rec["metrics"] is None and "reference is 5x5" in rec["note"]
 
 
@@ -68,7 +70,7 @@ def test_watch_follows_frames_as_they_arrive(tmp_path):
         for n in (1, 2, 3):
             sub = s.subset(list(range(n)))
             sub.metadata["frames_planned"] = 3
-            sub.save(d)
+            shiftstack.save_stack(sub, d)
             deadline = time.monotonic() + 60
             while time.monotonic() < deadline:
                 rec = read_progress(d)
@@ -88,7 +90,7 @@ def test_watch_follows_frames_as_they_arrive(tmp_path):
 
 def test_watch_once_from_the_command_line(tmp_path):
     s = synthetic_stack(k=2, h=8, w=8, seed=2)
-    s.save(tmp_path / "s")
+    shiftstack.save_stack(s, tmp_path / "s")
     r = subprocess.run([sys.executable, "-m", "shiftstack", "watch", str(tmp_path / "s"), "--once"],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import synthetic_stack
 
 import shiftstack
+
+from conftest import synthetic_stack
 
 
 @pytest.mark.parametrize("mode", ["shift", "noshift"])
@@ -24,7 +25,7 @@ def test_one_frame_with_huge_range_scales_is_a_gaussian_blur():
     s = shiftstack.Stack(s.color, s.albedo, s.normal, s.depth, np.zeros((1, 2)))
     radius, sigma = 2, 1.3
     r = shiftstack.denoise(s, radius=radius, sigma=sigma, k_tex=1e9, k_col=1e9, z_max=1e9,
-                           n_max=1e9)
+                           n_max=1e9, mode="shift")
     img = s.color[0].astype(np.float64)
     h, w, _ = img.shape
     want = np.zeros_like(img)
@@ -43,8 +44,8 @@ def test_permuting_frames_permutes_filtered_frames():
     perm = np.array([3, 0, 4, 2, 1])
     p = shiftstack.Stack(s.color[perm], s.albedo[perm], s.normal[perm], s.depth[perm],
                          s.offsets[perm])
-    a = shiftstack.denoise(s, k_col=0.7)
-    b = shiftstack.denoise(p, k_col=0.7)
+    a = shiftstack.denoise(s, k_col=0.7, mode="shift")
+    b = shiftstack.denoise(p, k_col=0.7, mode="shift")
     np.testing.assert_allclose(b.frames, a.frames[perm], rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(b.hdr, a.hdr, rtol=1e-6, atol=1e-7)
 
@@ -81,7 +82,7 @@ def test_nonfinite_samples_are_replaced_and_counted():
     s.color[0, 0, 0, 0] = np.nan
     s.color[1, 2, 2] = [np.inf, -np.inf, np.nan]
     s.color[2, 3, 3, 2] = -np.inf
-    r = shiftstack.denoise(s)
+    r = shiftstack.denoise(s, mode="shift")
     assert r.nonfinite == 3
     assert np.isfinite(r.hdr).all() and np.isfinite(r.frames).all()
     assert r.ldr.min() >= 0.0 and r.ldr.max() <= 1.0
@@ -91,7 +92,7 @@ def test_outlier_is_damped_and_edges_kept():
     """Tone-mapping before averaging caps the firefly's share at 1/K of the white point,
     where the tone-mapped average of the frames saturates; the albedo edge stays."""
     s = synthetic_stack(k=8, h=16, w=16, seed=10)
-    r = shiftstack.denoise(s, k_col=1.0)
+    r = shiftstack.denoise(s, k_col=1.0, mode="shift")
     avg = s.average()
     fy, fx = 8, 16 // 3
     noisy_ldr = shiftstack.tonemap(avg)[fy, fx]
@@ -129,8 +130,8 @@ def test_tonemap_operators_match_their_formulas():
 
 def test_progress_bar_path_gives_the_same_result(capsys):
     s = synthetic_stack(k=3, h=9, w=8, seed=12)
-    quiet = shiftstack.denoise(s, k_col=0.5)
-    shown = shiftstack.denoise(s, k_col=0.5, progress=True)
+    quiet = shiftstack.denoise(s, k_col=0.5, mode="shift")
+    shown = shiftstack.denoise(s, k_col=0.5, progress=True, mode="shift")
     assert quiet.frames.tobytes() == shown.frames.tobytes()
     assert "27/27" in capsys.readouterr().err
 
@@ -138,4 +139,4 @@ def test_progress_bar_path_gives_the_same_result(capsys):
 def test_progress_bar_path_raises_the_cores_errors():
     s = synthetic_stack(k=2, h=4, w=4)
     with pytest.raises(ValueError, match="radius"):
-        shiftstack.denoise(s, radius=1000, progress=True)
+        shiftstack.denoise(s, radius=1000, progress=True, mode="shift")

@@ -9,10 +9,11 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import shared_scenes
 
 import shiftstack
-from shiftstack.exr import read_channels
+from shiftstack.io.exr import read_channels
+
+from conftest import shipped_scenes
 
 pytestmark = pytest.mark.render
 
@@ -44,7 +45,7 @@ def _crossing(profile):
 
 @pytest.fixture(scope="module")
 def mi_renderer():
-    from shiftstack.mitsuba.driver import MitsubaRenderer
+    from shiftstack.render.mitsuba.driver import MitsubaRenderer
 
     return MitsubaRenderer
 
@@ -91,9 +92,9 @@ def test_width_alone_keeps_the_aspect_ratio(mi_renderer):
 
 
 def test_a_scene_that_fixes_its_film_size_is_overridden(mi_renderer):
-    scenes = shared_scenes()
+    scenes = shipped_scenes()
     if scenes is None or not (scenes / "classroom" / "scene.xml").is_file():
-        pytest.skip("../shared/scenes/classroom not present (set SHIFTSTACK_SCENES)")
+        pytest.skip("scenes/classroom not present (set SHIFTSTACK_SCENES)")
     r = mi_renderer(str(scenes / "classroom" / "scene.xml"), width=24)
     f = r.render_frame((0.25, -0.25), 1, [3])
     assert f.color.shape[1] == 24 and f.color.shape[0] == r.height

@@ -8,17 +8,18 @@ import os
 import numpy as np
 import OpenEXR
 import pytest
-from conftest import synthetic_stack
 
 import shiftstack
-from shiftstack.stackdir import FRAME_CHANNELS
+from shiftstack.io.stackdir import FRAME_CHANNELS
+
+from conftest import synthetic_stack
 
 
 def _save(tmp_path, k=3):
     s = synthetic_stack(k=k, h=6, w=7, seed=20)
     s.metadata["scene"] = {"name": "synthetic"}
     d = tmp_path / "stack"
-    s.save(d)
+    shiftstack.save_stack(s, d)
     return s, d
 
 
@@ -146,7 +147,7 @@ def test_missing_channels_are_listed(tmp_path):
 def test_frames_of_different_sizes(tmp_path):
     _, d = _save(tmp_path)
     other = synthetic_stack(k=1, h=5, w=7, seed=1)
-    other.save(tmp_path / "other")
+    shiftstack.save_stack(other, tmp_path / "other")
     (d / "frame_0002.exr").write_bytes((tmp_path / "other" / "frame_0000.exr").read_bytes())
     with pytest.raises(shiftstack.StackFormatError, match="frame_0002.exr: frame is 7x5 pixels"):
         shiftstack.load_stack(d)

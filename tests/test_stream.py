@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import synthetic_stack
 from PIL import Image
 
 import shiftstack
 from shiftstack import _core
+from shiftstack.core.images import to_uint8, tonemap
+from shiftstack.core.metrics import psnr, relmse
 from shiftstack.errors import StackFormatError
-from shiftstack.exr import RowReader, RowWriter, read_channels, write_rgb
-from shiftstack.images import to_uint8, tonemap
-from shiftstack.metrics import psnr, relmse
-from shiftstack.stream import StackFiles, denoise_stack_dir
+from shiftstack.io.exr import RowReader, RowWriter, read_channels, write_rgb
+from shiftstack.outofcore import StackFiles, denoise_stack_dir
+
+from conftest import synthetic_stack
 
 BAND = _core.BAND_ROWS
 
@@ -30,7 +31,7 @@ def tall(tmp_path_factory):
     s.color[1, 40, 3] = np.nan
     s.normal[2, 70, 5, 1] = np.inf
     d = tmp_path_factory.mktemp("tall") / "stack"
-    s.save(d)
+    shiftstack.save_stack(s, d)
     return shiftstack.load_stack(d), d
 
 
@@ -60,7 +61,7 @@ def test_thread_counts_and_reruns_give_the_same_bits(tmp_path, tall):
     _, d = tall
     outs = []
     for i, threads in enumerate([1, 2, 0, 1]):
-        denoise_stack_dir(d, out=tmp_path / f"{i}.exr", threads=threads, tile_rows=BAND)
+        denoise_stack_dir(d, out=tmp_path / f"{i}.exr", threads=threads, tile_rows=BAND, mode="shift")
         outs.append(rgb(tmp_path / f"{i}.exr"))
     for o in outs[1:]:
         np.testing.assert_array_equal(o, outs[0])
@@ -72,11 +73,11 @@ def test_noisy_png_and_metrics_match_the_whole_image(tmp_path, tall):
     ref[~np.isfinite(ref)] = 0.0
     write_rgb(tmp_path / "ref.exr", ref)
     got = denoise_stack_dir(d, noisy_png=tmp_path / "noisy.png", reference=tmp_path / "ref.exr",
-                            tile_rows=BAND)
+                            tile_rows=BAND, mode="shift")
     average = s.average()
     noisy = tonemap(average)
     np.testing.assert_array_equal(np.asarray(Image.open(tmp_path / "noisy.png")), to_uint8(noisy))
-    want = shiftstack.denoise(s)
+    want = shiftstack.denoise(s, mode="shift")
     ref_ldr = tonemap(ref)
     m = got.metrics
     assert m["average"]["psnr"] == pytest.approx(psnr(noisy, ref_ldr), rel=1e-9)
@@ -89,10 +90,10 @@ def test_depth_scale_comes_from_every_frame_and_strip(tmp_path):
     s = synthetic_stack(k=3, h=2 * BAND + 3, w=6, seed=9)
     s.depth[2, 2 * BAND + 1, 4] = 50.0  # the largest depth: last frame, last strip
     s.depth[0, 5, 5] = np.inf
-    s.save(tmp_path / "s")
+    shiftstack.save_stack(s, tmp_path / "s")
     assert StackFiles(tmp_path / "s").depth_scale(BAND) == 50.0
     s.depth[:] = np.inf
-    s.save(tmp_path / "misses")
+    shiftstack.save_stack(s, tmp_path / "misses")
     assert StackFiles(tmp_path / "misses").depth_scale(BAND) == 1.0
 
 
@@ -107,31 +108,32 @@ def test_a_failure_leaves_earlier_outputs_and_no_temporary_files(tmp_path, tall)
     frame = bad / "frame_0002.exr"
     frame.write_bytes(frame.read_bytes()[: frame.stat().st_size // 2])  # truncated
     with pytest.raises(StackFormatError, match="frame_0002.exr"):
-        denoise_stack_dir(bad, out=out, png=tmp_path / "o.png", tile_rows=BAND)
+        denoise_stack_dir(bad, out=out, png=tmp_path / "o.png", tile_rows=BAND, mode="shift")
     assert out.read_bytes() == b"old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad", "o.exr"]
 
 
 def test_frames_are_checked_before_any_work(tmp_path):
     small = synthetic_stack(k=2, h=10, w=12, seed=1)
-    small.save(tmp_path / "a")
+    shiftstack.save_stack(small, tmp_path / "a")
     other = synthetic_stack(k=1, h=10, w=11, seed=1)
-    other.save(tmp_path / "b")
+    shiftstack.save_stack(other, tmp_path / "b")
     (tmp_path / "b" / "frame_0000.exr").replace(tmp_path / "a" / "frame_0001.exr")
-    with pytest.raises(StackFormatError, match=r"frame_0001.exr: frame is 11x10 pixels, the manifest says 12x10"):
-        denoise_stack_dir(tmp_path / "a", out=tmp_path / "o.exr")
+    with pytest.raises(StackFormatError,
+                       match=r"frame_0001.exr: frame is 11x10 pixels, the manifest says 12x10"):
+        denoise_stack_dir(tmp_path / "a", out=tmp_path / "o.exr", mode="shift")
     assert not (tmp_path / "o.exr").exists()
-    small.save(tmp_path / "c")
+    shiftstack.save_stack(small, tmp_path / "c")
     write_rgb(tmp_path / "ref.exr", np.zeros((9, 12, 3), np.float32))
     with pytest.raises(StackFormatError, match="reference is 12x9 pixels, expected 12x10"):
-        denoise_stack_dir(tmp_path / "c", reference=tmp_path / "ref.exr")
+        denoise_stack_dir(tmp_path / "c", reference=tmp_path / "ref.exr", mode="shift")
 
 
 def test_bad_tile_rows_are_refused(tall):
     _, d = tall
     for bad in (0, -3, 2.5, True):
         with pytest.raises(ValueError, match="tile_rows"):
-            denoise_stack_dir(d, tile_rows=bad)
+            denoise_stack_dir(d, tile_rows=bad, mode="shift")
 
 
 def test_row_reader_and_writer_round_trip(tmp_path):

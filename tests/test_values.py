@@ -6,11 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import synthetic_stack
-from reference import reference_denoise
 
 import shiftstack
 from shiftstack import _core
+
+from conftest import synthetic_stack
+from reference import reference_denoise
 
 CASES = {
     "nan": lambda s: s.color.__setitem__((1, 5, 5, 0), np.nan),
@@ -20,7 +21,8 @@ CASES = {
     "huge-one-frame": lambda s: s.color.__setitem__((1, 5, 5), 3e38),
     "huge-all-frames": lambda s: s.color.__setitem__((slice(None), 5, 5), 3e38),
     "huge-block-mixed-sign": lambda s: (s.color.__setitem__((slice(None), slice(3, 8), slice(3, 8)), 3e38),
-                                        s.color.__setitem__((slice(None, None, 2), slice(3, 8), slice(3, 8)), -3e38)),
+                                        s.color.__setitem__((slice(None, None, 2), slice(3, 8),
+                                                             slice(3, 8)), -3e38)),
     "just-below-limit": lambda s: s.color.__setitem__((slice(None), slice(3, 8), slice(3, 8)), 0.99e18),
     "zero-normals": lambda s: s.normal.__setitem__(slice(None), 0.0),
     "long-normals": lambda s: s.normal.__imul__(1e30),
@@ -56,7 +58,7 @@ def test_unusable_colours_are_black_and_counted():
     s.color[3, 7, 7] = [0, 0, -np.inf]
     s.color[0, 8, 8] = [0.99e18, 0, 0]  # usable
     assert _core.COLOR_MAX == np.float32(1e18)
-    r = shiftstack.denoise(s)
+    r = shiftstack.denoise(s, mode="shift")
     assert r.nonfinite == 3
     want = reference_denoise(s.color, s.albedo, s.normal, s.depth, s.offsets, mode="shift")
     assert want["nonfinite"] == 3

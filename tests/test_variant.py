@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from shiftstack.errors import DependencyError
-from shiftstack.mitsuba import variant
+from shiftstack.render.mitsuba import variant
 
 
 def test_scalar_when_requested(monkeypatch):

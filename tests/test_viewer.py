@@ -17,9 +17,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import synthetic_stack
 
+import shiftstack
 from shiftstack.viewer import serve
+
+from conftest import synthetic_stack
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")
@@ -47,7 +49,7 @@ def wait_for(cond, timeout=120, what="condition"):
 def served(tmp_path):
     s = synthetic_stack(k=3, h=20, w=24, seed=4)
     d = tmp_path / "stack"
-    s.save(d)
+    shiftstack.save_stack(s, d)
     (tmp_path / "secret.txt").write_text("not for the page")
     box = {}
     t = threading.Thread(target=serve, args=(d,), daemon=True,
@@ -87,7 +89,7 @@ def test_events_announce_a_new_frame(served):
     first = req.readline() + req.readline()
     assert first.startswith(b"event: update")
     # A new frame in the manifest changes the token.
-    s.subset([0, 1, 2, 0]).save(d)
+    shiftstack.save_stack(s.subset([0, 1, 2, 0]), d)
     for _ in range(200):
         line = req.readline()
         if line.startswith(b"data:") and line.split()[1] not in first:

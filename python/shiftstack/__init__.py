@@ -1,23 +1,27 @@
 """shiftstack: a Monte Carlo denoiser for stacks of sub-pixel-shifted frames.
 
 Render K frames of N/K samples, each with the image plane shifted by a sub-pixel offset,
-then filter every frame with a cross-bilateral filter whose window spans all K frames,
-tone-map and average (Nikerova, Frolov, Voloboy).
+then denoise them together: mode "adaptive" (the default) uses the K frames as independent
+estimates for a noise-aware filter chosen per pixel; mode "shift" is the paper's 3D-window
+cross-bilateral filter (Nikerova, Frolov, Voloboy).
 
     >>> import shiftstack
     >>> stack = shiftstack.load_stack("out/demo/stack")
-    >>> result = shiftstack.denoise(stack, radius=3)
+    >>> result = shiftstack.denoise(stack)                  # mode "adaptive"
+    >>> paper = shiftstack.denoise(stack, mode="shift", radius=3)
     >>> result.ldr.shape
 """
 
 from __future__ import annotations
 
 from ._core import WEIGHT_MIN
-from .denoise import DEFAULTS, Result, denoise, kernels
+from .core.denoise import Result, denoise
+from .core.images import tonemap
+from .core.params import DEFAULTS, kernels
+from .core.stack import Stack, hammersley, make_offsets, none_offsets
 from .errors import DependencyError, RenderError, ShiftstackError, StackFormatError
-from .images import tonemap, write_png
-from .stack import Stack, hammersley, make_offsets, none_offsets
-from .stackdir import load_stack
+from .io.png import write_png
+from .io.stackdir import load_stack, save_stack
 
 __version__ = "0.1.0"
 
@@ -36,6 +40,7 @@ __all__ = [
     "load_stack",
     "make_offsets",
     "none_offsets",
+    "save_stack",
     "tonemap",
     "write_png",
     "__version__",

@@ -1,4 +1,7 @@
-"""Type stubs of the compiled core (crates/shiftstack-py). Use the `shiftstack` API instead."""
+"""Type stubs of the compiled core (crates/shiftstack-py). Use the `shiftstack` API instead.
+
+The filter parameters have no defaults here: the core defines them once (`defaults()`), and
+every caller passes them all (`shiftstack.core.params.validate_params`)."""
 
 from typing import Any
 
@@ -30,25 +33,27 @@ def denoise(
     depth: npt.NDArray[np.float32],
     offsets: npt.NDArray[np.float64],
     *,
-    mode: str = "shift",
-    radius: int = 3,
-    sigma: float | None = None,
-    k_tex: float = 0.002,
-    k_col: float = 0.1,
-    z_max: float = 0.1,
-    n_max: float = 0.1,
-    k_s: float = 0.1,
-    tonemap: str = "srgb",
-    exposure: float = 1.0,
-    color_space: str = "hdr",
+    mode: str,
+    radius: int,
+    sigma: float | None,
+    k_tex: float,
+    k_col: float,
+    z_max: float,
+    n_max: float,
+    k_s: float,
+    tonemap: str,
+    exposure: float,
+    color_space: str,
+    search_radius: int,
     threads: int = 0,
     progress: Progress | None = None,
     kernel: str = "auto",
     strip: tuple[int, int, int, int, float] | None = None,
-    search_radius: int = 7,
     keep_frames: bool = True,
 ) -> dict[str, Any]: ...
-def halo(mode: str, radius: int = 3, search_radius: int = 7) -> int: ...
+def halo(mode: str, radius: int, search_radius: int) -> int: ...
+def defaults() -> dict[str, Any]: ...
+def choices() -> dict[str, list[str]]: ...
 def kernels() -> tuple[list[str], str]: ...
 def clock_hz(iterations: int = 200_000, rounds: int = 5) -> float | None: ...
 def depth_max(depth: npt.NDArray[np.float32]) -> float: ...

@@ -1,4 +1,4 @@
-"""Progressive previews (METHOD.md section 5): after each finished frame, the plain average
+"""Progressive previews (docs/method.md section 5): after each finished frame, the plain average
 and the filtered image over the frames so far, and how they compare with a reference.
 
 Everything goes to `DIR/preview/`, each file replaced atomically (a reader sees the old
@@ -9,7 +9,7 @@ file or the new one, never half of one):
 - `progress.json`: frames done and planned, times, PSNR / relMSE / FLIP against
   `reference.exr` where it exists, and the history of earlier updates.
 
-The filter runs out of core (`stream.denoise_stack_dir`), so previews of big frames stay in
+The filter runs out of core (`outofcore.denoise_stack_dir`), so previews of big frames stay in
 bounded memory. FLIP needs whole images and is computed up to `FLIP_MAX_PIXELS`.
 """
 
@@ -24,16 +24,20 @@ from typing import Any
 
 import numpy as np
 
-from .atomic import remove_stale_temporaries, write_text_atomic
+from .core.images import tonemap as tm
+from .core.metrics import flip
 from .errors import ShiftstackError, StackFormatError
-from .stackdir import MANIFEST, read_manifest, stack_dir
+from .io.atomic import remove_stale_temporaries, write_text_atomic
+from .io.exr import RowReader, read_channels
+from .io.stackdir import MANIFEST, read_manifest, stack_dir
+from .outofcore import denoise_stack_dir
+from .render import REFERENCE_FILE
 
 __all__ = ["PREVIEW_DIR", "PROGRESS_FILE", "FLIP_MAX_PIXELS", "update_preview", "watch",
-           "read_progress", "stack_state"]
+           "read_progress", "stack_state", "preview_after_frame"]
 
 PREVIEW_DIR = "preview"
 PROGRESS_FILE = "progress.json"
-REFERENCE_FILE = "reference.exr"
 FORMAT = "shiftstack-preview"
 #: FLIP of larger previews is skipped (it needs whole images and takes seconds per MP).
 FLIP_MAX_PIXELS = 4 << 20
@@ -57,7 +61,7 @@ def stack_state(path: str | os.PathLike[str]) -> tuple[Any, ...] | None:
         m = read_manifest(d)
     except StackFormatError:
         return None
-    files = []
+    files: list[tuple[str, int | None, int | None]] = []
     for f in [*(e.file for e in m.frames), REFERENCE_FILE]:
         try:
             st = (d / f).stat()
@@ -69,10 +73,6 @@ def stack_state(path: str | os.PathLike[str]) -> tuple[Any, ...] | None:
 
 def _flip_pair(ref_path: Path, images: dict[str, Path], tonemap: str, exposure: float
                ) -> dict[str, float]:
-    from .exr import read_channels
-    from .images import tonemap as tm
-    from .metrics import flip
-
     def ldr(p: Path) -> np.ndarray:
         ch = read_channels(p)
         return tm(np.stack([ch["R"], ch["G"], ch["B"]], axis=-1), tonemap, exposure)
@@ -85,9 +85,6 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
                    tile_rows: int | None = None, **params: Any) -> dict[str, Any]:
     """Filters the frames a stack has so far and rewrites its previews; returns the new
     progress record (also written to `preview/progress.json`)."""
-    from .exr import RowReader
-    from .stream import denoise_stack_dir
-
     d = stack_dir(path)
     state = stack_state(d)
     m = read_manifest(d)
@@ -162,7 +159,8 @@ def _complete(d: Path) -> bool:
     except StackFormatError:
         return False
     planned = m.extra.get("frames_planned", len(m.frames))
-    render = m.extra.get("render") if isinstance(m.extra.get("render"), dict) else {}
+    prior = m.extra.get("render")
+    render: dict[str, Any] = prior if isinstance(prior, dict) else {}
     wants_ref = bool(render.get("reference_spp"))
     return len(m.frames) >= planned and (not wants_ref or (d / REFERENCE_FILE).is_file())
 
@@ -205,3 +203,18 @@ def _log_record(log: Any, rec: dict[str, Any]) -> None:
     score = (f", PSNR average {m['average']['psnr']:.2f} dB, filtered "
              f"{m['filtered']['psnr']:.2f} dB" if m else "")
     log(f"preview: {rec['frames_done']}/{rec['frames_planned']} frames{score}")
+
+
+def preview_after_frame(log: Any = None, **params: Any) -> Any:
+    """An `on_frame` callback for `render_stack` that rewrites the previews (with the filter
+    `params`). Previews are a view of the frames, which are already safe on disk: a failure
+    to make one is reported through `log`, and the render goes on."""
+    log = log or (lambda msg: print(msg, file=sys.stderr))
+
+    def on_frame(out: Path) -> None:
+        try:
+            update_preview(out, **params)
+        except (ShiftstackError, ValueError, OSError) as e:
+            log(f"preview not updated: {e}")
+
+    return on_frame

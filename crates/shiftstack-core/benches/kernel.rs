@@ -34,11 +34,7 @@ fn synthetic(k: usize, n: usize) -> Synthetic {
         albedo: vec![0.5; px * 3],
         normal,
         depth: vec![1.0; px],
-        offsets: offsets::hammersley(k)
-            .unwrap()
-            .into_iter()
-            .map(|o| [o[0] as f32, o[1] as f32])
-            .collect(),
+        offsets: offsets::hammersley(k).unwrap().into_iter().map(|o| [o[0] as f32, o[1] as f32]).collect(),
     }
 }
 
@@ -47,7 +43,8 @@ fn bench_paths(c: &mut Criterion) {
     group.sample_size(10);
     for (k, n) in [(4, 64), (16, 32)] {
         let s = synthetic(k, n);
-        let view = StackView::new(s.k, s.n, s.n, &s.color, &s.albedo, &s.normal, &s.depth, &s.offsets).unwrap();
+        let view =
+            StackView::new(s.k, s.n, s.n, &s.color, &s.albedo, &s.normal, &s.depth, &s.offsets).unwrap();
         group.throughput(Throughput::Elements((k * k * 49 * n * n) as u64));
         let mut paths = vec![KernelPath::Reference];
         paths.extend(Isa::available().into_iter().map(KernelPath::Fast));
@@ -67,7 +64,8 @@ fn bench_adaptive(c: &mut Criterion) {
     group.sample_size(10);
     for (k, n) in [(4, 64), (16, 64)] {
         let s = synthetic(k, n);
-        let view = StackView::new(s.k, s.n, s.n, &s.color, &s.albedo, &s.normal, &s.depth, &s.offsets).unwrap();
+        let view =
+            StackView::new(s.k, s.n, s.n, &s.color, &s.albedo, &s.normal, &s.depth, &s.offsets).unwrap();
         group.throughput(Throughput::Elements((n * n) as u64));
         for isa in Isa::available() {
             let exec = Exec { threads: 1, kernel: Some(KernelPath::Fast(isa)), ..Exec::default() };

@@ -1,5 +1,5 @@
-//! Latency and throughput of the instructions that bound mode shift's kernel (README,
-//! "Performance"): 16-lane fused multiply-add and square root, in ticks of the time-stamp
+//! Latency and throughput of the instructions that bound mode shift's kernel
+//! (docs/performance.md, "What bounds mode shift"): 16-lane fused multiply-add and square root, in ticks of the time-stamp
 //! counter and in core cycles (by `measured_clock_hz`). x86-64 with AVX-512F only.
 //! The loops are assembly: AVX-512 intrinsics are stable only from Rust 1.89 (the crate's
 //! minimum is 1.80), and lane-by-lane loops over arrays kept them in memory, timing the
@@ -107,8 +107,11 @@ mod timings {
         let (t0, i0) = (unsafe { _rdtsc() }, std::time::Instant::now());
         while i0.elapsed().as_millis() < 100 {}
         let tsc_hz = (unsafe { _rdtsc() } - t0) as f64 / i0.elapsed().as_secs_f64();
-        println!("time-stamp counter {:.2} GHz, core clock {}", tsc_hz / 1e9,
-                 hz.map_or("not measured".into(), |h| format!("{:.2} GHz (measured_clock_hz)", h / 1e9)));
+        println!(
+            "time-stamp counter {:.2} GHz, core clock {}",
+            tsc_hz / 1e9,
+            hz.map_or("not measured".into(), |h| format!("{:.2} GHz (measured_clock_hz)", h / 1e9))
+        );
         for (name, t) in rows {
             let cycles = hz.map_or(String::new(), |h| format!(", {:.2} core cycles", t * h / tsc_hz));
             println!("{name}: {t:.2} ticks per instruction{cycles}");

@@ -6,12 +6,7 @@
 pub enum Error {
     /// A buffer has the wrong length for the stack dimensions it is described with.
     #[error("{buffer} has {actual} values, expected {expected} ({shape})")]
-    BufferSize {
-        buffer: &'static str,
-        actual: usize,
-        expected: usize,
-        shape: String,
-    },
+    BufferSize { buffer: &'static str, actual: usize, expected: usize, shape: String },
     /// A stack dimension (frames, width, height) is zero or too large.
     #[error("invalid stack size: {0}")]
     Dimension(String),
@@ -29,8 +24,5 @@ pub enum Error {
 pub type Result<T> = std::result::Result<T, Error>;
 
 pub(crate) fn param(name: &'static str, why: impl Into<String>) -> Error {
-    Error::Parameter {
-        name,
-        why: why.into(),
-    }
+    Error::Parameter { name, why: why.into() }
 }

@@ -5,36 +5,28 @@
 //!
 //! The crate has no Python in it; `shiftstack-py` binds it. Entry point: [`denoise`].
 
-pub mod adaptive;
-pub mod clock;
-pub mod denoise;
-pub mod error;
-pub mod exec;
-pub mod features;
-pub mod filter;
-pub mod kernel;
-pub mod noshift;
+mod error;
+mod kernels;
 pub mod offsets;
-pub mod params;
-pub mod reconstruct;
-pub mod shift;
-pub mod simd;
-pub mod stack;
-pub mod tiles;
-pub mod tonemap;
+mod params;
+mod pipeline;
+mod stack;
+mod tonemap;
+mod util;
 
-pub use denoise::{average, denoise, denoise_rows, denoise_with, Denoised, Frames};
-pub use features::{depth_max, depth_scale, COLOR_MAX};
-pub use filter::{input_rows, BAND_ROWS};
 pub use error::{Error, Result};
-pub use exec::{Exec, Progress};
-pub use kernel::{KernelPath, WEIGHT_MIN};
-pub use simd::Isa;
-pub use adaptive::AdaptiveParams;
-pub use clock::measured_clock_hz;
-pub use params::{ColorSpace, FilterParams, Mode};
-pub use stack::StackView;
+pub use kernels::adaptive::AdaptiveParams;
+pub use kernels::features::{depth_max, depth_scale, COLOR_MAX};
+pub use kernels::WEIGHT_MIN;
+pub use params::{ColorSpace, FilterParams, Mode, MAX_RADIUS};
+pub use pipeline::bands::BAND_ROWS;
+pub use pipeline::denoise::{average, denoise, denoise_rows, denoise_with, Denoised, Frames};
+pub use pipeline::tiles::strips;
+pub use stack::{input_rows, StackView};
 pub use tonemap::{Operator, Tonemap};
+pub use util::clock::measured_clock_hz;
+pub use util::exec::{Exec, Progress};
+pub use util::simd::{Isa, KernelPath};
 
 #[cfg(test)]
 mod tests;

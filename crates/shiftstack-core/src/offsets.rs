@@ -1,4 +1,4 @@
-//! Sub-pixel offsets of the frames of a stack (METHOD.md section 1).
+//! Sub-pixel offsets of the frames of a stack (docs/method.md section 1).
 //!
 //! An offset `(ox, oy)` is in pixels, each component in [-0.5, 0.5): frame k's pixel (x, y)
 //! integrates the footprint centred at `(x + 0.5 + ox, y + 0.5 + oy)` of the common image plane.
@@ -19,10 +19,7 @@ fn check_count(k: usize) -> Result<()> {
         return Err(param("frames", "a stack needs at least one frame (K = 0)"));
     }
     if k > MAX_FRAMES {
-        return Err(param(
-            "frames",
-            format!("K = {k} is more than the supported {MAX_FRAMES} frames"),
-        ));
+        return Err(param("frames", format!("K = {k} is more than the supported {MAX_FRAMES} frames")));
     }
     Ok(())
 }
@@ -30,14 +27,7 @@ fn check_count(k: usize) -> Result<()> {
 /// The K-point Hammersley set, centred: `o_k = (k / K, radical_inverse_base2(k)) - 0.5`.
 pub fn hammersley(k: usize) -> Result<Vec<[f64; 2]>> {
     check_count(k)?;
-    Ok((0..k)
-        .map(|i| {
-            [
-                i as f64 / k as f64 - 0.5,
-                radical_inverse_base2(i as u32) - 0.5,
-            ]
-        })
-        .collect())
+    Ok((0..k).map(|i| [i as f64 / k as f64 - 0.5, radical_inverse_base2(i as u32) - 0.5]).collect())
 }
 
 /// K zero offsets: the paper's limiting case without shifts (section 6).
@@ -59,10 +49,7 @@ mod tests {
     #[test]
     fn hammersley_four() {
         let h = hammersley(4).unwrap();
-        assert_eq!(
-            h,
-            vec![[-0.5, -0.5], [-0.25, 0.0], [0.0, -0.25], [0.25, 0.25]]
-        );
+        assert_eq!(h, vec![[-0.5, -0.5], [-0.25, 0.0], [0.0, -0.25], [0.25, 0.25]]);
     }
 
     #[test]

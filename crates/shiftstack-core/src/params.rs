@@ -1,14 +1,15 @@
-//! Filter parameters (METHOD.md section 2) with the paper's defaults, validated once.
+//! Filter parameters (docs/method.md section 2) with the paper's defaults, validated once.
 
 use crate::error::{param, Result};
-use crate::adaptive::AdaptiveParams;
+use crate::kernels::adaptive::AdaptiveParams;
 use crate::tonemap::Tonemap;
 
 /// Largest window radius accepted: the window then has 201 x 201 pixels per frame.
 pub const MAX_RADIUS: usize = 100;
 
-/// Which filter runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which filter runs. The default is `Adaptive`: the mode the command line and the Python
+/// API run when none is named.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Mode {
     /// The 3D window over all shifted frames, then tone-map and average (sections 2, 3).
     Shift,
@@ -17,10 +18,22 @@ pub enum Mode {
     NoShift,
     /// Beyond the paper: variance-aware non-local means on the albedo-demodulated HDR
     /// average, candidates chosen per pixel by their estimated error (see `adaptive`).
+    #[default]
     Adaptive,
 }
 
 impl Mode {
+    /// Every mode, by its name.
+    pub const ALL: [Mode; 3] = [Mode::Adaptive, Mode::Shift, Mode::NoShift];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Shift => "shift",
+            Self::NoShift => "noshift",
+            Self::Adaptive => "adaptive",
+        }
+    }
+
     pub fn parse(name: &str) -> Result<Self> {
         match name {
             "shift" => Ok(Self::Shift),
@@ -44,6 +57,15 @@ pub enum ColorSpace {
 }
 
 impl ColorSpace {
+    pub const ALL: [ColorSpace; 2] = [ColorSpace::Hdr, ColorSpace::Tonemapped];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Hdr => "hdr",
+            Self::Tonemapped => "tonemapped",
+        }
+    }
+
     pub fn parse(name: &str) -> Result<Self> {
         match name {
             "hdr" => Ok(Self::Hdr),
@@ -132,14 +154,24 @@ impl FilterParams {
 
     /// The spatial standard deviation actually used.
     pub fn sigma(&self) -> f32 {
-        self.sigma
-            .unwrap_or((2 * self.radius + 1) as f32 / 4.0)
+        self.sigma.unwrap_or((2 * self.radius + 1) as f32 / 4.0)
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn names_parse_back() {
+        assert_eq!(Mode::default(), Mode::Adaptive);
+        for m in Mode::ALL {
+            assert_eq!(Mode::parse(m.name()).unwrap(), m);
+        }
+        for c in ColorSpace::ALL {
+            assert_eq!(ColorSpace::parse(c.name()).unwrap(), c);
+        }
+    }
 
     #[test]
     fn defaults_are_the_papers() {

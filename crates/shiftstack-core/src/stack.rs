@@ -1,5 +1,7 @@
 //! A borrowed, validated description of a stack of K frames.
 
+use std::ops::Range;
+
 use crate::error::{Error, Result};
 use crate::offsets::MAX_FRAMES;
 
@@ -31,12 +33,7 @@ fn check_len(buffer: &'static str, actual: usize, expected: usize, shape: String
     if actual == expected {
         Ok(())
     } else {
-        Err(Error::BufferSize {
-            buffer,
-            actual,
-            expected,
-            shape,
-        })
+        Err(Error::BufferSize { buffer, actual, expected, shape })
     }
 }
 
@@ -62,9 +59,7 @@ impl<'a> StackView<'a> {
             )));
         }
         if height == 0 || width == 0 {
-            return Err(Error::Dimension(format!(
-                "frames of {width}x{height} pixels are empty"
-            )));
+            return Err(Error::Dimension(format!("frames of {width}x{height} pixels are empty")));
         }
         if height > MAX_SIDE || width > MAX_SIDE {
             return Err(Error::Dimension(format!(
@@ -76,20 +71,11 @@ impl<'a> StackView<'a> {
         check_len("color", color.len(), pixels * 3, rgb.clone())?;
         check_len("albedo", albedo.len(), pixels * 3, rgb.clone())?;
         check_len("normal", normal.len(), pixels * 3, rgb)?;
-        check_len(
-            "depth",
-            depth.len(),
-            pixels,
-            format!("K={frames}, H={height}, W={width}"),
-        )?;
+        check_len("depth", depth.len(), pixels, format!("K={frames}, H={height}, W={width}"))?;
         check_len("offsets", offsets.len(), frames, format!("K={frames}, 2"))?;
         for (frame, o) in offsets.iter().enumerate() {
             if !(o[0].is_finite() && o[1].is_finite()) {
-                return Err(Error::Offset {
-                    frame,
-                    x: o[0],
-                    y: o[1],
-                });
+                return Err(Error::Offset { frame, x: o[0], y: o[1] });
             }
         }
         Ok(Self {
@@ -136,6 +122,40 @@ impl<'a> StackView<'a> {
         debug_assert!(self.rows().contains(&y));
         (j * self.height + (y - self.first_row)) * self.width + x
     }
+}
+
+/// The input rows that filtering image rows `out` needs: `out` and `radius` rows either side,
+/// clipped to the image.
+pub fn input_rows(out: &Range<usize>, radius: usize, image_height: usize) -> Range<usize> {
+    out.start.saturating_sub(radius)..(out.end + radius).min(image_height)
+}
+
+/// Checks that a strip holds [`input_rows`] of `out` for a window reaching `halo` rows,
+/// and that the stack-wide depth scale is usable; `what` names the work in the error.
+pub(crate) fn check_strip(
+    stack: &StackView,
+    out: &Range<usize>,
+    halo: usize,
+    depth_scale: f32,
+    what: &str,
+) -> Result<()> {
+    let h = stack.image_height;
+    let need = input_rows(out, halo, h);
+    if out.is_empty() || out.end > h || need.start < stack.first_row || need.end > stack.rows().end {
+        return Err(Error::Dimension(format!(
+            "{what} rows {}..{} of {h} needs input rows {}..{}; the strip holds rows {}..{}",
+            out.start,
+            out.end,
+            need.start,
+            need.end,
+            stack.first_row,
+            stack.rows().end
+        )));
+    }
+    if !(depth_scale.is_finite() && depth_scale > 0.0) {
+        return Err(crate::error::param("depth_scale", format!("must be finite and > 0, got {depth_scale}")));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

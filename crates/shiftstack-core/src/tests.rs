@@ -1,5 +1,7 @@
 //! Properties of the whole pipeline on small synthetic stacks.
 
+use crate::kernels::adaptive;
+use crate::pipeline::{bands, reconstruct, tiles};
 use crate::*;
 
 /// A tiny deterministic generator, so tests need no extra crate.
@@ -28,7 +30,13 @@ struct Owned {
 impl Owned {
     fn view(&self) -> StackView<'_> {
         StackView::new(
-            self.k, self.h, self.w, &self.color, &self.albedo, &self.normal, &self.depth,
+            self.k,
+            self.h,
+            self.w,
+            &self.color,
+            &self.albedo,
+            &self.normal,
+            &self.depth,
             &self.offsets,
         )
         .unwrap()
@@ -47,11 +55,7 @@ fn synthetic(k: usize, h: usize, w: usize, seed: u64) -> Owned {
         albedo: vec![0.0; n * 3],
         normal: vec![0.0; n * 3],
         depth: vec![0.0; n],
-        offsets: offsets::hammersley(k)
-            .unwrap()
-            .iter()
-            .map(|o| [o[0] as f32, o[1] as f32])
-            .collect(),
+        offsets: offsets::hammersley(k).unwrap().iter().map(|o| [o[0] as f32, o[1] as f32]).collect(),
     };
     for j in 0..k {
         for y in 0..h {
@@ -76,11 +80,7 @@ fn synthetic(k: usize, h: usize, w: usize, seed: u64) -> Owned {
 }
 
 fn params_wide() -> FilterParams {
-    FilterParams {
-        k_col: 5.0,
-        k_tex: 0.05,
-        ..Default::default()
-    }
+    FilterParams { k_col: 5.0, k_tex: 0.05, ..Default::default() }
 }
 
 #[test]
@@ -104,14 +104,7 @@ fn one_frame_with_wide_range_kernels_is_a_gaussian_blur() {
     s.offsets = vec![[0.0, 0.0]];
     // A miss sits at depth 1 + z_max and would be cut off; this test is about hits only.
     s.depth.iter_mut().for_each(|d| *d = 2.0);
-    let p = FilterParams {
-        radius: 2,
-        k_tex: 1e6,
-        k_col: 1e6,
-        z_max: 1e6,
-        n_max: 1e6,
-        ..Default::default()
-    };
+    let p = FilterParams { radius: 2, k_tex: 1e6, k_col: 1e6, z_max: 1e6, n_max: 1e6, ..Default::default() };
     let r = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap();
     let sigma = p.sigma() as f64;
     let (h, w) = (s.h as i64, s.w as i64);
@@ -189,10 +182,7 @@ fn a_sample_unlike_all_neighbours_keeps_its_value() {
 fn noshift_pixel_with_all_weights_zero_is_the_plain_average() {
     let mut s = synthetic(3, 4, 4, 6);
     s.offsets = vec![[0.0; 2]; 3];
-    let p = FilterParams {
-        k_s: 1e-4,
-        ..params_wide()
-    };
+    let p = FilterParams { k_s: 1e-4, ..params_wide() };
     let r = denoise(&s.view(), Mode::NoShift, &p, &Exec::SERIAL).unwrap();
     let (avg, _) = average(&s.view());
     // Every pixel's frames disagree by far more than k_s, so every weight underflows.
@@ -238,11 +228,7 @@ fn ldr_is_the_mean_of_tonemapped_frames() {
 fn progress_counts_every_row() {
     let s = synthetic(3, 7, 5, 10);
     let progress = std::sync::Arc::new(Progress::default());
-    let exec = Exec {
-        threads: 2,
-        progress: Some(progress.clone()),
-        ..Exec::default()
-    };
+    let exec = Exec { threads: 2, progress: Some(progress.clone()), ..Exec::default() };
     denoise(&s.view(), Mode::Shift, &params_wide(), &exec).unwrap();
     assert_eq!((progress.done(), progress.total()), (21, 21));
     denoise(&s.view(), Mode::NoShift, &params_wide(), &exec).unwrap();
@@ -252,10 +238,7 @@ fn progress_counts_every_row() {
 #[test]
 fn bad_parameters_are_errors_not_panics() {
     let s = synthetic(2, 3, 3, 9);
-    let p = FilterParams {
-        k_col: 0.0,
-        ..Default::default()
-    };
+    let p = FilterParams { k_col: 0.0, ..Default::default() };
     let e = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap_err();
     assert!(e.to_string().contains("k_col"), "{e}");
 }
@@ -267,7 +250,7 @@ fn bad_parameters_are_errors_not_panics() {
 fn images_are_the_same_bits_with_or_without_the_frames() {
     let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     let p = FilterParams { radius: 2, ..params_wide() };
-    for (k, h) in [(1, 9), (3, filter::BAND_ROWS + 5)] {
+    for (k, h) in [(1, 9), (3, bands::BAND_ROWS + 5)] {
         let mut s = synthetic(k, h, 19, 5);
         s.color[7] = f32::NAN;
         for mode in [Mode::Shift, Mode::NoShift] {
@@ -282,10 +265,18 @@ fn images_are_the_same_bits_with_or_without_the_frames() {
                     assert_eq!(bits(&kept.ldr), bits(&dropped.ldr), "{what}");
                     assert_eq!(bits(&kept.hdr), bits(&dropped.hdr), "{what}");
                     assert_eq!((kept.nonfinite, dropped.nonfinite), (1, 1), "{what}");
-                    let f = filter::filter(&s.view(), mode, &p, &exec).unwrap();
+                    let f = bands::filter(&s.view(), mode, &p, &exec).unwrap();
                     let t = &p.tonemap;
-                    assert_eq!(bits(&dropped.ldr), bits(&reconstruct::mean_tonemapped(&f.data, f.frames, s.w, t, &exec).unwrap()), "{what}");
-                    assert_eq!(bits(&dropped.hdr), bits(&reconstruct::mean_hdr(&f.data, f.frames, s.w, &exec).unwrap()), "{what}");
+                    assert_eq!(
+                        bits(&dropped.ldr),
+                        bits(&reconstruct::mean_tonemapped(&f.data, f.frames, s.w, t, &exec).unwrap()),
+                        "{what}"
+                    );
+                    assert_eq!(
+                        bits(&dropped.hdr),
+                        bits(&reconstruct::mean_hdr(&f.data, f.frames, s.w, &exec).unwrap()),
+                        "{what}"
+                    );
                     if let Some(frames) = &kept.frames {
                         assert_eq!(bits(frames), bits(&f.data), "{what}");
                     }
@@ -296,11 +287,7 @@ fn images_are_the_same_bits_with_or_without_the_frames() {
 }
 
 fn with_path(path: KernelPath) -> Exec {
-    Exec {
-        threads: 0,
-        kernel: Some(path),
-        ..Exec::default()
-    }
+    Exec { threads: 0, kernel: Some(path), ..Exec::default() }
 }
 
 fn close(a: &[f32], b: &[f32], rtol: f32) {
@@ -358,7 +345,7 @@ fn sixteen_frames_over_several_bands_match_the_reference() {
     // Mode shift's fast kernel: K = 16 (sums of thousands of weights per sample), rows in
     // three bands (halo pairs weighed from one side, in-band pairs from both), a width
     // that leaves a partial chunk of centres, varied normals, a miss, an outlier and NaN.
-    let (k, h, w) = (16, 2 * filter::BAND_ROWS + 7, 37);
+    let (k, h, w) = (16, 2 * bands::BAND_ROWS + 7, 37);
     let mut s = synthetic(k, h, w, 77);
     let mut rng = Rng(5);
     for n in s.normal.chunks_exact_mut(3) {
@@ -382,7 +369,8 @@ fn sixteen_frames_over_several_bands_match_the_reference() {
 fn every_instruction_set_gives_the_same_bits() {
     let s = synthetic(5, 21, 18, 50);
     for mode in [Mode::Shift, Mode::NoShift] {
-        let best = denoise(&s.view(), mode, &params_wide(), &with_path(KernelPath::Fast(Isa::best()))).unwrap();
+        let best =
+            denoise(&s.view(), mode, &params_wide(), &with_path(KernelPath::Fast(Isa::best()))).unwrap();
         for isa in Isa::available() {
             let got = denoise(&s.view(), mode, &params_wide(), &with_path(KernelPath::Fast(isa))).unwrap();
             same_bits_or_rounding(mode, isa, &got, &best);
@@ -393,7 +381,7 @@ fn every_instruction_set_gives_the_same_bits() {
 #[test]
 fn bands_do_not_change_the_result() {
     // Taller than several bands, and a radius larger than a band's halo would need to wrap.
-    let s = synthetic(2, 3 * filter::BAND_ROWS + 5, 9, 60);
+    let s = synthetic(2, 3 * bands::BAND_ROWS + 5, 9, 60);
     let p = FilterParams { radius: 7, ..params_wide() };
     let fast = denoise(&s.view(), Mode::Shift, &p, &Exec::SERIAL).unwrap();
     let reference = denoise(&s.view(), Mode::Shift, &p, &with_path(KernelPath::Reference)).unwrap();
@@ -432,7 +420,12 @@ impl Owned {
 }
 
 /// The stack filtered strip by strip (each strip from its own copy of its input rows).
-fn denoise_in_strips(s: &Owned, mode: Mode, p: &FilterParams, outputs: &[std::ops::Range<usize>]) -> (Denoised, Vec<f32>) {
+fn denoise_in_strips(
+    s: &Owned,
+    mode: Mode,
+    p: &FilterParams,
+    outputs: &[std::ops::Range<usize>],
+) -> (Denoised, Vec<f32>) {
     let scale = depth_scale(&s.depth);
     let mut hdr = Vec::new();
     let mut frames = vec![Vec::new(); s.k];
@@ -441,7 +434,8 @@ fn denoise_in_strips(s: &Owned, mode: Mode, p: &FilterParams, outputs: &[std::op
         let input = input_rows(out, p.halo(mode), s.h);
         let strip = s.rows(input.clone());
         let view = strip.view().strip_of(input.start, s.h).unwrap();
-        let r = denoise_rows(&view, mode, p, scale, out.clone(), &Exec::with_threads(2), Frames::Keep).unwrap();
+        let r =
+            denoise_rows(&view, mode, p, scale, out.clone(), &Exec::with_threads(2), Frames::Keep).unwrap();
         hdr.extend_from_slice(&r.hdr);
         if let Some(f) = &r.frames {
             for (j, fr) in f.chunks_exact(out.len() * s.w * 3).enumerate() {
@@ -458,7 +452,7 @@ fn denoise_in_strips(s: &Owned, mode: Mode, p: &FilterParams, outputs: &[std::op
 
 #[test]
 fn strips_at_band_boundaries_give_the_same_bits() {
-    let mut s = synthetic(3, 3 * filter::BAND_ROWS + 7, 10, 70);
+    let mut s = synthetic(3, 3 * bands::BAND_ROWS + 7, 10, 70);
     s.color[3 * (5 * s.w + 2)] = f32::NAN;
     s.albedo[3 * (70 * s.w + 4)] = f32::INFINITY;
     for (radius, tile) in [(3, 1), (3, 64), (40, 32), (0, 32)] {
@@ -559,6 +553,7 @@ fn adaptive_is_bitwise_the_same_for_threads_instruction_sets_and_strips() {
         assert_eq!(r.hdr, base.hdr, "{isa:?}");
     }
     // No band alignment is needed: every pixel's sums run in one fixed order.
+    #[allow(clippy::single_range_in_vec_init)]
     for cuts in [vec![0..45], vec![0..3, 3..17, 17..45], vec![0..1, 1..44, 44..45]] {
         let (strips, _) = denoise_in_strips(&s, Mode::Adaptive, &p, &cuts);
         assert_eq!(strips.hdr, base.hdr, "{cuts:?}");
@@ -607,7 +602,7 @@ fn adaptive_refuses_a_strip_without_its_halo_and_bad_parameters() {
         let p = FilterParams { adaptive: a, ..Default::default() };
         assert!(denoise(&s.view(), Mode::Adaptive, &p, &Exec::SERIAL).is_err(), "{a:?}");
     }
-    assert!(filter::filter(&s.view(), Mode::Adaptive, &p, &Exec::SERIAL).is_err());
+    assert!(bands::filter(&s.view(), Mode::Adaptive, &p, &Exec::SERIAL).is_err());
 }
 
 #[test]

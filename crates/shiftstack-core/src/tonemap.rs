@@ -1,5 +1,5 @@
 //! Tone mapping: HDR linear RGB to display-referred, sRGB-encoded values in [0, 1]
-//! (METHOD.md section 3). Every operator scales by the exposure first, maps to [0, 1] in
+//! (docs/method.md section 3). Every operator scales by the exposure first, maps to [0, 1] in
 //! linear light, then applies the sRGB transfer curve.
 
 use crate::error::{param, Result};
@@ -16,6 +16,8 @@ pub enum Operator {
 }
 
 impl Operator {
+    pub const ALL: [Operator; 3] = [Operator::Srgb, Operator::Reinhard, Operator::Aces];
+
     pub fn parse(name: &str) -> Result<Self> {
         match name {
             "srgb" => Ok(Self::Srgb),
@@ -46,10 +48,7 @@ pub struct Tonemap {
 
 impl Default for Tonemap {
     fn default() -> Self {
-        Self {
-            operator: Operator::Srgb,
-            exposure: 1.0,
-        }
+        Self { operator: Operator::Srgb, exposure: 1.0 }
     }
 }
 
@@ -61,7 +60,7 @@ impl Default for Tonemap {
 #[inline(always)]
 pub fn srgb_encode(x: f32) -> f32 {
     let linear = 12.92 * x;
-    let curve = 1.055 * crate::simd::exp_neg(ln_01(x.clamp(0.003_130_8, 1.0)) * (1.0 / 2.4)) - 0.055;
+    let curve = 1.055 * crate::util::simd::exp_neg(ln_01(x.clamp(0.003_130_8, 1.0)) * (1.0 / 2.4)) - 0.055;
     // Exactly white at and above 1: the formula gives 0.99999994 in f32.
     let v = if x <= 0.003_130_8 { linear } else { curve };
     if x >= 1.0 {
@@ -99,10 +98,7 @@ fn aces_curve(x: f32) -> f32 {
 impl Tonemap {
     pub fn new(operator: Operator, exposure: f32) -> Result<Self> {
         if !(exposure.is_finite() && exposure > 0.0) {
-            return Err(param(
-                "exposure",
-                format!("must be a finite number > 0, got {exposure}"),
-            ));
+            return Err(param("exposure", format!("must be a finite number > 0, got {exposure}")));
         }
         Ok(Self { operator, exposure })
     }
@@ -143,12 +139,12 @@ impl Tonemap {
     /// the loop vectorises, for the widest vector unit of this CPU (the same bits on every
     /// one: elementwise arithmetic, no fused multiply-add).
     pub fn map_slice(&self, src: &[f32], dst: &mut [f32]) {
-        match crate::simd::Isa::best() {
+        match crate::util::simd::Isa::best() {
             // SAFETY: `Isa::best` only returns instruction sets this CPU has.
             #[cfg(target_arch = "x86_64")]
-            crate::simd::Isa::Avx2 => unsafe { self.map_slice_avx2(src, dst) },
+            crate::util::simd::Isa::Avx2 => unsafe { self.map_slice_avx2(src, dst) },
             #[cfg(target_arch = "x86_64")]
-            crate::simd::Isa::Avx512 => unsafe { self.map_slice_avx512(src, dst) },
+            crate::util::simd::Isa::Avx512 => unsafe { self.map_slice_avx512(src, dst) },
             _ => self.map_slice_scalar(src, dst),
         }
     }
@@ -186,7 +182,9 @@ impl Tonemap {
                 let x = prepare(c);
                 *d = srgb_encode(if x.is_infinite() { 1.0 } else { x / (1.0 + x) })
             }),
-            Operator::Aces => pairs.for_each(|(d, &c)| *d = srgb_encode(aces_curve(prepare(c)).clamp(0.0, 1.0))),
+            Operator::Aces => {
+                pairs.for_each(|(d, &c)| *d = srgb_encode(aces_curve(prepare(c)).clamp(0.0, 1.0)))
+            }
         }
     }
 }
@@ -226,7 +224,10 @@ mod tests {
 
     #[test]
     fn map_slice_is_channel_elementwise() {
-        let src: Vec<f32> = (0..1000).map(|i| (i as f32 - 100.0) * 0.013).chain([f32::NAN, f32::INFINITY, -f32::INFINITY, 1e30]).collect();
+        let src: Vec<f32> = (0..1000)
+            .map(|i| (i as f32 - 100.0) * 0.013)
+            .chain([f32::NAN, f32::INFINITY, -f32::INFINITY, 1e30])
+            .collect();
         for op in [Operator::Srgb, Operator::Reinhard, Operator::Aces] {
             let t = Tonemap::new(op, 1.7).unwrap();
             let mut dst = vec![0.0; src.len()];

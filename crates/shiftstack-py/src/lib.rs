@@ -47,14 +47,10 @@ fn slice<'a, T: numpy::Element, D: numpy::ndarray::Dimension>(
     name: &str,
     a: &'a numpy::PyReadonlyArray<'_, T, D>,
 ) -> PyResult<&'a [T]> {
-    a.as_slice()
-        .map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous array")))
+    a.as_slice().map_err(|_| PyValueError::new_err(format!("{name} must be a C-contiguous array")))
 }
 
-fn offsets_2d<'py>(
-    py: Python<'py>,
-    offsets: Vec<[f64; 2]>,
-) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
+fn offsets_2d<'py>(py: Python<'py>, offsets: Vec<[f64; 2]>) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
     let k = offsets.len();
     let flat: Vec<f64> = offsets.into_iter().flatten().collect();
     PyArray1::from_vec(py, flat).reshape([k, 2])
@@ -102,23 +98,15 @@ struct Dims {
 fn dims_of(color: &PyReadonlyArray4<'_, f32>) -> PyResult<Dims> {
     let s = color.shape();
     if s[3] != 3 {
-        return Err(PyValueError::new_err(format!(
-            "color must have shape (K, H, W, 3), got {s:?}"
-        )));
+        return Err(PyValueError::new_err(format!("color must have shape (K, H, W, 3), got {s:?}")));
     }
-    Ok(Dims {
-        k: s[0],
-        h: s[1],
-        w: s[2],
-    })
+    Ok(Dims { k: s[0], h: s[1], w: s[2] })
 }
 
 fn offsets_f32(offsets: &PyReadonlyArray2<'_, f64>, k: usize) -> PyResult<Vec<[f32; 2]>> {
     let s = offsets.shape();
     if s != [k, 2] {
-        return Err(PyValueError::new_err(format!(
-            "offsets must have shape (K, 2) = ({k}, 2), got {s:?}"
-        )));
+        return Err(PyValueError::new_err(format!("offsets must have shape (K, 2) = ({k}, 2), got {s:?}")));
     }
     let a = offsets.as_array();
     Ok((0..k).map(|i| [a[[i, 0]] as f32, a[[i, 1]] as f32]).collect())
@@ -134,11 +122,12 @@ fn average<'py>(
     let c = slice("color", &color)?;
     let depth = vec![0.0_f32; d.k * d.h * d.w];
     let offsets = vec![[0.0_f32; 2]; d.k];
-    let (img, bad) = py.detach(|| {
-        let stack = core::StackView::new(d.k, d.h, d.w, c, c, c, &depth, &offsets)?;
-        Ok::<_, core::Error>(core::average(&stack))
-    })
-    .map_err(value_error)?;
+    let (img, bad) = py
+        .detach(|| {
+            let stack = core::StackView::new(d.k, d.h, d.w, c, c, c, &depth, &offsets)?;
+            Ok::<_, core::Error>(core::average(&stack))
+        })
+        .map_err(value_error)?;
     Ok((PyArray1::from_vec(py, img).reshape([d.h, d.w, 3])?, bad))
 }
 
@@ -154,10 +143,9 @@ fn average<'py>(
 /// out_start..out_end are filtered (the arrays must hold them and `radius` rows around them);
 /// depth_scale is the whole stack's (see `depth_max`).
 #[pyfunction]
-#[pyo3(signature = (color, albedo, normal, depth, offsets, *, mode = "shift", radius = 3,
-    sigma = None, k_tex = 0.002, k_col = 0.1, z_max = 0.1, n_max = 0.1, k_s = 0.1,
-    tonemap = "srgb", exposure = 1.0, color_space = "hdr", threads = 0, progress = None,
-    kernel = "auto", strip = None, search_radius = 7, keep_frames = true))]
+#[pyo3(signature = (color, albedo, normal, depth, offsets, *, mode, radius, sigma, k_tex, k_col,
+    z_max, n_max, k_s, tonemap, exposure, color_space, search_radius, threads = 0,
+    progress = None, kernel = "auto", strip = None, keep_frames = true))]
 #[allow(clippy::too_many_arguments)]
 fn denoise<'py>(
     py: Python<'py>,
@@ -177,11 +165,11 @@ fn denoise<'py>(
     tonemap: &str,
     exposure: f32,
     color_space: &str,
+    search_radius: usize,
     threads: usize,
     progress: Option<PyRef<'py, Progress>>,
     kernel: &str,
     strip: Option<(usize, usize, usize, usize, f32)>,
-    search_radius: usize,
     keep_frames: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let path = core::KernelPath::parse(kernel).ok_or_else(|| {
@@ -210,11 +198,7 @@ fn denoise<'py>(
         slice("normal", &normal)?,
         slice("depth", &depth)?,
     );
-    let exec = core::Exec {
-        threads,
-        progress: progress.map(|p| p.0.clone()),
-        kernel: Some(path),
-    };
+    let exec = core::Exec { threads, progress: progress.map(|p| p.0.clone()), kernel: Some(path) };
     let frames = if keep_frames { core::Frames::Keep } else { core::Frames::Drop };
     let result = py
         .detach(|| {
@@ -255,7 +239,6 @@ fn denoise<'py>(
 /// halo(mode, radius, search_radius) -> rows either side of an output row that the mode
 /// reads (what an out-of-core strip must hold around its rows).
 #[pyfunction]
-#[pyo3(signature = (mode, radius = 3, search_radius = 7))]
 fn halo(mode: &str, radius: usize, search_radius: usize) -> PyResult<usize> {
     let mode = core::Mode::parse(mode).map_err(value_error)?;
     let params = core::FilterParams {
@@ -264,6 +247,43 @@ fn halo(mode: &str, radius: usize, search_radius: usize) -> PyResult<usize> {
         ..Default::default()
     };
     Ok(params.halo(mode))
+}
+
+/// The shortest decimal that rounds to `v`, as f64: Python then shows 0.002, not
+/// 0.0020000000949949026, and passing it back rounds to the same f32.
+fn decimal(v: f32) -> f64 {
+    v.to_string().parse().unwrap_or(f64::from(v))
+}
+
+/// defaults() -> dict: the default of every filter parameter, as the core defines them
+/// (`sigma` None: (2 * radius + 1) / 4), and the choices of every named one.
+#[pyfunction]
+fn defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let p = core::FilterParams::default();
+    let d = PyDict::new(py);
+    d.set_item("mode", core::Mode::default().name())?;
+    d.set_item("radius", p.radius)?;
+    d.set_item("sigma", p.sigma.map(decimal))?;
+    d.set_item("k_tex", decimal(p.k_tex))?;
+    d.set_item("k_col", decimal(p.k_col))?;
+    d.set_item("z_max", decimal(p.z_max))?;
+    d.set_item("n_max", decimal(p.n_max))?;
+    d.set_item("k_s", decimal(p.k_s))?;
+    d.set_item("tonemap", p.tonemap.operator.name())?;
+    d.set_item("exposure", decimal(p.tonemap.exposure))?;
+    d.set_item("color_space", p.color_space.name())?;
+    d.set_item("search_radius", p.adaptive.search_radius)?;
+    Ok(d)
+}
+
+/// choices() -> dict: the accepted names of `mode`, `tonemap` and `color_space`.
+#[pyfunction]
+fn choices(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("mode", core::Mode::ALL.map(core::Mode::name).to_vec())?;
+    d.set_item("tonemap", core::Operator::ALL.map(core::Operator::name).to_vec())?;
+    d.set_item("color_space", core::ColorSpace::ALL.map(core::ColorSpace::name).to_vec())?;
+    Ok(d)
 }
 
 /// depth_max(depth float32 array) -> the largest finite, positive value, 0.0 where none:
@@ -280,7 +300,7 @@ type RowPair = ((usize, usize), (usize, usize));
 
 #[pyfunction]
 fn strips(height: usize, tile_rows: usize, radius: usize) -> PyResult<Vec<RowPair>> {
-    let s = core::tiles::strips(height, tile_rows, radius).map_err(value_error)?;
+    let s = core::strips(height, tile_rows, radius).map_err(value_error)?;
     Ok(s.into_iter().map(|t| ((t.output.start, t.output.end), (t.input.start, t.input.end))).collect())
 }
 
@@ -316,9 +336,11 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(depth_max, m)?)?;
     m.add_function(wrap_pyfunction!(strips, m)?)?;
     m.add_function(wrap_pyfunction!(halo, m)?)?;
+    m.add_function(wrap_pyfunction!(defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(choices, m)?)?;
     m.add("BAND_ROWS", core::BAND_ROWS)?;
     m.add("COLOR_MAX", core::COLOR_MAX)?;
     m.add("WEIGHT_MIN", core::WEIGHT_MIN)?;
-    m.add("MAX_RADIUS", core::params::MAX_RADIUS)?;
+    m.add("MAX_RADIUS", core::MAX_RADIUS)?;
     Ok(())
 }

@@ -8,7 +8,15 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-__all__ = ["EvalConfig", "PRESETS", "load_config", "default_scenes"]
+__all__ = ["EvalConfig", "PRESETS", "SCENES_ENV", "load_config", "default_scenes",
+           "scene_folders"]
+
+#: The environment variable naming scene folders (separated by os.pathsep) to use instead of
+#: the default `scenes/` of the current folder.
+SCENES_ENV = "SHIFTSTACK_SCENES"
+#: Where the project's clone keeps its third-party scenes (its top-level `scenes/`), looked
+#: for in the current folder.
+DEFAULT_SCENE_FOLDER = "scenes"
 
 #: Every method the harness knows, in report order.
 ALL_METHODS = ("average", "adaptive", "shift", "shift-hdr", "noshift", "bilateral-1", "oidn",
@@ -30,7 +38,8 @@ class EvalConfig:
     seed: int = 0
     variant: str = "auto"
     crop: int = 48
-    shared_scenes: bool = True
+    #: Add the scenes of the scene folders (`scene_folders`) to the built-in ones.
+    folder_scenes: bool = True
 
     def validate(self) -> None:
         for n in self.budgets:
@@ -49,12 +58,12 @@ class EvalConfig:
 
 
 PRESETS = {
-    # About a minute on 2 cores: small images, for tests and a first look. 96 pixels wide,
-    # not less: at 48 and 64 the grille's bars and checker are finer than a pixel, and
-    # mode adaptive, while 3 dB better in PSNR, was 1-2% worse in FLIP than the plain
-    # average on grille at N = 64 (README, "The adaptive mode", known weaknesses).
+    # Small images, for a first look. 96 pixels wide, not less: at 48 and 64 the grille's
+    # bars and checker are finer than a pixel, and mode adaptive, while 3 dB better in PSNR,
+    # was 1-2% worse in FLIP than the plain average on grille at N = 64 (docs/adaptive.md,
+    # known weaknesses).
     "quick": EvalConfig(name="quick", width=96, budgets=[16, 64], frames=[4],
-                        reference_spp=1024, crop=24, shared_scenes=False),
+                        reference_spp=1024, crop=24),
     # The real study, sized to finish in about an hour on 2 cores with the six scenes
     # (rendering dominates: about 360 M samples a scene, the references two thirds of it).
     "full": EvalConfig(name="full", width=256, budgets=[16, 64, 256], frames=[16, 4],
@@ -75,6 +84,8 @@ def load_config(spec: str) -> EvalConfig:
             data = json.loads(path.read_text(encoding="utf-8"))
         except json.JSONDecodeError as e:
             raise ValueError(f"{path}: not valid JSON ({e})") from None
+        if isinstance(data, dict) and "shared_scenes" in data:  # the key's earlier name
+            data["folder_scenes"] = data.pop("shared_scenes")
         known = {f.name for f in fields(EvalConfig)}
         bad = sorted(set(data) - known)
         if bad:
@@ -85,20 +96,31 @@ def load_config(spec: str) -> EvalConfig:
     return cfg
 
 
-def default_scenes(cfg: EvalConfig) -> list[str]:
-    """The built-ins and, where present, the scenes of ../shared/scenes (or
-    $SHIFTSTACK_SCENES)."""
+def scene_folders(folders: list[str | os.PathLike[str]] | None = None) -> list[Path]:
+    """The folders whose subfolders hold scenes (`NAME/scene.xml`): `folders` where given
+    (`eval --scenes DIR`), else $SHIFTSTACK_SCENES, else `scenes/` of the current folder
+    (a clone's own copy of the third-party scenes) where it exists."""
+    if folders:
+        return [Path(f) for f in folders]
+    env = os.environ.get(SCENES_ENV)
+    if env:
+        return [Path(p) for p in env.split(os.pathsep) if p]
+    default = Path(DEFAULT_SCENE_FOLDER)
+    return [default] if default.is_dir() else []
+
+
+def default_scenes(cfg: EvalConfig, folders: list[str | os.PathLike[str]] | None = None
+                   ) -> list[str]:
+    """The built-in scenes and, unless the config leaves them out, every `NAME/scene.xml` of
+    the scene folders (see `scene_folders`). A named folder that does not exist is an error."""
     scenes = ["cornell", "grille"]
-    if not cfg.shared_scenes:
+    if not cfg.folder_scenes:
         return scenes
-    root = os.environ.get("SHIFTSTACK_SCENES")
-    candidates = [Path(root)] if root else []
-    candidates.append(Path(__file__).resolve().parents[3].parent / "shared" / "scenes")
-    for base in candidates:
-        if base.is_dir():
-            for d in sorted(p for p in base.iterdir() if p.is_dir()):
-                xml = d / "scene.xml"
-                if xml.is_file():
-                    scenes.append(str(xml))
-            break
+    for base in scene_folders(folders):
+        if not base.is_dir():
+            raise ValueError(f"scene folder {base} does not exist")
+        for d in sorted(p for p in base.iterdir() if p.is_dir()):
+            xml = d / "scene.xml"
+            if xml.is_file():
+                scenes.append(str(xml))
     return scenes

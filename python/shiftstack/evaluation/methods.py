@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from ..denoise import denoise
-from ..images import tonemap
-from ..stack import Stack
+from ..core.denoise import denoise
+from ..core.images import tonemap
+from ..core.stack import Stack
 
 __all__ = ["Inputs", "Output", "Skipped", "METHODS", "run_method", "surface_blur",
            "srgb_decode", "averaged_stack"]
@@ -213,7 +213,7 @@ def _surface_blur(inp: Inputs) -> Output:
     ldr_in = tonemap(inp.average())
 
     def run():
-        out = surface_blur(ldr_in, SURFACE_BLUR["radius"], SURFACE_BLUR["threshold"])
+        out = surface_blur(ldr_in, int(SURFACE_BLUR["radius"]), SURFACE_BLUR["threshold"])
         return out, srgb_decode(out)
     return _timed(run, _spp(inp.shifted), ldr_only=True,
                   note=f"on the tone-mapped average, radius {SURFACE_BLUR['radius']}, "

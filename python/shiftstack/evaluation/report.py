@@ -9,7 +9,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ..atomic import write_text_atomic
+from PIL import Image
+
+from ..io.atomic import write_text_atomic
 
 __all__ = ["write_report", "METRICS", "FIGURES"]
 
@@ -55,8 +57,6 @@ def _groups(results: dict[str, Any]):
 
 def _crops(out: Path, panel: dict[str, Any]) -> dict[str, str]:
     """Enlarged crops of every image of a panel (nearest neighbour), as files."""
-    from PIL import Image
-
     y, x, size = panel["crop"]
     scale = max(1, 192 // size)
     sources = {"reference": panel["reference"], "frame": panel["frame"]}
@@ -65,7 +65,7 @@ def _crops(out: Path, panel: dict[str, Any]) -> dict[str, str]:
     crops = {}
     for name, rel in sources.items():
         im = Image.open(out / rel).convert("RGB").crop((x, y, x + size, y + size))
-        im = im.resize((size * scale, size * scale), Image.NEAREST)
+        im = im.resize((size * scale, size * scale), Image.Resampling.NEAREST)
         dst = f"{panel['dir']}/crop.{name}.png"
         im.save(out / dst)
         crops[name] = dst
@@ -111,7 +111,7 @@ def _convergence_plots(out: Path, results: dict[str, Any]) -> dict[str, str]:
 
 
 def _table_md(rows: list[dict[str, Any]]) -> str:
-    head = "| method | " + " | ".join(l for _, l, _ in METRICS) + " | worth spp | denoise s |"
+    head = "| method | " + " | ".join(label for _, label, _ in METRICS) + " | worth spp | denoise s |"
     lines = [head, "|" + "---|" * (len(METRICS) + 3)]
     best = {k: _best(rows, k, hi) for k, _, hi in METRICS}
     for r in rows:
@@ -133,7 +133,8 @@ def _table_md(rows: list[dict[str, Any]]) -> str:
 def _table_html(rows: list[dict[str, Any]]) -> str:
     best = {k: _best(rows, k, hi) for k, _, hi in METRICS}
     out = ["<table><tr><th>method</th>" + "".join(
-        f"<th>{html.escape(l)} {'&uarr;' if hi else '&darr;'}</th>" for _, l, hi in METRICS)
+        f"<th>{html.escape(label)} {'&uarr;' if hi else '&darr;'}</th>"
+        for _, label, hi in METRICS)
         + "<th>worth spp</th><th>denoise s</th></tr>"]
     for r in rows:
         name = html.escape(r["method"] + ("" if r["equal_budget"] else " (N/K spp)"))
@@ -171,7 +172,7 @@ def _figure_row(panel: dict[str, Any], crops: dict[str, str], entries: list[str]
     skipped = {r["method"]: r.get("skipped") for r in rows if "skipped" in r}
     for e in entries:
         if e not in crops:
-            reason = skipped.get(e, "not run")
+            reason = str(skipped.get(e) or "not run")
             parts.append(f"<figure><div class='skip'>{html.escape(e)}: {html.escape(reason)}"
                          f"</div><figcaption>{html.escape(e)}</figcaption></figure>")
             continue

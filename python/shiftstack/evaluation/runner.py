@@ -11,13 +11,15 @@ from typing import Any
 
 import numpy as np
 
-from .. import metrics
-from ..exr import read_channels
-from ..images import tonemap, write_png
+from ..core import metrics
+from ..core.images import tonemap
+from ..io.exr import read_channels
+from ..io.png import write_png
+from ..io.stackdir import load_stack
 from ..render import render_reference, render_stack
-from ..stackdir import load_stack
 from .config import EvalConfig
 from .methods import Inputs, Output, Skipped, bilateral_one_frame, run_method
+from .report import write_report
 
 __all__ = ["run_eval", "scene_id", "worth_spp", "choose_crop"]
 
@@ -93,7 +95,6 @@ def _measure(out: Output, ref_hdr: np.ndarray, ref_ldr: np.ndarray) -> dict[str,
 def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
              progress: bool = True, log: Any = None) -> dict[str, Any]:
     """Runs the study and writes the report; returns what results.json holds."""
-    from .report import write_report
 
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     cfg.validate()
@@ -128,8 +129,9 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
                     dirs[offsets] = d
                 inp = Inputs(load_stack(dirs["hammersley"]), load_stack(dirs["none"]), cfg.radius)
                 render_s = {o: _render_seconds(d) for o, d in dirs.items()}
-                panel = {"scene": sid, "frames": k, "spp": n, "dir": f"images/{sid}/K{k}/N{n}",
-                         "reference": f"images/{sid}/K{k}/reference.png", "methods": {}}
+                panel: dict[str, Any] = {
+                    "scene": sid, "frames": k, "spp": n, "dir": f"images/{sid}/K{k}/N{n}",
+                    "reference": f"images/{sid}/K{k}/reference.png", "methods": {}}
                 (out / panel["dir"]).mkdir(parents=True, exist_ok=True)
                 outputs: dict[str, Output] = {}
                 for name in cfg.methods + ["bilateral-1-frame"]:

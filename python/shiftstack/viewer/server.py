@@ -25,9 +25,10 @@ from urllib.parse import unquote, urlsplit
 import numpy as np
 
 from ..errors import ShiftstackError, StackFormatError
-from ..exr import read_channels
-from ..preview import PREVIEW_DIR, PROGRESS_FILE, REFERENCE_FILE, stack_state, update_preview
-from ..stackdir import frame_path, read_manifest, stack_dir
+from ..io.exr import read_channels
+from ..io.stackdir import frame_path, read_manifest, stack_dir
+from ..preview import PREVIEW_DIR, PROGRESS_FILE, stack_state, update_preview
+from ..render import REFERENCE_FILE
 
 __all__ = ["Viewer", "serve", "state_token"]
 

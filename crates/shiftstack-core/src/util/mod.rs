@@ -1,0 +1,6 @@
+//! What the filters run on: thread pools and progress, instruction-set dispatch, and the
+//! measured clock.
+
+pub(crate) mod clock;
+pub(crate) mod exec;
+pub(crate) mod simd;

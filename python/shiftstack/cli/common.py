@@ -1,0 +1,110 @@
+"""What the subcommands share: exit codes, the usage error, argument types, and the filter
+and cluster options."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+from typing import Any
+
+from ..core.params import COLOR_SPACES, DEFAULTS, FILTER_PARAMS, MODES, TONEMAPS
+from ..distributed import TRANSFERS
+
+__all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_USAGE", "UsageError", "positive_int", "nonneg_int",
+           "positive_float", "add_filter_args", "add_cluster_args", "filter_params",
+           "check_writable"]
+
+EXIT_OK, EXIT_INTERNAL, EXIT_USAGE = 0, 1, 2
+
+
+class UsageError(Exception):
+    """Bad command-line input found after argument parsing."""
+
+
+def _int_at_least(lo: int):
+    """An argparse type: an integer >= lo."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {v}")
+        return v
+
+    return parse
+
+
+positive_int = _int_at_least(1)
+nonneg_int = _int_at_least(0)
+
+
+def positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    return v
+
+
+def add_filter_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("filter parameters")
+    g.add_argument("--mode", choices=MODES, default=DEFAULTS["mode"],
+                   help="adaptive: beyond the paper, noise-aware non-local means on the "
+                        "albedo-demodulated average, filter chosen per pixel; shift: the "
+                        "paper's 3D window over the shifted frames; noshift: the paper's 2D "
+                        "filter of the frame average with the spread weight "
+                        "(default: %(default)s)")
+    g.add_argument("--radius", type=nonneg_int, default=DEFAULTS["radius"],
+                   help="window radius r in pixels of shift and noshift (default: %(default)s)")
+    g.add_argument("--search-radius", dest="search_radius", type=nonneg_int,
+                   default=DEFAULTS["search_radius"],
+                   help="window radius of mode adaptive (default: %(default)s)")
+    g.add_argument("--sigma", type=positive_float, default=None,
+                   help="spatial standard deviation in pixels (default: (2r + 1) / 4)")
+    for name in ("k_tex", "k_col", "z_max", "n_max", "k_s"):
+        g.add_argument(f"--{name.replace('_', '-')}", dest=name, type=positive_float,
+                       default=DEFAULTS[name], help="(default: %(default)s)")
+    g.add_argument("--tonemap", choices=TONEMAPS, default=DEFAULTS["tonemap"],
+                   help="tone-mapping operator (default: %(default)s)")
+    g.add_argument("--exposure", type=positive_float, default=DEFAULTS["exposure"],
+                   help="linear exposure multiplier before tone mapping (default: %(default)s)")
+    g.add_argument("--color-space", dest="color_space", choices=COLOR_SPACES,
+                   default=DEFAULTS["color_space"],
+                   help="values the colour distance is measured on (default: %(default)s)")
+    g.add_argument("--threads", type=nonneg_int, default=0,
+                   help="worker threads, 0 = all cores (default: %(default)s)")
+
+
+def add_cluster_args(p: argparse.ArgumentParser, what: str, default: str | None = None) -> None:
+    g = p.add_argument_group("scale-out on Dask")
+    g.add_argument("--cluster", default=default, metavar="local[:N]|ADDRESS",
+                   help=f"run the {what} as Dask tasks: on a local cluster of N worker "
+                        "processes, or on the scheduler at ADDRESS"
+                        + (" (default: %(default)s)" if default else ""))
+    g.add_argument("--transfer", choices=TRANSFERS, default="shared",
+                   help="shared: workers read and write the stack directory under the same "
+                        "path; send: data travels through the scheduler (default: %(default)s)")
+
+
+def filter_params(a: argparse.Namespace) -> dict[str, Any]:
+    """The filter parameters of `_add_filter_args`, as keyword arguments."""
+    return {k: getattr(a, k) for k in FILTER_PARAMS}
+
+
+def check_writable(path: str | None) -> None:
+    if path is None:
+        return
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise UsageError(f"{path}: output folder {parent} does not exist")
+    if Path(path).is_dir():
+        raise UsageError(f"{path}: is a folder, expected a file name")
+    if not os.access(parent, os.W_OK):
+        raise UsageError(f"{path}: cannot write into {parent}")
+
+

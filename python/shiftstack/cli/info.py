@@ -1,0 +1,53 @@
+"""`shiftstack info`: describe a stack directory."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from ..io.stackdir import frame_path, load_frame, read_manifest, stack_dir
+from .common import EXIT_OK
+
+
+def add_parser(sub: Any) -> None:
+    i = sub.add_parser("info", help="describe a stack directory")
+    i.add_argument("stack", help="stack directory (or its stack.json)")
+    i.add_argument("--json", action="store_true", help="machine-readable output")
+
+
+def run(a: argparse.Namespace) -> int:
+    d = stack_dir(a.stack)
+    m = read_manifest(d)
+    for f in m.frames:
+        load_frame(frame_path(d, f.file), m.width, m.height)
+    info: dict[str, Any] = {
+        "path": str(d),
+        "width": m.width,
+        "height": m.height,
+        "frames": len(m.frames),
+        "frames_planned": m.extra.get("frames_planned", len(m.frames)),
+        "offsets": [list(f.offset) for f in m.frames],
+        "spp": [f.extra.get("spp") for f in m.frames],
+        "renderer": m.extra.get("renderer"),
+        "scene": m.extra.get("scene"),
+        "reference": m.extra.get("reference"),
+    }
+    if a.json:
+        print(json.dumps(info, indent=2))
+        return EXIT_OK
+    spp = [s for s in info["spp"] if s is not None]
+    print(f"{d}: {m.width}x{m.height}, {len(m.frames)} of {info['frames_planned']} frames"
+          + (f", {sum(spp)} spp in total" if spp else ""))
+    if info["renderer"]:
+        r = info["renderer"]
+        print(f"  renderer: {r.get('name')} {r.get('version', '')} {r.get('variant', '')}")
+    if info["scene"]:
+        print(f"  scene: {info['scene'].get('name')}")
+    if info["reference"]:
+        print(f"  reference: {info['reference'].get('file')} "
+              f"({info['reference'].get('spp')} spp)")
+    for f in m.frames:
+        print(f"  {f.file}  offset ({f.offset[0]:+.4f}, {f.offset[1]:+.4f})"
+              + (f"  {f.extra['spp']} spp" if "spp" in f.extra else ""))
+    return EXIT_OK

@@ -1,0 +1,80 @@
+"""`shiftstack render`: render a stack with Mitsuba 3 or Blender Cycles."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from ..core.stack import OFFSET_SEQUENCES
+from ..distributed import connect, render_on_cluster
+from ..preview import preview_after_frame
+from ..render import RENDERERS, RenderJob, render_stack
+from ..render.mitsuba.scenes import BUILTIN_SCENES
+from ..render.mitsuba.variant import VARIANTS
+from .common import EXIT_OK, EXIT_USAGE, UsageError, add_cluster_args, nonneg_int, positive_int
+
+
+def add_parser(sub: Any) -> None:
+    r = sub.add_parser("render", help="render a shifted stack with Mitsuba 3 or Blender Cycles",
+                       description="Render K sub-pixel-shifted frames (with depth, normal and "
+                                   "albedo) into a stack directory. Finished frames are kept "
+                                   "if the render is killed; the same command resumes.")
+    r.add_argument("scene", help=f"Mitsuba XML file, built-in scene ({', '.join(BUILTIN_SCENES)}), "
+                                 "or Blender .blend file")
+    r.add_argument("--frames", "-k", type=positive_int, default=16,
+                   help="frames K (default: %(default)s)")
+    r.add_argument("--spp", type=positive_int, default=4,
+                   help="samples per pixel of each frame (default: %(default)s)")
+    r.add_argument("--offsets", choices=OFFSET_SEQUENCES, default="hammersley",
+                   help="sub-pixel offset sequence (default: %(default)s)")
+    r.add_argument("--width", type=positive_int, default=None,
+                   help="image width (default: the scene's); alone, keeps the aspect ratio")
+    r.add_argument("--height", type=positive_int, default=None, help="image height")
+    r.add_argument("--out", "-o", required=True, help="stack directory to write")
+    r.add_argument("--seed", type=nonneg_int, default=0, help="base seed (default: 0)")
+    r.add_argument("--variant", choices=VARIANTS, default="auto",
+                   help="Mitsuba variant; auto picks llvm_ad_rgb where LLVM 19+ is found "
+                        "(default: %(default)s)")
+    r.add_argument("--renderer", choices=RENDERERS, default="auto",
+                   help="auto: Blender Cycles (through bpy) for a .blend file, Mitsuba 3 "
+                        "otherwise (default: %(default)s)")
+    r.add_argument("--render-threads", type=positive_int, default=None,
+                   help="renderer threads per process (default: all cores); 1 makes frames "
+                        "bitwise reproducible")
+    r.add_argument("--reference-spp", type=positive_int, default=None,
+                   help="also render reference.exr with this many samples in total, spread "
+                        "over the same offsets")
+    add_cluster_args(r, "frames and reference passes")
+    r.add_argument("--preview", action="store_true",
+                   help="after each frame, update OUT/preview/ (average and filtered image "
+                        "so far, progress.json with metrics against a reference)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(a: argparse.Namespace) -> int:
+    kwargs = dict(frames=a.frames, spp=a.spp, offsets=a.offsets, width=a.width,
+                  height=a.height, seed=a.seed, variant=a.variant,
+                  reference_spp=a.reference_spp, threads=a.render_threads,
+                  renderer=a.renderer)
+    failures: list[Any] = []
+    if a.cluster:
+        if a.preview:
+            raise UsageError("--preview runs with a local render; with --cluster, run "
+                             "`shiftstack watch OUT` next to it")
+        with connect(a.cluster) as client:
+            job = RenderJob(a.scene, a.out, **kwargs)
+            s, failures = render_on_cluster(client, job, transfer=a.transfer,
+                                            progress=not a.no_progress)
+    else:
+        on_frame = preview_after_frame() if a.preview else None
+        s = render_stack(a.scene, a.out, progress=not a.no_progress, on_frame=on_frame, **kwargs)
+    print(f"{s.out}: {len(s.rendered)} frames rendered, {len(s.skipped)} skipped, "
+          f"reference {s.reference}, {s.seconds:.1f} s ({s.variant})")
+    if failures:
+        for f in failures:
+            print(f"  failed: {f.frame}: {f.error}", file=sys.stderr)
+        print(f"shiftstack render: error: {len(failures)} task(s) failed after retries; "
+              "run the same command again to retry them", file=sys.stderr)
+        return EXIT_USAGE
+    return EXIT_OK

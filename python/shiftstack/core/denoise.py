@@ -1,0 +1,139 @@
+"""`denoise`: a stack through the Rust core's filters, in memory."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from .. import _core
+from .params import DEFAULTS, check_kernel, nonneg_int, validate_params
+from .stack import Stack
+
+__all__ = ["Result", "denoise"]
+
+@dataclass
+class Result:
+    """What `denoise` returns.
+
+    ldr: (H, W, 3) float32, sRGB-encoded, in [0, 1]; hdr: (H, W, 3) float32, linear;
+    frames: (K, H, W, 3) float32 filtered HDR frames F_k (mode "shift"; None for "noshift",
+    "adaptive" and with keep_frames=False);
+    nonfinite: colour samples (frame, pixel) with a NaN/Inf channel, replaced by black;
+    nonfinite_aux: non-finite albedo/normal values, replaced by 0.
+    """
+
+    ldr: np.ndarray
+    hdr: np.ndarray
+    frames: np.ndarray | None
+    nonfinite: int
+    nonfinite_aux: int = 0
+    depth_scale: float = 1.0
+    params: dict[str, Any] = field(default_factory=dict)
+    seconds: float = 0.0
+    #: The weight loop that ran ("reference", "baseline", "avx2", "avx512").
+    kernel: str = ""
+    #: Mode "adaptive": (H, W) uint8, per pixel the candidate taken (0, 1: colour scales
+    #: 0.45 and 1.0; 2: features only; 3: the unfiltered average).
+    choice: np.ndarray | None = None
+
+
+def denoise(
+    stack: Stack,
+    *,
+    mode: str = DEFAULTS["mode"],
+    radius: int = DEFAULTS["radius"],
+    sigma: float | None = DEFAULTS["sigma"],
+    k_tex: float = DEFAULTS["k_tex"],
+    k_col: float = DEFAULTS["k_col"],
+    z_max: float = DEFAULTS["z_max"],
+    n_max: float = DEFAULTS["n_max"],
+    k_s: float = DEFAULTS["k_s"],
+    tonemap: str = DEFAULTS["tonemap"],
+    exposure: float = DEFAULTS["exposure"],
+    color_space: str = DEFAULTS["color_space"],
+    threads: int = 0,
+    progress: bool = False,
+    kernel: str = "auto",
+    search_radius: int = DEFAULTS["search_radius"],
+    keep_frames: bool = True,
+) -> Result:
+    """Filters `stack`; the defaults are the command line's (`DEFAULTS`).
+
+    Mode "adaptive" (the default; docs/adaptive.md): variance-aware non-local means on the
+    albedo-demodulated HDR average, the candidate filter (or the plain average) chosen per
+    pixel by its estimated error; `search_radius` is its window radius, and `choice` in the
+    result says per pixel which candidate was taken. Mode "shift", the paper's filter
+    (docs/method.md): every frame through the 3D-window cross-bilateral filter, then
+    LDR = mean_k T(F_k) and HDR = mean_k F_k. Mode "noshift": the 2D filter of the frame
+    average with the spread weight (the offsets are not used). `threads`: 0 = all cores,
+    1 = serial; the result is bitwise the same for any value. `progress`: show a progress
+    bar on stderr. `kernel`: the weight loop's implementation, "auto" (the fastest this CPU
+    runs), "reference" (the plain loop), or an instruction set ("baseline", "avx2",
+    "avx512"; see `kernels()`). `keep_frames`: return the K filtered frames of mode shift
+    in `frames` (K images the output's size); False leaves `frames` None and never holds
+    them (the images are the same bits). Raises ValueError on bad input.
+    """
+    if not isinstance(stack, Stack):
+        raise ValueError(f"stack must be a shiftstack.Stack, got {type(stack).__name__}")
+    params = validate_params(mode=mode, radius=radius, sigma=sigma, k_tex=k_tex, k_col=k_col,
+                             z_max=z_max, n_max=n_max, k_s=k_s, tonemap=tonemap,
+                             exposure=exposure, color_space=color_space,
+                             search_radius=search_radius)
+    threads = nonneg_int("threads", threads)
+    kernel = check_kernel(kernel)
+    if not isinstance(keep_frames, bool):
+        raise ValueError(f"keep_frames must be True or False, got {keep_frames!r}")
+    t0 = time.perf_counter()
+    args = (stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets)
+    if progress:
+        out = _with_progress_bar(args, threads=threads, kernel=kernel, keep_frames=keep_frames,
+                                 **params)
+    else:
+        out = _core.denoise(*args, threads=threads, kernel=kernel, keep_frames=keep_frames,
+                            **params)
+    return Result(
+        ldr=out["ldr"],
+        hdr=out["hdr"],
+        frames=out["frames"],
+        nonfinite=int(out["nonfinite"]),
+        nonfinite_aux=int(out["nonfinite_aux"]),
+        depth_scale=float(out["depth_scale"]),
+        params=params,
+        seconds=time.perf_counter() - t0,
+        kernel=str(out["kernel"]),
+        choice=out.get("choice"),
+    )
+
+
+def _with_progress_bar(args: tuple[Any, ...], **kwargs: Any) -> dict[str, Any]:
+    """Runs the core in a worker thread (it releases the GIL) and follows its row counter."""
+    counter = _core.Progress()
+    box: dict[str, Any] = {}
+
+    def work() -> None:
+        try:
+            box["out"] = _core.denoise(*args, progress=counter, **kwargs)
+        except BaseException as e:  # re-raised in the caller's thread
+            box["error"] = e
+
+    worker = threading.Thread(target=work, name="shiftstack-denoise", daemon=True)
+    worker.start()
+    with tqdm(total=None, unit="row", desc="denoise", file=sys.stderr,
+              dynamic_ncols=True) as bar:
+        while True:
+            worker.join(0.2)
+            if counter.total:
+                bar.total = counter.total
+                bar.n = counter.done
+                bar.refresh()
+            if not worker.is_alive():
+                break
+    if "error" in box:
+        raise box["error"]
+    return box["out"]

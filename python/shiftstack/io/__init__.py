@@ -1,0 +1,2 @@
+"""Files: atomic writes, OpenEXR (whole and by rows), PNG, the stack directory format, and
+importers of other renderers' frames."""

@@ -1,0 +1,266 @@
+"""The stack directory: `stack.json` plus one OpenEXR file per frame.
+
+Only `version`, `width`, `height` and each frame's `file` and `offset` are required; every
+other key is metadata, so stacks written by other tools load too.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
+from typing import Any
+
+import numpy as np
+
+from ..core.stack import Stack
+from ..errors import StackFormatError
+from .atomic import write_text_atomic
+from .exr import read_channels, write_channels
+
+__all__ = [
+    "MANIFEST",
+    "FORMAT_VERSION",
+    "FRAME_CHANNELS",
+    "FrameEntry",
+    "Manifest",
+    "frame_file_name",
+    "load_frame",
+    "load_stack",
+    "read_manifest",
+    "save_stack",
+    "stack_dir",
+    "write_frame",
+    "write_manifest",
+]
+
+MANIFEST = "stack.json"
+FORMAT_VERSION = 1
+FORMAT_NAME = "shiftstack"
+#: Channel names of a frame file, grouped by buffer.
+FRAME_CHANNELS = {
+    "color": ("R", "G", "B"),
+    "albedo": ("albedo.R", "albedo.G", "albedo.B"),
+    "normal": ("N.X", "N.Y", "N.Z"),
+    "depth": ("Z",),
+}
+
+
+@dataclass
+class FrameEntry:
+    file: str
+    offset: tuple[float, float]
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"file": self.file, "offset": list(self.offset), **self.extra}
+
+
+@dataclass
+class Manifest:
+    width: int
+    height: int
+    frames: list[FrameEntry]
+    version: int = FORMAT_VERSION
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": FORMAT_NAME,
+            "version": self.version,
+            "width": self.width,
+            "height": self.height,
+            **{k: v for k, v in self.extra.items() if k not in ("format", "frames")},
+            "frames": [f.to_json() for f in self.frames],
+        }
+
+
+def frame_file_name(index: int) -> str:
+    return f"frame_{index:04d}.exr"
+
+
+def stack_dir(path: str | os.PathLike[str]) -> Path:
+    """The stack directory of `path`: the folder itself, or the folder of its stack.json."""
+    p = Path(path)
+    return p.parent if p.name == MANIFEST and p.is_file() else p
+
+
+def _positive_int(data: dict[str, Any], key: str, where: str) -> int:
+    if key not in data:
+        raise StackFormatError(f"{where}: missing required key {key!r}")
+    v = data[key]
+    # Integral floats (256.0) are accepted: some JSON writers have no integer type.
+    if isinstance(v, float) and v.is_integer():
+        v = int(v)
+    if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+        raise StackFormatError(f"{where}: {key!r} must be a positive integer, got {v!r}")
+    if v > 1 << 16:
+        raise StackFormatError(f"{where}: {key!r} = {v} is larger than the supported 65536")
+    return v
+
+
+def _safe_relative(name: Any, where: str) -> str:
+    if not isinstance(name, str) or not name:
+        raise StackFormatError(f"{where}: 'file' must be a non-empty string, got {name!r}")
+    p = PurePosixPath(name.replace("\\", "/"))
+    if p.is_absolute() or ".." in p.parts or name.startswith("~"):
+        raise StackFormatError(f"{where}: frame file {name!r} is outside the stack directory")
+    return name
+
+
+def _offset(v: Any, where: str) -> tuple[float, float]:
+    ok = (
+        isinstance(v, (list, tuple))
+        and len(v) == 2
+        and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v)
+    )
+    if not ok or not all(math.isfinite(c) for c in v):
+        raise StackFormatError(f"{where}: 'offset' must be two finite numbers [x, y], got {v!r}")
+    return (float(v[0]), float(v[1]))
+
+
+def parse_manifest(data: Any, where: str) -> Manifest:
+    """Validates a decoded `stack.json`; `where` names the file in messages."""
+    if not isinstance(data, dict):
+        raise StackFormatError(f"{where}: expected a JSON object, got {type(data).__name__}")
+    version = data.get("version")
+    if version is None:
+        raise StackFormatError(f"{where}: missing required key 'version'")
+    if version != FORMAT_VERSION:
+        raise StackFormatError(
+            f"{where}: format version {version!r} is not supported (this shiftstack reads "
+            f"version {FORMAT_VERSION})"
+        )
+    width = _positive_int(data, "width", where)
+    height = _positive_int(data, "height", where)
+    frames_raw = data.get("frames")
+    if not isinstance(frames_raw, list) or not frames_raw:
+        raise StackFormatError(f"{where}: 'frames' must be a non-empty list")
+    frames: list[FrameEntry] = []
+    seen: dict[str, int] = {}
+    for i, f in enumerate(frames_raw):
+        fw = f"{where}: frames[{i}]"
+        if not isinstance(f, dict):
+            raise StackFormatError(f"{fw} must be an object, got {f!r}")
+        if "file" not in f or "offset" not in f:
+            raise StackFormatError(f"{fw} needs 'file' and 'offset'")
+        name = _safe_relative(f["file"], fw)
+        if name in seen:
+            raise StackFormatError(f"{fw}: file {name!r} is already frames[{seen[name]}]")
+        seen[name] = i
+        extra = {k: v for k, v in f.items() if k not in ("file", "offset")}
+        frames.append(FrameEntry(name, _offset(f["offset"], fw), extra))
+    extra = {k: v for k, v in data.items() if k not in ("version", "width", "height", "frames")}
+    return Manifest(width, height, frames, version, extra)
+
+
+def read_manifest(path: str | os.PathLike[str]) -> Manifest:
+    """Reads and validates `DIR/stack.json`."""
+    d = stack_dir(path)
+    mpath = d / MANIFEST
+    if not d.is_dir():
+        raise StackFormatError(f"{d}: not a stack directory (no such folder)")
+    if not mpath.is_file():
+        raise StackFormatError(f"{d}: not a stack directory (no {MANIFEST})")
+    try:
+        data = json.loads(mpath.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise StackFormatError(f"{mpath}: not valid JSON ({e})") from None
+    return parse_manifest(data, str(mpath))
+
+
+def frame_path(d: Path, name: str) -> Path:
+    """`d / name`, refused where it resolves outside `d` (a symlink leading out)."""
+    p = d / name
+    root = d.resolve()
+    try:
+        target = p.resolve()
+    except (RuntimeError, OSError):  # a symbolic link loop (RuntimeError before Python 3.13)
+        raise StackFormatError(f"{p}: frame file is a symbolic link loop") from None
+    if target != root and root not in target.parents:
+        raise StackFormatError(f"{p}: frame file resolves to {target}, outside the stack directory")
+    return p
+
+
+def load_frame(path: Path, width: int, height: int) -> dict[str, np.ndarray]:
+    """One frame file as color/albedo/normal (H, W, 3) and depth (H, W), checked."""
+    ch = read_channels(path, (width, height), "frame", "the manifest says")
+    missing = [c for names in FRAME_CHANNELS.values() for c in names if c not in ch]
+    if missing:
+        raise StackFormatError(
+            f"{path}: missing channel{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
+            f"(the file has {', '.join(sorted(ch)) or 'no channels'})"
+        )
+    shape = ch["R"].shape
+    if shape != (height, width):
+        raise StackFormatError(
+            f"{path}: frame is {shape[1]}x{shape[0]} pixels, the manifest says {width}x{height}"
+        )
+    out = {}
+    for buf, names in FRAME_CHANNELS.items():
+        for c in names:
+            if ch[c].shape != shape:
+                raise StackFormatError(f"{path}: channel {c!r} has shape {ch[c].shape}")
+        arrays = [ch[c] for c in names]
+        out[buf] = arrays[0] if len(arrays) == 1 else np.stack(arrays, axis=-1)
+    return out
+
+
+def load_stack(path: str | os.PathLike[str]) -> Stack:
+    """Loads a stack directory (or its `stack.json`), validating every file."""
+    d = stack_dir(path)
+    m = read_manifest(d)
+    k, h, w = len(m.frames), m.height, m.width
+    # The first frame is read before the stack is allocated, so that a manifest claiming a
+    # huge size fails on the frame's real size instead of allocating for the claim.
+    first = load_frame(frame_path(d, m.frames[0].file), w, h)
+    color = np.empty((k, h, w, 3), np.float32)
+    albedo = np.empty_like(color)
+    normal = np.empty_like(color)
+    depth = np.empty((k, h, w), np.float32)
+    for i, f in enumerate(m.frames):
+        fr = first if i == 0 else load_frame(frame_path(d, f.file), w, h)
+        color[i], albedo[i], normal[i], depth[i] = (
+            fr["color"], fr["albedo"], fr["normal"], fr["depth"]
+        )
+    offsets = np.array([f.offset for f in m.frames], dtype=np.float64)
+    meta = dict(m.extra)
+    meta["frames"] = [f.extra for f in m.frames]
+    return Stack(color, albedo, normal, depth, offsets, metadata=meta)
+
+
+def write_frame(path: Path, color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
+                depth: np.ndarray) -> None:
+    """Writes one frame file atomically."""
+    ch: dict[str, np.ndarray] = {}
+    for buf, arr in (("color", color), ("albedo", albedo), ("normal", normal)):
+        for i, name in enumerate(FRAME_CHANNELS[buf]):
+            ch[name] = arr[..., i]
+    ch["Z"] = depth
+    write_channels(path, ch)
+
+
+def write_manifest(d: Path, manifest: Manifest) -> None:
+    write_text_atomic(d / MANIFEST, json.dumps(manifest.to_json(), indent=2) + "\n")
+
+
+def save_stack(stack: Stack, path: str | os.PathLike[str]) -> None:
+    """Writes `stack` as a stack directory: frames first, then the manifest."""
+    d = Path(path)
+    d.mkdir(parents=True, exist_ok=True)
+    meta = dict(stack.metadata)
+    per_frame = meta.pop("frames", None)
+    if not isinstance(per_frame, list) or len(per_frame) != stack.frames:
+        per_frame = [{} for _ in range(stack.frames)]
+    entries = []
+    for i in range(stack.frames):
+        name = frame_file_name(i)
+        write_frame(d / name, stack.color[i], stack.albedo[i], stack.normal[i], stack.depth[i])
+        extra = {k: v for k, v in dict(per_frame[i]).items() if k not in ("file", "offset")}
+        entries.append(FrameEntry(name, (float(stack.offsets[i, 0]), float(stack.offsets[i, 1])),
+                                  extra))
+    for key in ("version", "width", "height"):
+        meta.pop(key, None)
+    write_manifest(d, Manifest(stack.width, stack.height, entries, extra=meta))

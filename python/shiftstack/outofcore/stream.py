@@ -1,0 +1,262 @@
+"""Out-of-core denoising of a stack directory (docs/method.md section 5).
+
+The frames are read in strips of whole rows, each with `radius` rows of halo above and
+below, and every output is written strip by strip: memory is bounded by the strip, not by
+the image. A first pass over the depth channels finds the stack-wide depth normalisation.
+While the core filters one strip, a reader thread decodes the next.
+
+Strips are cut at multiples of the core's band (`_core.BAND_ROWS` rows), so the result is
+bitwise the one of `shiftstack.denoise` on the whole stack in memory, for any tile size.
+Who filters the strips is a `StripRunner`: this process (`LocalStrips`), or a cluster's
+workers (`shiftstack.distributed.ClusterStrips`).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from tqdm import tqdm
+
+from .. import _core
+from ..core.images import tonemap
+from ..core.metrics import StripErrors
+from ..core.params import check_kernel, nonneg_int, validate_params
+from ..io.atomic import remove_stale_temporaries
+from ..io.exr import RowReader, RowWriter
+from ..io.png import PngRowWriter
+from ..io.stackdir import frame_file_name
+from .strips import StackFiles, Strip, filter_strip
+
+#: The channels of every image written.
+RGB = ("R", "G", "B")
+
+__all__ = ["StripResult", "StripRunner", "LocalStrips", "default_tile_rows", "denoise_stack_dir"]
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def default_tile_rows(threads: int = 0) -> int:
+    """One band per worker thread: the smallest strip that keeps every thread busy."""
+    return _core.BAND_ROWS * max(2, threads or _cores())
+
+
+@dataclass
+class StripResult:
+    """What `denoise_stack_dir` did. `metrics` (with a reference): PSNR (LDR, dB) and relMSE
+    (HDR) of the plain average and of the denoised image."""
+
+    width: int
+    height: int
+    frames: int
+    nonfinite: int
+    nonfinite_aux: int
+    depth_scale: float
+    tile_rows: int
+    strips: int
+    seconds: float
+    kernel: str
+    params: dict[str, Any] = field(default_factory=dict)
+    metrics: dict[str, dict[str, float]] | None = None
+
+
+class _Outputs:
+    """The row writers of one run: all committed at the end, or all removed on failure."""
+
+    def __init__(self) -> None:
+        self.writers: list[Any] = []
+
+    def add(self, writer: Any) -> Any:
+        self.writers.append(writer)
+        return writer
+
+    def commit(self) -> None:
+        for w in self.writers:
+            w.commit()
+
+    def abort(self) -> None:
+        for w in self.writers:
+            try:
+                w.abort()
+            except Exception:  # removing a temporary file must not hide the real error
+                pass
+
+
+@contextmanager
+def _outputs() -> Iterator[_Outputs]:
+    outs = _Outputs()
+    try:
+        yield outs
+    except BaseException:
+        outs.abort()
+        raise
+    else:
+        outs.commit()
+
+
+def denoise_stack_dir(
+    stack: str | os.PathLike[str],
+    *,
+    out: str | os.PathLike[str] | None = None,
+    png: str | os.PathLike[str] | None = None,
+    noisy_png: str | os.PathLike[str] | None = None,
+    noisy_out: str | os.PathLike[str] | None = None,
+    frames_out: str | os.PathLike[str] | None = None,
+    reference: str | os.PathLike[str] | None = None,
+    tile_rows: int | None = None,
+    threads: int = 0,
+    progress: bool = False,
+    kernel: str = "auto",
+    runner: StripRunner | None = None,
+    **params: Any,
+) -> StripResult:
+    """Denoises the stack directory `stack` strip by strip, never holding the whole stack.
+
+    Writes, each optional: `out` (HDR EXR, R G B), `png` (tone-mapped result), `noisy_png`
+    (the plain average, tone-mapped), `noisy_out` (the plain average, HDR EXR),
+    `frames_out` (a folder of the filtered frames F_k, mode "shift"). With `reference` (an
+    EXR of R G B), reports PSNR and relMSE of the average and of the result. `tile_rows`:
+    rows per strip (default: one 32-row band per thread), rounded up to a multiple of 32.
+    `params`: the filter's, as for `denoise`. Outputs appear only when everything
+    succeeded; a failure leaves earlier files intact.
+
+    `runner`: who filters the strips, `LocalStrips(threads, kernel)` by default (a
+    cluster's `shiftstack.distributed.ClusterStrips` gives bitwise the same result).
+    """
+    p = validate_params(**params)
+    threads = nonneg_int("threads", threads)
+    kernel = check_kernel(kernel)
+    if tile_rows is None:
+        tile_rows = default_tile_rows(threads)
+    if isinstance(tile_rows, bool) or not isinstance(tile_rows, (int, np.integer)) or tile_rows < 1:
+        raise ValueError(f"tile_rows must be an integer >= 1, got {tile_rows!r}")
+    t0 = time.perf_counter()
+    files = StackFiles(stack)
+    plan = _core.strips(files.height, int(tile_rows),
+                        _core.halo(p["mode"], p["radius"], p["search_radius"]))
+    ref = (RowReader(reference, ["R", "G", "B"], files.width, files.height, what="reference")
+           if reference is not None else None)
+    paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
+             "frames_out": frames_out}
+    return _run(files, plan, ref, p, progress, t0, paths,
+                runner if runner is not None else LocalStrips(threads, kernel))
+
+
+class StripRunner(Protocol):
+    """Filters the strips of a stack directory and yields their results in order (the
+    core's dict, with "average" where `average`); holds few strips at a time."""
+
+    def __call__(self, files: StackFiles, strips: list[Strip], params: dict[str, Any],
+                 average: bool, keep_frames: bool) -> Iterator[dict[str, Any]]: ...
+
+
+class LocalStrips:
+    """Strips filtered in this process on `threads` threads (0: all cores), while a reader
+    thread decodes the next strip."""
+
+    def __init__(self, threads: int = 0, kernel: str = "auto") -> None:
+        self.threads, self.kernel = nonneg_int("threads", threads), check_kernel(kernel)
+
+    def __call__(self, files: StackFiles, strips: list[Strip], params: dict[str, Any],
+                 average: bool, keep_frames: bool) -> Iterator[dict[str, Any]]:
+        with ThreadPoolExecutor(1, thread_name_prefix="shiftstack-read") as pool:
+            pending: Future[Any] = pool.submit(files.read, *strips[0].rows)
+            for i, strip in enumerate(strips):
+                color, albedo, normal, depth = pending.result()
+                if i + 1 < len(strips):
+                    pending = pool.submit(files.read, *strips[i + 1].rows)
+                yield filter_strip(color, albedo, normal, depth, files.offsets, strip, params,
+                                   average, self.threads, self.kernel, keep_frames)
+                del color, albedo, normal, depth
+
+
+def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str, Any],
+         progress: bool, t0: float, paths: dict[str, Any], runner: StripRunner) -> StripResult:
+    w, h, k = files.width, files.height, files.frames
+    shift = p["mode"] == "shift"
+    strip_rows = plan[0][0][1] - plan[0][0][0]
+    scale = files.depth_scale(strip_rows)
+    errors = {"average": StripErrors(), "denoised": StripErrors()} if ref is not None else None
+    nonfinite = nonfinite_aux = 0
+    used_kernel = ""
+    bar = _bar(progress, h)
+    want_average = bool(paths["noisy_png"] or paths["noisy_out"] or errors is not None)
+    keep_frames = bool(paths["frames_out"] and shift)
+
+    strips = [Strip(i0, i1, o0, o1, h, float(scale)) for (o0, o1), (i0, i1) in plan]
+    results = runner(files, strips, p, want_average, keep_frames)
+    rgb = lambda a: {"R": a[..., 0], "G": a[..., 1], "B": a[..., 2]}  # noqa: E731
+    targets = [Path(paths[k]) for k in ("out", "png", "noisy_png", "noisy_out") if paths[k]]
+    if keep_frames:
+        targets += [Path(paths["frames_out"]) / frame_file_name(j) for j in range(k)]
+    for t in targets:
+        if t.parent.is_dir():
+            remove_stale_temporaries(t)
+    with _outputs() as outs:
+        hdr_out = outs.add(RowWriter(paths["out"], RGB, w, h)) if paths["out"] else None
+        png_out = outs.add(PngRowWriter(paths["png"], w, h)) if paths["png"] else None
+        noisy_ldr = outs.add(PngRowWriter(paths["noisy_png"], w, h)) if paths["noisy_png"] else None
+        noisy_hdr = outs.add(RowWriter(paths["noisy_out"], RGB, w, h)) if paths["noisy_out"] else None
+        frame_outs = []
+        if keep_frames:
+            folder = Path(paths["frames_out"])
+            folder.mkdir(parents=True, exist_ok=True)
+            frame_outs = [outs.add(RowWriter(folder / frame_file_name(j), RGB, w, h))
+                          for j in range(k)]
+        for i, res in enumerate(results):
+            o0, o1 = plan[i][0]
+            nonfinite += int(res["nonfinite"])
+            nonfinite_aux += int(res["nonfinite_aux"])
+            used_kernel = str(res["kernel"])
+            hdr = res["hdr"]
+            if hdr_out is not None:
+                hdr_out.write(rgb(hdr))
+            if png_out is not None:
+                png_out.write(res["ldr"])
+            for j, fw in enumerate(frame_outs):
+                fw.write(rgb(res["frames"][j]))
+            if want_average:
+                average = res["average"]
+                noisy = tonemap(average, p["tonemap"], p["exposure"])
+                if noisy_ldr is not None:
+                    noisy_ldr.write(noisy)
+                if noisy_hdr is not None:
+                    noisy_hdr.write(rgb(average))
+                if errors is not None and ref is not None:
+                    rr = ref.read(o0, o1)
+                    r = np.stack([rr["R"], rr["G"], rr["B"]], axis=-1)
+                    r_ldr = tonemap(r, p["tonemap"], p["exposure"])
+                    errors["average"].add(noisy, r_ldr, average, r)
+                    errors["denoised"].add(res["ldr"], r_ldr, hdr, r)
+            del res
+            if bar is not None:
+                bar.update(o1 - o0)
+    if bar is not None:
+        bar.close()
+    metrics = None
+    if errors is not None:
+        metrics = {name: {"psnr": e.psnr(), "relmse": e.relmse()} for name, e in errors.items()}
+    return StripResult(width=w, height=h, frames=k, nonfinite=nonfinite,
+                       nonfinite_aux=nonfinite_aux, depth_scale=float(scale),
+                       tile_rows=strip_rows, strips=len(plan), seconds=time.perf_counter() - t0,
+                       kernel=used_kernel, params=p, metrics=metrics)
+
+
+def _bar(progress: bool, rows: int) -> Any:
+    if not progress:
+        return None
+    return tqdm(total=rows, unit="row", desc="denoise", file=sys.stderr, dynamic_ncols=True)
+

@@ -1,0 +1,110 @@
+"""The unit of out-of-core work: a strip of rows with its halo, read from a stack directory
+and filtered by the core. Here or in a cluster's worker, a strip is filtered the same way.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .. import _core
+from ..io.exr import RowReader
+from ..io.stackdir import FRAME_CHANNELS, Manifest, frame_path, read_manifest, stack_dir
+
+__all__ = ["Strip", "StackFiles", "filter_strip", "filter_strip_from_files"]
+
+_CHANNELS = tuple(c for names in FRAME_CHANNELS.values() for c in names)
+
+
+@dataclass(frozen=True)
+class Strip:
+    """Image rows `out_start..out_end` of an image of `image_height` rows, filtered from
+    input rows `in_start..in_end` (the output rows and the mode's halo), with the stack-wide
+    depth normalisation `depth_scale` (which a strip alone cannot know)."""
+
+    in_start: int
+    in_end: int
+    out_start: int
+    out_end: int
+    image_height: int
+    depth_scale: float
+
+    @property
+    def rows(self) -> tuple[int, int]:
+        """The input rows to read."""
+        return self.in_start, self.in_end
+
+    def core_args(self) -> tuple[int, int, int, int, float]:
+        """The core's `strip=` argument."""
+        return (self.in_start, self.image_height, self.out_start, self.out_end,
+                float(self.depth_scale))
+
+
+class StackFiles:
+    """The frames of a stack directory, opened for reading by rows. Opening validates every
+    frame's size and channels without decoding pixels."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.dir = stack_dir(path)
+        self.manifest: Manifest = read_manifest(self.dir)
+        m = self.manifest
+        self.width, self.height, self.frames = m.width, m.height, len(m.frames)
+        self.offsets = np.array([f.offset for f in m.frames], dtype=np.float64)
+        self._readers = [RowReader(frame_path(self.dir, f.file), _CHANNELS, m.width, m.height,
+                                   "frame", "the manifest says") for f in m.frames]
+
+    def read(self, y0: int, y1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Rows y0..y1 of every frame: color, albedo, normal (K, n, W, 3), depth (K, n, W)."""
+        k, n, w = self.frames, y1 - y0, self.width
+        color, albedo, normal = (np.empty((k, n, w, 3), np.float32) for _ in range(3))
+        depth = np.empty((k, n, w), np.float32)
+        rgb = {"color": color, "albedo": albedo, "normal": normal}
+        for j, reader in enumerate(self._readers):
+            ch = reader.read(y0, y1)
+            for buf, dst in rgb.items():
+                for c, name in enumerate(FRAME_CHANNELS[buf]):
+                    dst[j, :, :, c] = ch[name]
+            depth[j] = ch[FRAME_CHANNELS["depth"][0]]
+        return color, albedo, normal, depth
+
+    def depth_scale(self, rows: int) -> float:
+        """The stack-wide depth normalisation (the largest finite, positive depth; 1 where
+        every pixel is a miss), from the depth channels read `rows` rows at a time."""
+        z = FRAME_CHANNELS["depth"][0]
+        best = 0.0
+        for reader in self._readers:
+            for y0 in range(0, self.height, rows):
+                part = reader.read(y0, min(self.height, y0 + rows), [z])[z]
+                best = max(best, _core.depth_max(np.ascontiguousarray(part)))
+        return best if best > 0 else 1.0
+
+
+def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, depth: np.ndarray,
+                 offsets: np.ndarray, strip: Strip,
+                 params: dict[str, Any], average: bool, threads: int = 0,
+                 kernel: str = "auto", keep_frames: bool = True) -> dict[str, Any]:
+    """The filter of one strip (and the plain average of its output rows): the unit of work
+    of out-of-core denoising, here or on a cluster's worker. `keep_frames`: return the
+    strip's filtered frames (mode shift); without them the strip never holds them."""
+    # Arrays that crossed the network may arrive unaligned in their message buffer, which
+    # the core refuses: copy those (and only those) into aligned, contiguous memory.
+    color, albedo, normal, depth = (np.require(a, np.float32, ["C", "A"])
+                                    for a in (color, albedo, normal, depth))
+    offsets = np.require(offsets, np.float64, ["C", "A"])
+    res = _core.denoise(color, albedo, normal, depth, offsets, threads=threads, kernel=kernel,
+                        strip=strip.core_args(), keep_frames=keep_frames, **params)
+    if average:
+        i0, o0, o1 = strip.in_start, strip.out_start, strip.out_end
+        res["average"] = _core.average(np.ascontiguousarray(color[:, o0 - i0:o1 - i0]))[0]
+    return res
+
+
+def filter_strip_from_files(stack: str, strip: Strip, params: dict[str, Any], average: bool,
+                            keep_frames: bool) -> dict[str, Any]:
+    """`filter_strip` on rows read from a stack directory (by a worker that sees it)."""
+    files = StackFiles(stack)
+    return filter_strip(*files.read(*strip.rows), files.offsets, strip, params, average,
+                        keep_frames=keep_frames)

@@ -1,0 +1,88 @@
+"""What every renderer shares: a rendered frame, the seeds of frames and passes, the plan of
+a render and its summary. The drivers (`mitsuba`, `cycles`) and the render loop (`job`)
+build on this module; it knows none of them.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+__all__ = ["Frame", "Renderer", "RenderPlan", "RenderSummary", "render_seed",
+           "reference_spp_split", "REFERENCE_FILE"]
+
+REFERENCE_FILE = "reference.exr"
+
+
+def render_seed(base: int, role: str, index: int, chunk: int = 0) -> int:
+    """A distinct, reproducible 31-bit sampler seed for each frame and pass."""
+    return zlib.crc32(f"shiftstack:{base}:{role}:{index}:{chunk}".encode()) & 0x7FFFFFFF
+
+
+@dataclass
+class Frame:
+    color: np.ndarray  # (H, W, 3)
+    albedo: np.ndarray  # (H, W, 3)
+    normal: np.ndarray  # (H, W, 3)
+    depth: np.ndarray  # (H, W)
+
+
+class Renderer(Protocol):
+    """A scene loaded once, ready to render frames at any sub-pixel offset."""
+
+    width: int
+    height: int
+    threads: int | None
+    #: The scene's name, kind ("builtin" or "file") and path, for the manifest.
+    scene_info: dict[str, Any]
+    #: The variant or device that renders (`.variant`, `.reason`).
+    choice: Any
+
+    @property
+    def info(self) -> dict[str, Any]: ...
+
+    def seeds(self, base: int, role: str, index: int, spp: int) -> list[int]: ...
+    def render_frame(self, offset: tuple[float, float], spp: int, seeds: list[int]) -> Frame: ...
+    def render_color(self, offset: tuple[float, float], spp: int,
+                     seeds: list[int]) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class RenderPlan:
+    """What was asked for; a resumed render must ask for the same."""
+
+    scene: str
+    frames: int
+    spp: int
+    offsets: str
+    width: int
+    height: int
+    seed: int
+    reference_spp: int | None = None
+
+    def same_frames(self, other: dict[str, Any]) -> list[str]:
+        """Names of the settings that differ from a manifest's plan (reference aside)."""
+        mine = asdict(self)
+        return [k for k in ("scene", "frames", "spp", "offsets", "width", "height", "seed")
+                if other.get(k) != mine[k]]
+
+
+@dataclass
+class RenderSummary:
+    out: Path
+    variant: str
+    variant_reason: str
+    rendered: list[int] = field(default_factory=list)
+    skipped: list[int] = field(default_factory=list)
+    reference: str = "none"  # "rendered", "skipped" or "none"
+    seconds: float = 0.0
+
+
+def reference_spp_split(total: int, frames: int) -> list[int]:
+    """`total` samples spread over the K offsets as evenly as possible."""
+    base, rest = divmod(total, frames)
+    return [base + (1 if k < rest else 0) for k in range(frames)]

@@ -1,0 +1,348 @@
+"""Rendering a stack directory: K shifted frames (and optionally a converged reference),
+each written atomically as soon as it is done, resumable after a kill.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from ..core.stack import OFFSET_SEQUENCES, make_offsets
+from ..errors import ShiftstackError, StackFormatError
+from ..io.atomic import remove_stale_temporaries
+from ..io.exr import write_rgb
+from ..io.stackdir import (
+    MANIFEST,
+    FrameEntry,
+    Manifest,
+    frame_file_name,
+    load_frame,
+    read_manifest,
+    write_frame,
+    write_manifest,
+)
+from .base import REFERENCE_FILE, Renderer, RenderPlan, RenderSummary, reference_spp_split
+from .cycles.driver import CyclesRenderer
+from .mitsuba.driver import MitsubaRenderer
+
+__all__ = ["RENDERERS", "RenderJob", "make_renderer", "render_stack", "render_reference",
+           "renderer_for"]
+
+# Test hook: the render SIGKILLs itself after writing this many frames, like a crash.
+_KILL_AFTER = "SHIFTSTACK_TEST_KILL_AFTER_FRAMES"
+
+
+def _check_int(name: str, v: Any, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= hi:
+        raise ValueError(f"{name} must be an integer in {lo}..{hi}, got {v!r}")
+    return int(v)
+
+
+def _existing(out: Path, plan: RenderPlan) -> Manifest | None:
+    if not (out / MANIFEST).exists():
+        return None
+    m = read_manifest(out)
+    prior = m.extra.get("render")
+    if not isinstance(prior, dict):
+        raise ShiftstackError(
+            f"{out} already holds a stack that shiftstack render did not write; "
+            "choose another --out"
+        )
+    diff = plan.same_frames(prior)
+    if diff:
+        detail = ", ".join(f"{k} {prior.get(k)!r} -> {getattr(plan, k)!r}" for k in diff)
+        raise ShiftstackError(
+            f"{out} holds a render with other settings ({detail}); choose another --out "
+            "or delete it to start over"
+        )
+    return m
+
+
+class RenderJob:
+    """One stack to render: the plan, what is already on disk, and the bookkeeping of every
+    finished frame (file, manifest entry, manifest), whoever rendered it: this process
+    (`render_stack`) or the workers of a cluster (`shiftstack.distributed`).
+
+    Creating it loads the scene here (for its size, description and seeds), makes `out`,
+    refuses a folder that holds another render, and adopts finished frames.
+    """
+
+    def __init__(self, scene: Any, out: str | os.PathLike[str], *, frames: int, spp: int,
+                 offsets: str = "hammersley", width: int | None = None,
+                 height: int | None = None, seed: int = 0, variant: str = "auto",
+                 reference_spp: int | None = None, log: Any = None,
+                 threads: int | None = None, renderer: str = "auto") -> None:
+        self.log = log or (lambda msg: print(msg, file=sys.stderr))
+        self.frames = _check_int("frames", frames, 1, 4096)
+        self.spp = _check_int("spp", spp, 1, 1 << 20)
+        self.seed = _check_int("seed", seed, 0, (1 << 31) - 1)
+        if reference_spp is not None:
+            reference_spp = _check_int("reference_spp", reference_spp, 1, 1 << 24)
+        self.reference_spp = reference_spp
+        if offsets not in OFFSET_SEQUENCES:
+            raise ValueError(f"offsets must be one of {', '.join(OFFSET_SEQUENCES)}, got {offsets!r}")
+        self.scene = scene
+        self.out = out = Path(out)
+        self.t0 = time.perf_counter()
+        self.renderer_name = renderer_for(scene, renderer)
+        self.renderer = r = make_renderer(self.renderer_name, scene, width=width,
+                                          height=height, variant=variant, threads=threads)
+        self.log(f"{self.renderer_name} variant {r.choice.variant} ({r.choice.reason})")
+        scene_name = r.scene_info["name"]
+        if r.scene_info["kind"] == "file":
+            scene_name = r.scene_info["path"]
+        self.plan = plan = RenderPlan(scene_name, self.frames, self.spp, offsets, r.width,
+                                      r.height, self.seed, reference_spp)
+        out.mkdir(parents=True, exist_ok=True)
+        # What a killed render left half-written (finished files are complete: atomic).
+        for name in [MANIFEST, REFERENCE_FILE, *(frame_file_name(k) for k in range(self.frames))]:
+            remove_stale_temporaries(out / name)
+        prior = _existing(out, plan)
+        self.offs = make_offsets(offsets, self.frames)
+        self.done: dict[int, FrameEntry] = {}
+        if prior is not None:
+            by_file = {f.file: f for f in prior.frames}
+            for k in range(self.frames):
+                entry = by_file.get(frame_file_name(k))
+                if entry is not None and (out / entry.file).is_file():
+                    self.done[k] = entry
+        self.summary = RenderSummary(out, r.choice.variant, r.choice.reason)
+        self.extra: dict[str, Any] = {
+            "renderer": r.info,
+            "scene": r.scene_info,
+            "render": asdict(plan),
+            "frames_planned": self.frames,
+        }
+        if prior is not None and isinstance(prior.extra.get("reference"), dict):
+            self.extra["reference"] = prior.extra["reference"]
+        # A frame file renamed into place just before a kill, but not yet in the manifest, is
+        # complete (writes are atomic): adopt it rather than render it again.
+        for k in range(self.frames):
+            f = out / frame_file_name(k)
+            if k not in self.done and f.is_file():
+                try:
+                    load_frame(f, plan.width, plan.height)
+                except StackFormatError:
+                    continue
+                self.done[k] = self.entry(k, None)
+        self.ref_needed = (reference_spp is not None
+                           and not _reference_done(out, self.extra, reference_spp))
+        self.todo = [k for k in range(self.frames) if k not in self.done]
+        self.summary.skipped = sorted(self.done)
+        if self.summary.skipped:
+            self.log(f"resuming: {len(self.summary.skipped)} of {self.frames} frames already "
+                     "rendered, skipped")
+        self.save_manifest()
+
+    def seeds(self, k: int) -> list[int]:
+        return self.renderer.seeds(self.seed, "frame", k, self.spp)
+
+    def entry(self, k: int, seconds: float | None) -> FrameEntry:
+        return _entry(k, self.offs[k], self.spp, self.seeds(k), self.renderer.choice.variant,
+                      seconds)
+
+    def save_manifest(self) -> None:
+        entries = [self.done[k] for k in sorted(self.done)]
+        if entries:
+            write_manifest(self.out, Manifest(self.plan.width, self.plan.height, entries,
+                                              extra=self.extra))
+
+    def frame_finished(self, k: int, frame: Any | None, seconds: float) -> None:
+        """Records frame k; writes its file first where `frame` carries the pixels (else a
+        worker has written it already)."""
+        if frame is not None:
+            write_frame(self.out / frame_file_name(k), frame.color, frame.albedo, frame.normal,
+                        frame.depth)
+        self.done[k] = self.entry(k, seconds)
+        self.save_manifest()
+        self.summary.rendered.append(k)
+
+    def reference_passes(self) -> list[tuple[int, int, list[int]]]:
+        """(frame index, samples, seeds) of each pass of the reference."""
+        assert self.reference_spp is not None
+        return [(k, n, self.renderer.seeds(self.seed, "reference", k, n))
+                for k, n in enumerate(reference_spp_split(self.reference_spp, self.frames))
+                if n > 0]
+
+    def reference_finished(self, passes: list[tuple[int, np.ndarray]]) -> None:
+        """Writes the reference from its passes' images: the sample-weighted HDR mean, summed
+        in pass order (so that it does not depend on who rendered which pass)."""
+        assert self.reference_spp is not None
+        counts = {k: n for k, n, _ in self.reference_passes()}
+        ordered = [(counts[k], img) for k, img in sorted(passes, key=lambda p: p[0])]
+        write_rgb(self.out / REFERENCE_FILE, _pass_mean(ordered, self.reference_spp))
+        self.extra["reference"] = {"file": REFERENCE_FILE, "spp": self.reference_spp,
+                                   "offsets": self.plan.offsets}
+        self.save_manifest()
+        self.summary.reference = "rendered"
+
+    def finish(self) -> RenderSummary:
+        if self.reference_spp is not None and self.summary.reference == "none":
+            self.summary.reference = "skipped"
+        self.summary.seconds = time.perf_counter() - self.t0
+        return self.summary
+
+
+RENDERERS = ("auto", "mitsuba", "cycles")
+
+
+def renderer_for(scene: Any, renderer: str) -> str:
+    """The renderer to use: as asked, or for "auto" Cycles for a .blend file, else Mitsuba."""
+    if renderer not in RENDERERS:
+        raise ValueError(f"renderer must be one of {', '.join(RENDERERS)}, got {renderer!r}")
+    if renderer != "auto":
+        return renderer
+    return "cycles" if str(scene).lower().endswith(".blend") else "mitsuba"
+
+
+def make_renderer(name: str, scene: Any, **kwargs: Any) -> Renderer:
+    """The renderer `name` ("mitsuba" or "cycles") with `scene` loaded."""
+    if name == "cycles":
+        return CyclesRenderer(scene, **kwargs)
+    return MitsubaRenderer(scene, **kwargs)
+
+
+def render_stack(
+    scene: Any,
+    out: str | os.PathLike[str],
+    *,
+    frames: int,
+    spp: int,
+    offsets: str = "hammersley",
+    width: int | None = None,
+    height: int | None = None,
+    seed: int = 0,
+    variant: str = "auto",
+    reference_spp: int | None = None,
+    progress: bool = True,
+    log: Any = None,
+    on_frame: Callable[[Path], None] | None = None,
+    threads: int | None = None,
+    renderer: str = "auto",
+) -> RenderSummary:
+    """Renders K frames of `spp` samples with the named offsets into the directory `out`.
+
+    Frames already in `out` (from an interrupted run of the same command) are skipped.
+    `on_frame(out)`: called after each finished frame, once the frame and the manifest are
+    on disk (the CLI's `--preview` rewrites `out/preview/` there); with it the reference is
+    rendered first, so that every call sees it, and called once if only the reference was
+    missing. `threads`: the renderer's threads (None: all cores; 1: bitwise reproducible
+    frames, see `MitsubaRenderer`).
+    """
+    job = RenderJob(scene, out, frames=frames, spp=spp, offsets=offsets, width=width,
+                    height=height, seed=seed, variant=variant, reference_spp=reference_spp,
+                    log=log, threads=threads, renderer=renderer)
+    rend = job.renderer
+    kill_after = int(os.environ.get(_KILL_AFTER, "0") or 0)
+    bar = _progress(len(job.todo) + (len(job.reference_passes()) if job.ref_needed else 0),
+                    progress)
+
+    def reference() -> None:
+        if not job.ref_needed:
+            return
+        bar.set_description("reference")
+        passes = []
+        for k, n, seeds in job.reference_passes():
+            passes.append((k, rend.render_color((job.offs[k, 0], job.offs[k, 1]), n, seeds)))
+            bar.update(1)
+        job.reference_finished(passes)
+        bar.set_description("render")
+
+    if on_frame is not None:
+        reference()
+    for k in job.todo:
+        t = time.perf_counter()
+        fr = rend.render_frame((job.offs[k, 0], job.offs[k, 1]), job.spp, job.seeds(k))
+        job.frame_finished(k, fr, time.perf_counter() - t)
+        bar.update(1)
+        if on_frame is not None:
+            on_frame(job.out)
+        if kill_after and len(job.summary.rendered) >= kill_after:
+            os.kill(os.getpid(), signal.SIGKILL)
+    if on_frame is None:
+        reference()
+    elif not job.todo and job.ref_needed:
+        on_frame(job.out)
+    bar.close()
+    return job.finish()
+
+
+def _entry(k: int, off: np.ndarray, spp: int, seeds: list[int], variant: str,
+           seconds: float | None) -> FrameEntry:
+    extra: dict[str, Any] = {"index": k, "spp": spp, "seed": seeds[0], "variant": variant}
+    if len(seeds) > 1:
+        extra["seeds"] = seeds
+    if seconds is not None:
+        extra["seconds"] = round(seconds, 3)
+    return FrameEntry(frame_file_name(k), (float(off[0]), float(off[1])), extra)
+
+
+def _reference_done(out: Path, extra: dict[str, Any], spp: int) -> bool:
+    ref = extra.get("reference")
+    return (isinstance(ref, dict) and ref.get("spp") == spp
+            and (out / REFERENCE_FILE).is_file())
+
+
+def _pass_mean(passes: list[tuple[int, np.ndarray]], total: int) -> np.ndarray:
+    """The sample-weighted HDR mean of (samples, image) passes, summed in the order given."""
+    acc = np.zeros(passes[0][1].shape, np.float64)
+    for n, img in passes:
+        acc += img.astype(np.float64) * n
+    return (acc / total).astype(np.float32)
+
+
+def _reference_image(renderer: Any, offs: np.ndarray, total: int, seed: int,
+                     bar: Any) -> np.ndarray:
+    """The HDR average over the offsets, `total` samples in all."""
+    passes = []
+    for k, n in enumerate(reference_spp_split(total, len(offs))):
+        if n > 0:
+            passes.append((n, renderer.render_color((offs[k, 0], offs[k, 1]), n,
+                                                    renderer.seeds(seed, "reference", k, n))))
+        bar.update(1)
+    return _pass_mean(passes, total)
+
+
+def _progress(total: int, enabled: bool) -> Any:
+    return tqdm(total=total, unit="frame", desc="render", disable=not enabled or total == 0,
+                file=sys.stderr, dynamic_ncols=True)
+
+
+def render_reference(
+    scene: Any,
+    path: str | os.PathLike[str],
+    *,
+    frames: int,
+    spp: int,
+    offsets: str = "hammersley",
+    width: int | None = None,
+    height: int | None = None,
+    seed: int = 0,
+    variant: str = "auto",
+    progress: bool = True,
+) -> Path:
+    """Renders only a converged reference: `spp` samples in all over the K offsets of the
+    named sequence, averaged in HDR, written atomically to `path` (an EXR). An existing
+    file is kept: the caller names the file by what it holds (scene, size, spp, offsets)."""
+    path = Path(path)
+    if path.is_file():
+        return path
+    frames = _check_int("frames", frames, 1, 4096)
+    spp = _check_int("spp", spp, 1, 1 << 24)
+    renderer = MitsubaRenderer(scene, width=width, height=height, variant=variant)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    bar = _progress(frames, progress)
+    bar.set_description("reference")
+    img = _reference_image(renderer, make_offsets(offsets, frames), spp, seed, bar)
+    bar.close()
+    write_rgb(path, img)
+    return path
