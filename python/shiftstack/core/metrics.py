@@ -58,7 +58,7 @@ def smape(test: np.ndarray, reference: np.ndarray, eps: float = 1e-2) -> float:
 
 def ssim(test: np.ndarray, reference: np.ndarray) -> float:
     """Structural similarity of LDR images in [0, 1] (scikit-image, channels averaged)."""
-    from skimage.metrics import structural_similarity
+    from skimage.metrics import structural_similarity  # optional: the evaluation's extra
 
     t, r = _pair(test, reference)
     side = min(t.shape[0], t.shape[1])
@@ -68,7 +68,7 @@ def ssim(test: np.ndarray, reference: np.ndarray) -> float:
 
 def flip(test: np.ndarray, reference: np.ndarray) -> tuple[float, np.ndarray]:
     """LDR FLIP (mean error, and the magma-coloured error map as (H, W, 3) in [0, 1])."""
-    import flip_evaluator
+    import flip_evaluator  # optional: the evaluation's extra
 
     t, r = (np.ascontiguousarray(np.clip(x, 0, 1), np.float32) for x in _pair(test, reference))
     error_map, mean, _ = flip_evaluator.evaluate(r, t, "LDR")

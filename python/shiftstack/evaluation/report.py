@@ -74,7 +74,7 @@ def _crops(out: Path, panel: dict[str, Any]) -> dict[str, str]:
 
 def _convergence_plots(out: Path, results: dict[str, Any]) -> dict[str, str]:
     """Every metric against total spp, every method, per scene and K (matplotlib, PNG)."""
-    import matplotlib
+    import matplotlib  # optional (the evaluation's extra), and slow to import
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

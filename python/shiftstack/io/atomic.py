@@ -7,6 +7,7 @@ previous file intact.
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -31,8 +32,6 @@ def remove_stale_temporaries(target: str | os.PathLike[str]) -> int:
     """Removes the temporary files that writers of `target` killed mid-write left beside
     it (never `target` itself); returns how many. Two processes must not write the same
     target at once anyway, so a temporary file found at the start of a write is litter."""
-    import glob
-
     target = Path(target)
     pattern = f".{glob.escape(target.stem)}.*.tmp{glob.escape(target.suffix)}"
     n = 0

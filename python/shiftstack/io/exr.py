@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import errno
 import os
 import sys
@@ -12,7 +13,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import Imath
 import numpy as np
+import OpenEXR
 
 from ..errors import StackFormatError
 from .atomic import temporary_for, write_atomic
@@ -67,8 +70,6 @@ def _library_messages() -> Iterator[list[str]]:
 
 def _flush_c_stdio() -> None:
     """fflush(NULL): C's stdio buffers (where C++ streams write too) are flushed."""
-    import ctypes
-
     try:
         ctypes.CDLL(None).fflush(None)
     except (OSError, AttributeError):
@@ -124,8 +125,6 @@ def _check_header(path: Path, expected: tuple[int, int] | None, what: str,
     """Reads the header only, and refuses sizes that are not `expected` (width, height) or
     exceed `MAX_PIXELS`: a damaged or hostile header must not make us allocate for it.
     Returns the channel names of each part."""
-    import OpenEXR
-
     try:
         with _library_messages() as said, OpenEXR.File(str(path), header_only=True) as f:
             windows = [p.header.get("dataWindow") for p in f.parts]
@@ -161,8 +160,6 @@ def read_all_channels(path: str | os.PathLike[str], expected: tuple[int, int] | 
     before any pixel is read: every part must be `expected` = (width, height) where given,
     and at most `MAX_PIXELS`.
     """
-    import OpenEXR
-
     path = Path(path)
     check_file(path)
     listed = _check_header(path, expected, what, expected_from)
@@ -205,8 +202,6 @@ def write_channels(
     attributes: dict[str, object] | None = None,
 ) -> None:
     """Writes float32 (H, W) channels to a ZIP-compressed scanline EXR, atomically."""
-    import OpenEXR
-
     data = {name: np.ascontiguousarray(a, dtype=np.float32) for name, a in channels.items()}
     header: dict[str, object] = {
         "compression": OpenEXR.ZIP_COMPRESSION,
@@ -236,8 +231,6 @@ def write_rgb(path: str | os.PathLike[str], rgb: np.ndarray) -> None:
 
 
 def _float_type():  # the scanline interface's pixel-type object
-    import Imath
-
     return Imath.PixelType(Imath.PixelType.FLOAT)
 
 
@@ -279,8 +272,6 @@ class RowReader:
         self.width, self.height = width, height
 
     def _open(self) -> Any:
-        import OpenEXR
-
         try:
             return OpenEXR.InputFile(str(self.path))
         except Exception as e:
@@ -321,10 +312,6 @@ class RowWriter:
 
     def __init__(self, path: str | os.PathLike[str], channels: tuple[str, ...] | list[str],
                  width: int, height: int) -> None:
-        import Imath
-        import OpenEXR
-
-
         self.path = Path(path)
         self.channels = list(channels)
         self.width, self.height, self.rows_written = width, height, 0
