@@ -6,10 +6,14 @@ VENV := .venv
 PY := $(VENV)/bin/python
 OUT ?= out/demo
 OUT_BENCH ?= out/bench.json
+DIST ?= dist
+# Wheels get their own cargo target folder: linking through zig rebuilds the final crate,
+# which would otherwise undo `make build`'s.
+WHEEL_TARGET ?= target/wheel
 DEMO_SCENE ?= grille
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build demo test test-rust test-python lint bench bench-ooc bench-rust llvm browser cycles clean help
+.PHONY: all venv build demo test test-rust test-python lint wheel bench bench-ooc bench-rust llvm browser cycles clean help
 
 all: demo
 
@@ -17,6 +21,7 @@ help:
 	@echo "make demo   render $(DEMO_SCENE) (256x256, K=16 frames x 4 spp) and denoise it into $(OUT)/"
 	@echo "make test   build, then run the lint step and the Rust and Python tests"
 	@echo "make lint   rustfmt, clippy, ruff and mypy (make test runs it)"
+	@echo "make wheel  a binary wheel (abi3, manylinux_2_17, checked) and an sdist into $(DIST)/"
 	@echo "make bench  time the filter next to Open Image Denoise (writes $(OUT_BENCH))"
 	@echo "make bench-ooc  time the streamed denoise of a 4K, 16-frame stack against in-memory"
 	@echo "make llvm   install Debian's libllvm19 (optional: Mitsuba's faster llvm_ad_rgb variant)"
@@ -52,6 +57,13 @@ test-python: build browser cycles
 	$(PY) -m pytest -q
 
 test: lint test-rust test-python
+
+# The wheel links through zig (the ziglang package) against glibc 2.17, so that it installs
+# on any manylinux2014 system; --auditwheel check refuses a wheel that needs newer symbols.
+wheel: venv
+	CARGO_TARGET_DIR=$(WHEEL_TARGET) PATH="$(abspath $(VENV))/bin:$$PATH" $(VENV)/bin/maturin build \
+		--release --zig --compatibility manylinux_2_17 --auditwheel check --out $(DIST) --quiet
+	$(VENV)/bin/maturin sdist --out $(DIST)
 
 # rustfmt and clippy on the crates, ruff and mypy on the package, the tests and the tools.
 lint: venv
@@ -103,4 +115,4 @@ browser:
 	else echo "note: no chromium/chromedriver and no apt-get as root: the browser test will be skipped"; fi
 
 clean:
-	rm -rf $(VENV) $(BPY_VENV) target out python/shiftstack/_core*.so
+	rm -rf $(VENV) $(BPY_VENV) target out $(DIST) python/shiftstack/_core*.so

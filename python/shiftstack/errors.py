@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-__all__ = ["ShiftstackError", "StackFormatError", "RenderError", "DependencyError"]
+__all__ = ["ShiftstackError", "StackFormatError", "RenderError", "DependencyError",
+           "missing_extra"]
 
 
 class ShiftstackError(Exception):
@@ -19,3 +20,10 @@ class RenderError(ShiftstackError):
 
 class DependencyError(ShiftstackError, ImportError):
     """An optional dependency (Mitsuba 3, an LLVM library) is missing."""
+
+
+def missing_extra(extra: str, what: str, error: ImportError) -> DependencyError:
+    """The error for an optional dependency that is not installed: which extra of the
+    package brings it (`pip install 'shiftstack[EXTRA]'`)."""
+    return DependencyError(f"{what} needs the optional dependencies of shiftstack[{extra}]: "
+                           f"pip install 'shiftstack[{extra}]' ({error})")

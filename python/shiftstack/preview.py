@@ -26,7 +26,7 @@ import numpy as np
 
 from .core.images import tonemap as tm
 from .core.metrics import flip
-from .errors import ShiftstackError, StackFormatError
+from .errors import DependencyError, ShiftstackError, StackFormatError
 from .io.atomic import remove_stale_temporaries, write_text_atomic
 from .io.exr import RowReader, read_channels
 from .io.stackdir import MANIFEST, read_manifest, stack_dir
@@ -112,7 +112,10 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
         metrics = {"average": dict(res.metrics["average"]),
                    "filtered": dict(res.metrics["denoised"])}
         if res.width * res.height <= FLIP_MAX_PIXELS:
-            flips = _flip_pair(ref, files, res.params["tonemap"], res.params["exposure"])
+            try:
+                flips = _flip_pair(ref, files, res.params["tonemap"], res.params["exposure"])
+            except DependencyError as e:  # FLIP is optional; PSNR and relMSE are kept
+                note, flips = f"FLIP skipped: {e}", {}
             for name, value in flips.items():
                 metrics[name]["flip"] = value
         else:

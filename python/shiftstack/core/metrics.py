@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["mse", "psnr", "relmse", "relmse_trimmed", "smape", "ssim", "flip", "StripErrors"]
+from ..errors import missing_extra
+
+__all__ = ["mse", "psnr", "relmse", "relmse_trimmed", "smape", "ssim", "flip", "require", "StripErrors"]
 
 
 def _pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -56,9 +58,19 @@ def smape(test: np.ndarray, reference: np.ndarray, eps: float = 1e-2) -> float:
     return float(np.mean(np.abs(t - r) / (np.abs(t) + np.abs(r) + eps)))
 
 
+def require() -> None:
+    """Raises DependencyError (naming the extra) unless SSIM and FLIP can be computed."""
+    dummy = np.zeros((8, 8, 3), np.float32)
+    ssim(dummy, dummy)
+    flip(dummy, dummy)
+
+
 def ssim(test: np.ndarray, reference: np.ndarray) -> float:
     """Structural similarity of LDR images in [0, 1] (scikit-image, channels averaged)."""
-    from skimage.metrics import structural_similarity  # optional: the evaluation's extra
+    try:
+        from skimage.metrics import structural_similarity  # optional: the evaluation's extra
+    except ImportError as e:
+        raise missing_extra("eval", "SSIM (scikit-image)", e) from None
 
     t, r = _pair(test, reference)
     side = min(t.shape[0], t.shape[1])
@@ -68,7 +80,10 @@ def ssim(test: np.ndarray, reference: np.ndarray) -> float:
 
 def flip(test: np.ndarray, reference: np.ndarray) -> tuple[float, np.ndarray]:
     """LDR FLIP (mean error, and the magma-coloured error map as (H, W, 3) in [0, 1])."""
-    import flip_evaluator  # optional: the evaluation's extra
+    try:
+        import flip_evaluator  # optional: the evaluation's extra
+    except ImportError as e:
+        raise missing_extra("eval", "FLIP (flip-evaluator)", e) from None
 
     t, r = (np.ascontiguousarray(np.clip(x, 0, 1), np.float32) for x in _pair(test, reference))
     error_map, mean, _ = flip_evaluator.evaluate(r, t, "LDR")

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from ..errors import DependencyError, RenderError, ShiftstackError, StackFormatError
+from ..errors import RenderError, ShiftstackError, StackFormatError, missing_extra
 from ..io.atomic import remove_stale_temporaries
 from ..io.stackdir import frame_file_name, write_frame
 from ..outofcore import StackFiles, Strip, denoise_stack_dir, filter_strip, filter_strip_from_files
@@ -54,8 +54,7 @@ def _client_class() -> Any:
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError as e:
-        raise DependencyError("--cluster needs dask.distributed (pip install "
-                              f"'dask[distributed]'): {e}") from None
+        raise missing_extra("cluster", "--cluster (dask.distributed)", e) from None
     return Client, LocalCluster
 
 

@@ -98,6 +98,7 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
 
     log = log or (lambda m: print(m, file=sys.stderr, flush=True))
     cfg.validate()
+    metrics.require()
     out = Path(out_dir)
     (out / "images").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -12,7 +12,7 @@ import os
 import re
 from dataclasses import dataclass
 
-from ...errors import DependencyError
+from ...errors import DependencyError, missing_extra
 
 __all__ = ["VARIANTS", "MIN_LLVM", "Choice", "find_llvm", "choose_variant", "activate"]
 
@@ -85,9 +85,7 @@ def activate(choice: Choice):
     try:
         import mitsuba as mi
     except ImportError as e:
-        raise DependencyError(
-            f"rendering needs Mitsuba 3 (pip install mitsuba): {e}"
-        ) from None
+        raise missing_extra("render", "rendering with Mitsuba 3", e) from None
     try:
         mi.set_variant(choice.variant)
     except Exception as e:
