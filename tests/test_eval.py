@@ -16,6 +16,8 @@ from shiftstack.evaluation.config import ALL_METHODS, EvalConfig, default_scenes
 from shiftstack.evaluation.methods import surface_blur
 from shiftstack.evaluation.runner import choose_crop, worth_spp
 
+from conftest import synthetic_stack
+
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
@@ -152,3 +154,23 @@ def test_config_validation(tmp_path):
     r = subprocess.run([sys.executable, "-m", "shiftstack", "eval", "--out", str(tmp_path / "o"),
                         "--config", str(bad)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "unknown keys" in r.stderr
+
+
+def test_each_method_runs_the_mode_it_names():
+    """The stack methods call `denoise` with their own mode, whatever the API's default."""
+    import shiftstack
+    from shiftstack.evaluation.methods import Inputs, averaged_stack, run_method
+
+    shifted = synthetic_stack(k=4, h=16, w=18, seed=31)
+    unshifted = synthetic_stack(k=4, h=16, w=18, seed=32, offsets="none")
+    inp = Inputs(shifted, unshifted, 2)
+    want = {
+        "shift": shiftstack.denoise(shifted, mode="shift", radius=2).ldr,
+        "adaptive": shiftstack.denoise(shifted, mode="adaptive").ldr,
+        "noshift": shiftstack.denoise(unshifted, mode="noshift", radius=2).ldr,
+        "bilateral-1": shiftstack.denoise(averaged_stack(shifted, shifted.average()),
+                                          mode="shift", radius=2).ldr,
+    }
+    for name, ldr in want.items():
+        np.testing.assert_array_equal(run_method(name, inp).ldr, ldr, err_msg=name)
+    assert not np.array_equal(want["shift"], want["adaptive"])

@@ -42,7 +42,8 @@ class Inputs:
         """The paper's filter on the shifted stack, run once for `shift` and `shift-hdr`,
         which differ only in how they average the filtered frames."""
         if self._shift is None:
-            self._shift = denoise(self.shifted, radius=self.radius, keep_frames=False)
+            self._shift = denoise(self.shifted, mode="shift", radius=self.radius,
+                                 keep_frames=False)
         return self._shift
 
 
@@ -125,7 +126,7 @@ def _adaptive(inp: Inputs) -> Output:
 
 def _bilateral_1(inp: Inputs) -> Output:
     def run():
-        r = denoise(averaged_stack(inp.shifted, inp.average()), radius=inp.radius,
+        r = denoise(averaged_stack(inp.shifted, inp.average()), mode="shift", radius=inp.radius,
                     keep_frames=False)
         return r.ldr, r.hdr
     return _timed(run, _spp(inp.shifted), note="the cross-bilateral filter in 2D on the N-spp average")
@@ -138,7 +139,7 @@ def bilateral_one_frame(inp: Inputs) -> Output:
     one = Stack(one.color, one.albedo, one.normal, one.depth, np.zeros((1, 2)),
                 metadata={"frames": [inp.shifted.metadata.get("frames", [{}])[0]]})
     def run():
-        r = denoise(one, radius=inp.radius, keep_frames=False)
+        r = denoise(one, mode="shift", radius=inp.radius, keep_frames=False)
         return r.ldr, r.hdr
     return _timed(run, _spp(one), note="one frame of N/K spp")
 
