@@ -13,7 +13,7 @@ WHEEL_TARGET ?= target/wheel
 DEMO_SCENE ?= grille
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build demo test test-rust test-python lint wheel bench bench-ooc bench-rust llvm browser cycles clean help
+.PHONY: all venv build demo test test-rust test-python lint wheel blender-extension bench bench-ooc bench-rust llvm browser cycles clean help
 
 all: demo
 
@@ -22,6 +22,7 @@ help:
 	@echo "make test   build, then run the lint step and the Rust and Python tests"
 	@echo "make lint   rustfmt, clippy, ruff and mypy (make test runs it)"
 	@echo "make wheel  a binary wheel (abi3, manylinux_2_17, checked) and an sdist into $(DIST)/"
+	@echo "make blender-extension  the Blender extension zip (with the wheels it needs) into $(DIST)/"
 	@echo "make bench  time the filter next to Open Image Denoise (writes $(OUT_BENCH))"
 	@echo "make bench-ooc  time the streamed denoise of a 4K, 16-frame stack against in-memory"
 	@echo "make llvm   install Debian's libllvm19 (optional: Mitsuba's faster llvm_ad_rgb variant)"
@@ -65,11 +66,16 @@ wheel: venv
 		--release --zig --compatibility manylinux_2_17 --auditwheel check --out $(DIST) --quiet
 	$(VENV)/bin/maturin sdist --out $(DIST)
 
+# The Blender extension: the add-on, its manifest and the wheels for Blender's Python.
+blender-extension: wheel
+	$(PY) blender/build_extension.py "$$(ls -t $(DIST)/shiftstack-*.whl | head -1)" \
+		$(DIST)/shiftstack_blender-$$(grep -m1 '^version' pyproject.toml | cut -d'"' -f2).zip
+
 # rustfmt and clippy on the crates, ruff and mypy on the package, the tests and the tools.
 lint: venv
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets --release --quiet -- -D warnings
-	$(VENV)/bin/ruff check python tests tools fuzz
+	$(VENV)/bin/ruff check python tests tools fuzz blender
 	$(VENV)/bin/mypy
 
 bench: build

@@ -55,14 +55,14 @@ def _existing(out: Path, plan: RenderPlan) -> Manifest | None:
     if not isinstance(prior, dict):
         raise ShiftstackError(
             f"{out} already holds a stack that shiftstack render did not write; "
-            "choose another --out"
+            "choose another output folder"
         )
     diff = plan.same_frames(prior)
     if diff:
         detail = ", ".join(f"{k} {prior.get(k)!r} -> {getattr(plan, k)!r}" for k in diff)
         raise ShiftstackError(
-            f"{out} holds a render with other settings ({detail}); choose another --out "
-            "or delete it to start over"
+            f"{out} holds a render with other settings ({detail}); choose another output "
+            "folder or delete it to start over"
         )
     return m
 
@@ -80,7 +80,7 @@ class RenderJob:
                  offsets: str = "hammersley", width: int | None = None,
                  height: int | None = None, seed: int = 0, variant: str = "auto",
                  reference_spp: int | None = None, log: Any = None,
-                 threads: int | None = None, renderer: str = "auto") -> None:
+                 threads: int | None = None, renderer: str | Renderer = "auto") -> None:
         self.log = log or (lambda msg: print(msg, file=sys.stderr))
         self.frames = _check_int("frames", frames, 1, 4096)
         self.spp = _check_int("spp", spp, 1, 1 << 20)
@@ -93,9 +93,13 @@ class RenderJob:
         self.scene = scene
         self.out = out = Path(out)
         self.t0 = time.perf_counter()
-        self.renderer_name = renderer_for(scene, renderer)
-        self.renderer = r = make_renderer(self.renderer_name, scene, width=width,
-                                          height=height, variant=variant, threads=threads)
+        if isinstance(renderer, str):
+            self.renderer_name = renderer_for(scene, renderer)
+            self.renderer = r = make_renderer(self.renderer_name, scene, width=width,
+                                              height=height, variant=variant, threads=threads)
+        else:  # a renderer made by the caller (the Blender extension's, of its open scene)
+            self.renderer_name = str(renderer.info["name"])
+            self.renderer = r = renderer
         self.log(f"{self.renderer_name} variant {r.choice.variant} ({r.choice.reason})")
         scene_name = r.scene_info["name"]
         if r.scene_info["kind"] == "file":

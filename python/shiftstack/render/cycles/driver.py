@@ -36,7 +36,7 @@ from ...io.exr import read_all_channels
 from ...io.importers import detect_layout, layout_arrays
 from ..base import Frame, render_seed
 
-__all__ = ["CyclesRenderer", "bpy_python"]
+__all__ = ["CyclesFrames", "CyclesRenderer", "bpy_python"]
 
 _WORKER = Path(__file__).with_name("worker.py")
 #: The environment variable naming a Python that can `import bpy`.
@@ -63,13 +63,61 @@ def bpy_python() -> str | None:
 
 
 @dataclass
-class _Choice:
+class Choice:
     variant: str
     reason: str
 
 
-class CyclesRenderer:
-    """One .blend scene, ready to render frames at any offset with Cycles on the CPU."""
+class CyclesFrames:
+    """What every Cycles renderer shares: the offset as Blender's lens shift, one seed per
+    frame, and the frame read back from the multilayer EXR Cycles wrote. A subclass sets
+    `width`, `height`, `version`, `scene_info`, `choice`, `threads` and `_tmp` (a scratch
+    folder), and renders one EXR in `_render_file`."""
+
+    width: int
+    height: int
+    version: str
+    scene_info: dict[str, Any]
+    choice: Any
+    threads: int | None
+    _tmp: Path
+
+    def _render_file(self, shift: tuple[float, float], spp: int, seed: int, out: Path) -> None:
+        raise NotImplementedError
+
+    def seeds(self, base: int, role: str, index: int, spp: int) -> list[int]:
+        return [render_seed(base, role, index)]
+
+    def _render(self, offset: tuple[float, float], spp: int, seed: int) -> dict[str, np.ndarray]:
+        # Blender's shift is in units of the larger image side, y up (docs/method.md section 1).
+        side = max(self.width, self.height)
+        out = self._tmp / "frame.exr"
+        self._render_file((float(offset[0]) / side, -float(offset[1]) / side), int(spp),
+                          int(seed), out)
+        if not out.is_file():
+            raise RenderError(f"{self.scene_info['name']}: Cycles wrote no {out.name}")
+        ch, _ = read_all_channels(out, (self.width, self.height))
+        fr = layout_arrays(ch, detect_layout(set(ch), "cycles", str(out)), str(out))
+        out.unlink()
+        return fr
+
+    def render_frame(self, offset: tuple[float, float], spp: int, seeds: list[int]) -> Frame:
+        fr = self._render(offset, spp, seeds[0])
+        return Frame(**{k: np.ascontiguousarray(fr[k], np.float32)
+                        for k in ("color", "albedo", "normal", "depth")})
+
+    def render_color(self, offset: tuple[float, float], spp: int, seeds: list[int]) -> np.ndarray:
+        return np.ascontiguousarray(self._render(offset, spp, seeds[0])["color"], np.float32)
+
+    @property
+    def info(self) -> dict[str, Any]:
+        return {"name": "cycles", "version": self.version, "variant": self.choice.variant,
+                "variant_reason": self.choice.reason}
+
+
+class CyclesRenderer(CyclesFrames):
+    """One .blend scene, ready to render frames at any offset with Cycles on the CPU, in a
+    worker process of the Python that has `bpy`."""
 
     def __init__(self, scene: str | os.PathLike[str], *, width: int | None = None,
                  height: int | None = None, variant: str = "auto",
@@ -97,7 +145,7 @@ class CyclesRenderer:
         self.version = reply["version"]
         self.scene_info = {"name": path.stem, "kind": "file", "path": str(path.resolve()),
                            "integrator": "cycles"}
-        self.choice = _Choice("cycles-cpu", "Blender Cycles on the CPU")
+        self.choice = Choice("cycles-cpu", "Blender Cycles on the CPU")
 
     def _ask(self, msg: dict[str, Any], what: str) -> dict[str, Any]:
         try:
@@ -116,35 +164,9 @@ class CyclesRenderer:
             raise RenderError(f"{what}: {reply.get('error')}")
         return reply
 
-    def seeds(self, base: int, role: str, index: int, spp: int) -> list[int]:
-        return [render_seed(base, role, index)]
-
-    def _render(self, offset: tuple[float, float], spp: int, seed: int) -> dict[str, np.ndarray]:
-
-        side = max(self.width, self.height)
-        out = self._tmp / "frame.exr"
-        self._ask({"cmd": "render", "shift": [float(offset[0]) / side, -float(offset[1]) / side],
-                   "spp": int(spp), "seed": int(seed), "out": str(out)},
-                  f"{self.scene_info['name']}: Cycles failed")
-        if not out.is_file():
-            raise RenderError(f"{self.scene_info['name']}: Cycles wrote no {out.name}")
-        ch, _ = read_all_channels(out, (self.width, self.height))
-        fr = layout_arrays(ch, detect_layout(set(ch), "cycles", str(out)), str(out))
-        out.unlink()
-        return fr
-
-    def render_frame(self, offset: tuple[float, float], spp: int, seeds: list[int]) -> Frame:
-        fr = self._render(offset, spp, seeds[0])
-        return Frame(**{k: np.ascontiguousarray(fr[k], np.float32)
-                        for k in ("color", "albedo", "normal", "depth")})
-
-    def render_color(self, offset: tuple[float, float], spp: int, seeds: list[int]) -> np.ndarray:
-        return np.ascontiguousarray(self._render(offset, spp, seeds[0])["color"], np.float32)
-
-    @property
-    def info(self) -> dict[str, Any]:
-        return {"name": "cycles", "version": self.version, "variant": self.choice.variant,
-                "variant_reason": self.choice.reason}
+    def _render_file(self, shift: tuple[float, float], spp: int, seed: int, out: Path) -> None:
+        self._ask({"cmd": "render", "shift": list(shift), "spp": spp, "seed": seed,
+                   "out": str(out)}, f"{self.scene_info['name']}: Cycles failed")
 
     def close(self) -> None:
         proc = getattr(self, "_proc", None)

@@ -1,6 +1,8 @@
 """The Blender side of `--renderer cycles`: run by a Python that has `bpy` (Blender as a
 module), as a script, importing nothing of shiftstack (that Python may have other numpy
-and OpenEXR versions than shiftstack's own).
+and OpenEXR versions than shiftstack's own). Its scene settings (`configure`,
+`render_to`) are also what the Blender extension applies to the scene open in Blender, so
+that both render the same frames.
 
 Protocol: one JSON object per line on stdin, one JSON reply per line on the original
 stdout (Blender's own messages are sent to stderr):
@@ -17,8 +19,11 @@ import sys
 import traceback
 
 
-def _open(bpy, msg):
-    bpy.ops.wm.open_mainfile(filepath=msg["blend"])
+def configure(bpy, width=None, height=None, threads=None):
+    """Sets the current scene up for shiftstack's frames (Cycles on the CPU, its denoiser
+    off, one fixed seed per frame, the size, a 32-bit multilayer EXR with depth and the
+    denoising passes); returns the size, Blender's version, the camera's own shift and the
+    view layer's name."""
     sc = bpy.context.scene
     if sc.camera is None:
         raise ValueError("the scene has no camera")
@@ -26,11 +31,10 @@ def _open(bpy, msg):
     sc.cycles.device = "CPU"
     sc.cycles.use_denoising = False
     sc.cycles.use_animated_seed = False
-    if msg.get("threads"):
+    if threads:
         sc.render.threads_mode = "FIXED"
-        sc.render.threads = int(msg["threads"])
+        sc.render.threads = int(threads)
     w0, h0 = sc.render.resolution_x, sc.render.resolution_y
-    width, height = msg.get("width"), msg.get("height")
     if width and not height:
         height = max(1, round(h0 * width / w0))
     sc.render.resolution_x, sc.render.resolution_y = width or w0, height or h0
@@ -52,21 +56,33 @@ def _open(bpy, msg):
             "view_layer": layer.name}
 
 
-def _render(bpy, msg, base):
+def render_to(bpy, shift, spp, seed, base, out):
+    """Renders one frame of the configured scene into the EXR `out`: the camera's shift is
+    its own (`base`) plus `shift` (in units of the larger image side, Blender's), with `spp`
+    samples and the Cycles seed `seed`."""
     sc = bpy.context.scene
     cam = sc.camera.data
-    cam.shift_x = base[0] + float(msg["shift"][0])
-    cam.shift_y = base[1] + float(msg["shift"][1])
-    sc.cycles.samples = int(msg["spp"])
-    sc.cycles.seed = int(msg["seed"])
-    sc.render.filepath = msg["out"]
+    cam.shift_x = base[0] + float(shift[0])
+    cam.shift_y = base[1] + float(shift[1])
+    sc.cycles.samples = int(spp)
+    sc.cycles.seed = int(seed)
+    sc.render.filepath = out
     bpy.ops.render.render(write_still=True)
+
+
+def _open(bpy, msg):
+    bpy.ops.wm.open_mainfile(filepath=msg["blend"])
+    return configure(bpy, msg.get("width"), msg.get("height"), msg.get("threads"))
+
+
+def _render(bpy, msg, base):
+    render_to(bpy, msg["shift"], msg["spp"], msg["seed"], base, msg["out"])
     return {}
 
 
 def main() -> None:
-    # This file sits next to shiftstack's `cycles.py`, which would shadow Blender's own
-    # `cycles` add-on: the script's folder must not be on the path.
+    # The script's folder (a package folder of shiftstack) must not be on the path: none
+    # of its modules may shadow Blender's own (its add-on is named `cycles`).
     here = os.path.dirname(os.path.abspath(__file__))
     sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != here]
     proto = os.fdopen(os.dup(1), "w", buffering=1)
