@@ -3,6 +3,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -64,3 +65,34 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "render" in item.keywords and not HAVE_MITSUBA:
             item.add_marker(skip)
+
+
+def quadrant_scene(width: int = 32, height: int = 32) -> str:
+    """A bpy script that saves (to argv[1]) a .blend for Cycles: a camera looking down -Z
+    at an emissive quadrant (x > 0, y < 0 in the world, the bottom-right of the image) on a
+    black background, a grey floor for the AOVs, `width` x `height` pixels."""
+    return textwrap.dedent(f"""
+        import sys, bpy
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        sc = bpy.context.scene
+        sc.render.engine = "CYCLES"
+        cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
+        sc.collection.objects.link(cam)
+        sc.camera = cam
+        cam.location = (0.0, 0.0, 5.0)
+        cam.data.lens = 50
+        sc.render.resolution_x, sc.render.resolution_y = {width}, {height}
+        world = bpy.data.worlds.new("w")
+        world.use_nodes = True
+        world.node_tree.nodes["Background"].inputs["Color"].default_value = (0, 0, 0, 1)
+        sc.world = world
+        mat = bpy.data.materials.new("light")
+        mat.use_nodes = True
+        bsdf = mat.node_tree.nodes["Principled BSDF"]
+        bsdf.inputs["Base Color"].default_value = (0.5, 0.5, 0.5, 1)
+        bsdf.inputs["Emission Color"].default_value = (1, 1, 1, 1)
+        bsdf.inputs["Emission Strength"].default_value = 1.0
+        bpy.ops.mesh.primitive_plane_add(size=10, location=(5.0, -5.0, 0.0))
+        bpy.context.active_object.data.materials.append(mat)
+        bpy.ops.wm.save_as_mainfile(filepath=sys.argv[1])
+    """)

@@ -19,7 +19,7 @@ import shiftstack
 from shiftstack.io.exr import read_channels
 from shiftstack.render.cycles import bpy_python
 
-from conftest import REPO
+from conftest import REPO, quadrant_scene
 
 BPY = bpy_python()
 pytestmark = [
@@ -28,30 +28,7 @@ pytestmark = [
     pytest.mark.slow,
 ]
 
-# 48x32, Cycles: a camera looking down -Z at an emissive quadrant on a black background.
-MAKE_SCENE = textwrap.dedent("""
-    import sys, bpy
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    sc = bpy.context.scene
-    sc.render.engine = "CYCLES"
-    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
-    sc.collection.objects.link(cam)
-    sc.camera = cam
-    cam.location = (0.0, 0.0, 5.0)
-    sc.render.resolution_x, sc.render.resolution_y = 48, 32
-    world = bpy.data.worlds.new("w")
-    world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0, 0, 0, 1)
-    sc.world = world
-    mat = bpy.data.materials.new("light")
-    mat.use_nodes = True
-    bsdf = mat.node_tree.nodes["Principled BSDF"]
-    bsdf.inputs["Emission Color"].default_value = (1, 1, 1, 1)
-    bsdf.inputs["Emission Strength"].default_value = 1.0
-    bpy.ops.mesh.primitive_plane_add(size=10, location=(5.0, -5.0, 0.0))
-    bpy.context.active_object.data.materials.append(mat)
-    bpy.ops.wm.save_as_mainfile(filepath=sys.argv[1])
-""")
+MAKE_SCENE = quadrant_scene(48, 32)
 
 # Installs the extension, then: a render cancelled after two frames and resumed by the
 # operator; the scene's settings before and after; the cases that must be reported.

@@ -14,6 +14,8 @@ import pytest
 import shiftstack
 from shiftstack.render.cycles import bpy_python
 
+from conftest import quadrant_scene
+
 BPY = bpy_python()
 pytestmark = [
     pytest.mark.skipif(BPY is None, reason="no Python with bpy (Blender as a module): `make "
@@ -21,32 +23,7 @@ pytestmark = [
     pytest.mark.slow,
 ]
 
-# A camera looking down -Z at an emissive quadrant (x > 0, y < 0 in the world, the
-# bottom-right of the image) on a black background, and a grey floor for the AOVs.
-MAKE_SCENE = textwrap.dedent("""
-    import sys, bpy
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    sc = bpy.context.scene
-    cam = bpy.data.objects.new("cam", bpy.data.cameras.new("cam"))
-    sc.collection.objects.link(cam)
-    sc.camera = cam
-    cam.location = (0.0, 0.0, 5.0)
-    cam.data.lens = 50
-    sc.render.resolution_x = sc.render.resolution_y = 32
-    world = bpy.data.worlds.new("w")
-    world.use_nodes = True
-    world.node_tree.nodes["Background"].inputs["Color"].default_value = (0, 0, 0, 1)
-    sc.world = world
-    mat = bpy.data.materials.new("light")
-    mat.use_nodes = True
-    bsdf = mat.node_tree.nodes["Principled BSDF"]
-    bsdf.inputs["Base Color"].default_value = (0.5, 0.5, 0.5, 1)
-    bsdf.inputs["Emission Color"].default_value = (1, 1, 1, 1)
-    bsdf.inputs["Emission Strength"].default_value = 1.0
-    bpy.ops.mesh.primitive_plane_add(size=10, location=(5.0, -5.0, 0.0))
-    bpy.context.active_object.data.materials.append(mat)
-    bpy.ops.wm.save_as_mainfile(filepath=sys.argv[1])
-""")
+MAKE_SCENE = quadrant_scene()
 
 RENDER_SHIFTS = textwrap.dedent("""
     import sys, json, numpy as np
