@@ -61,6 +61,25 @@ RUN = textwrap.dedent("""
         out["cancelled_frames"] = len(json.load(f)["frames"])
     attempt("resume")
     out["settings_kept"] = before == settings()
+    import shutil
+    shutil.copy(tmp + "/resumed/denoised.exr", tmp + "/resumed-adaptive.exr")
+    s.mode = "shift"
+    out["denoise_shift"] = sorted(bpy.ops.shiftstack.denoise_stack())
+    s.mode = "adaptive"
+    import time, urllib.request
+    out["view"] = sorted(bpy.ops.shiftstack.view_stack())
+    url, page = None, ""
+    if ext.VIEWERS:
+        port = ext.VIEWERS[-1].args[ext.VIEWERS[-1].args.index("--port") + 1]
+        url = f"http://127.0.0.1:{port}/"
+        for _ in range(100):
+            try:
+                page = urllib.request.urlopen(url, timeout=2).read().decode()
+                break
+            except OSError:
+                time.sleep(0.2)
+        ext.VIEWERS.pop().terminate()
+    out["viewer_page"] = "shiftstack" in page.lower()
     out["image"] = [i.name for i in bpy.data.images]
     attempt("other_settings", spp=8)
     s.spp = 4
@@ -85,7 +104,8 @@ def built(tmp_path_factory):
     blend = tmp / "quadrant.blend"
     home = tmp / "home"  # Blender's user folders (the installed extension) stay in here
     home.mkdir()
-    env = {"HOME": str(home), "PATH": "/usr/bin:/bin"}
+    # BROWSER: the viewer's page is fetched by the test, not opened in a browser.
+    env = {"HOME": str(home), "PATH": "/usr/bin:/bin", "BROWSER": "true"}
     r = subprocess.run([BPY, "-c", MAKE_SCENE, str(blend)], capture_output=True, text=True,
                        timeout=300, env=env)
     assert r.returncode == 0 and blend.is_file(), r.stderr[-2000:]
@@ -128,10 +148,28 @@ def test_render_stack_equals_the_command_line(built, tmp_path):
     ext, want = shiftstack.load_stack(tmp / "resumed"), shiftstack.load_stack(cli)
     for name in ("color", "albedo", "normal", "depth", "offsets"):
         np.testing.assert_array_equal(getattr(ext, name), getattr(want, name), err_msg=name)
-    a, b = read_channels(tmp / "resumed" / "denoised.exr"), read_channels(cli / "denoised.exr")
+    a, b = read_channels(tmp / "resumed-adaptive.exr"), read_channels(cli / "denoised.exr")
     for c in "RGB":
         np.testing.assert_array_equal(a[c], b[c])
     assert Path(tmp / "resumed" / "denoised.png").is_file()
+
+
+def test_denoise_stack_uses_the_panels_settings(built, tmp_path):
+    tmp, _, cases, _ = built
+    assert cases["denoise_shift"] == ["FINISHED"]
+    want = tmp_path / "shift.exr"
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "denoise", str(tmp / "resumed"),
+                        "--mode", "shift", "--out", str(want), "--no-progress"],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    a, b = read_channels(tmp / "resumed" / "denoised.exr"), read_channels(want)
+    for c in "RGB":
+        np.testing.assert_array_equal(a[c], b[c])
+
+
+def test_view_in_browser_serves_the_stack(built):
+    _, _, cases, _ = built
+    assert cases["view"] == ["FINISHED"] and cases["viewer_page"]
 
 
 @pytest.mark.parametrize("case, says", [

@@ -29,6 +29,8 @@ from shiftstack.render.cycles.live import LiveCyclesRenderer, scene_problem
 
 #: The Image datablock the denoised result is shown in.
 IMAGE_NAME = "shiftstack denoised"
+#: The viewer processes this Blender started, ended when the extension is disabled.
+VIEWERS: list[subprocess.Popen] = []
 _FAILURES = (ShiftstackError, ValueError, OSError)
 
 
@@ -274,10 +276,10 @@ class SHIFTSTACK_OT_view_stack(bpy.types.Operator):
             return {"CANCELLED"}
         port = _free_port()
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
-        subprocess.Popen([sys.executable, "-m", "shiftstack", "view", str(folder), "--port",
-                          str(port), *[f"--{k.replace('_', '-')}={v}"
-                                       for k, v in filter_params(context).items()]], env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        args = [f"--{k.replace('_', '-')}={v}" for k, v in filter_params(context).items()]
+        VIEWERS.append(subprocess.Popen(
+            [sys.executable, "-m", "shiftstack", "view", str(folder), "--port", str(port), *args],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         url = f"http://127.0.0.1:{port}/"
         webbrowser.open(url)
         self.report({"INFO"}, f"the viewer of {folder} is at {url}")
@@ -327,6 +329,8 @@ def register():
 
 
 def unregister():
+    while VIEWERS:
+        VIEWERS.pop().terminate()
     del bpy.types.Scene.shiftstack
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
