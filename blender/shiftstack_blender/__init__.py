@@ -13,7 +13,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import time
 import webbrowser
 from pathlib import Path
 
@@ -32,6 +31,11 @@ IMAGE_NAME = "shiftstack denoised"
 #: The viewer processes this Blender started, ended when the extension is disabled.
 VIEWERS: list[subprocess.Popen] = []
 _FAILURES = (ShiftstackError, ValueError, OSError)
+
+
+def _report(op: bpy.types.Operator, error: Exception) -> None:
+    """A failure as the operator's error report: one line, what to fix."""
+    op.report({"ERROR"}, " ".join(str(error).split()))
 
 
 def _items(names, describe=None):
@@ -71,13 +75,16 @@ def _settings(context) -> ShiftstackSettings:
     return context.scene.shiftstack
 
 
-def stack_folder(context) -> Path:
-    """The stack folder as an absolute path, refused where it cannot be written."""
+def stack_folder(context, create: bool = False) -> Path:
+    """The stack folder as an absolute path; with `create`, made where missing and refused
+    where it cannot be written."""
     raw = _settings(context).folder
     if raw.startswith("//") and not bpy.data.filepath:
         raise ShiftstackError("the stack folder is relative to the .blend file, which is not "
                               "saved: save the file or choose an absolute folder")
     folder = Path(bpy.path.abspath(raw))
+    if not create:
+        return folder
     try:
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryFile(dir=folder):
@@ -104,7 +111,7 @@ class StackRender:
         if problem is not None:
             raise ShiftstackError(problem)
         s = _settings(context)
-        self.folder = stack_folder(context)
+        self.folder = stack_folder(context, create=True)
         self.renderer = LiveCyclesRenderer(bpy, threads=s.threads or None)
         scene = bpy.data.filepath or context.scene.name
         self.job = RenderJob(scene, self.folder, frames=s.frames, spp=s.spp, offsets=s.offsets,
@@ -117,11 +124,7 @@ class StackRender:
         return self.done >= len(self.todo)
 
     def step(self) -> None:
-        k = self.todo[self.done]
-        job = self.job
-        t = time.perf_counter()
-        frame = self.renderer.render_frame((job.offs[k, 0], job.offs[k, 1]), job.spp, job.seeds(k))
-        job.frame_finished(k, frame, time.perf_counter() - t)
+        self.job.render_frame(self.todo[self.done])
         self.done += 1
 
     def finish(self):
@@ -168,7 +171,7 @@ class SHIFTSTACK_OT_render_stack(bpy.types.Operator):
         try:
             self._render = StackRender(context)
         except _FAILURES as e:
-            self.report({"ERROR"}, " ".join(str(e).split()))
+            _report(self, e)
             return False
         return True
 
@@ -178,7 +181,7 @@ class SHIFTSTACK_OT_render_stack(bpy.types.Operator):
             summary = r.finish()
             res = denoise_folder(context, r.folder)
         except _FAILURES as e:
-            self.report({"ERROR"}, " ".join(str(e).split()))
+            _report(self, e)
             return {"CANCELLED"}
         self.report({"INFO"}, f"{r.folder}: {len(summary.rendered)} frames rendered, "
                               f"{len(summary.skipped)} resumed; denoised ({res.params['mode']}) "
@@ -192,7 +195,7 @@ class SHIFTSTACK_OT_render_stack(bpy.types.Operator):
             while not self._render.finished:
                 self._render.step()
         except _FAILURES as e:
-            self.report({"ERROR"}, " ".join(str(e).split()))
+            _report(self, e)
             return {"CANCELLED"}
         return self._end(context)
 
@@ -227,7 +230,7 @@ class SHIFTSTACK_OT_render_stack(bpy.types.Operator):
             r.step()
         except _FAILURES as e:
             self._stop_timer(context)
-            self.report({"ERROR"}, " ".join(str(e).split()))
+            _report(self, e)
             return {"CANCELLED"}
         context.window_manager.progress_update(r.done)
         context.workspace.status_text_set(f"shiftstack: frame {r.done} of {len(r.todo)} "
@@ -248,7 +251,7 @@ class SHIFTSTACK_OT_denoise_stack(bpy.types.Operator):
             folder = stack_folder(context)
             res = denoise_folder(context, folder)
         except _FAILURES as e:
-            self.report({"ERROR"}, " ".join(str(e).split()))
+            _report(self, e)
             return {"CANCELLED"}
         self.report({"INFO"}, f"{folder}: {res.frames} frames denoised ({res.params['mode']})")
         return {"FINISHED"}
@@ -272,7 +275,7 @@ class SHIFTSTACK_OT_view_stack(bpy.types.Operator):
             if not (folder / "stack.json").is_file():
                 raise ShiftstackError(f"{folder} holds no stack yet: render one first")
         except _FAILURES as e:
-            self.report({"ERROR"}, " ".join(str(e).split()))
+            _report(self, e)
             return {"CANCELLED"}
         port = _free_port()
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}

@@ -64,7 +64,7 @@ def add_filter_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--search-radius", dest="search_radius", type=nonneg_int,
                    default=DEFAULTS["search_radius"],
                    help="window radius of mode adaptive (default: %(default)s)")
-    g.add_argument("--sigma", type=positive_float, default=None,
+    g.add_argument("--sigma", type=positive_float, default=DEFAULTS["sigma"],
                    help="spatial standard deviation in pixels (default: (2r + 1) / 4)")
     for name in ("k_tex", "k_col", "z_max", "n_max", "k_s"):
         g.add_argument(f"--{name.replace('_', '-')}", dest=name, type=positive_float,

@@ -24,8 +24,9 @@ from .common import (
 
 def add_parser(sub: Any) -> None:
     d = sub.add_parser("denoise", help="denoise a stack directory",
-                       description="Filter a stack with the paper's method and write the "
-                                   "HDR result as EXR (and optionally PNG). The frames are "
+                       description="Filter a stack (mode adaptive unless --mode says "
+                                   "otherwise) and write the HDR result as EXR (and "
+                                   "optionally PNG). The frames are "
                                    "read and the outputs written in strips of rows, so "
                                    "memory is bounded by the strip, not the image.")
     d.add_argument("stack", help="stack directory (or its stack.json)")

@@ -216,8 +216,8 @@ def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str,
             folder.mkdir(parents=True, exist_ok=True)
             frame_outs = [outs.add(RowWriter(folder / frame_file_name(j), RGB, w, h))
                           for j in range(k)]
-        for i, res in enumerate(results):
-            o0, o1 = plan[i][0]
+        for strip, res in zip(strips, results):
+            o0, o1 = strip.out_start, strip.out_end
             nonfinite += int(res["nonfinite"])
             nonfinite_aux += int(res["nonfinite_aux"])
             used_kernel = str(res["kernel"])

@@ -160,6 +160,13 @@ class RenderJob:
             write_manifest(self.out, Manifest(self.plan.width, self.plan.height, entries,
                                               extra=self.extra))
 
+    def render_frame(self, k: int) -> None:
+        """Renders frame k here, with this job's renderer, and records it."""
+        t = time.perf_counter()
+        frame = self.renderer.render_frame((self.offs[k, 0], self.offs[k, 1]), self.spp,
+                                           self.seeds(k))
+        self.frame_finished(k, frame, time.perf_counter() - t)
+
     def frame_finished(self, k: int, frame: Any | None, seconds: float) -> None:
         """Records frame k; writes its file first where `frame` carries the pixels (else a
         worker has written it already)."""
@@ -264,9 +271,7 @@ def render_stack(
     if on_frame is not None:
         reference()
     for k in job.todo:
-        t = time.perf_counter()
-        fr = rend.render_frame((job.offs[k, 0], job.offs[k, 1]), job.spp, job.seeds(k))
-        job.frame_finished(k, fr, time.perf_counter() - t)
+        job.render_frame(k)
         bar.update(1)
         if on_frame is not None:
             on_frame(job.out)

@@ -316,7 +316,7 @@ pub(crate) fn run_bands(
     if mode == Mode::Adaptive {
         return Err(crate::error::param(
             "mode",
-            "filter_rows runs the paper's filters; mode adaptive has no filtered frames (use denoise)",
+            "the band filter runs the paper's modes; mode adaptive has no filtered frames (use denoise)",
         ));
     }
     check_strip(stack, &out, params.radius, depth_scale, "filtering")?;
