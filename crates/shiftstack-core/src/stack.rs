@@ -3,13 +3,14 @@
 use std::ops::Range;
 
 use crate::error::{Error, Result};
-use crate::offsets::MAX_FRAMES;
+use crate::offsets::{Offsets, MAX_FRAMES};
 
 /// Largest width or height accepted; it keeps `K * H * W * 3` far from overflowing `usize`.
 pub const MAX_SIDE: usize = 1 << 16;
 
 /// K frames of H x W pixels, all buffers frame-major and row-major, channels interleaved:
-/// `color`, `albedo`, `normal` are (K, H, W, 3), `depth` is (K, H, W), `offsets` (K) of (x, y).
+/// `color`, `albedo`, `normal` are (K, H, W, 3), `depth` is (K, H, W), `offsets` one per frame
+/// (or per pixel, see [`StackView::with_sobol`]).
 ///
 /// The H rows may be a strip of a taller image (out-of-core filtering): rows
 /// `first_row..first_row + height` of an image of `image_height` rows (see [`StackView::strip_of`]).
@@ -26,7 +27,7 @@ pub struct StackView<'a> {
     pub albedo: &'a [f32],
     pub normal: &'a [f32],
     pub depth: &'a [f32],
-    pub offsets: &'a [[f32; 2]],
+    pub offsets: Offsets<'a>,
 }
 
 fn check_len(buffer: &'static str, actual: usize, expected: usize, shape: String) -> Result<()> {
@@ -88,8 +89,17 @@ impl<'a> StackView<'a> {
             albedo,
             normal,
             depth,
-            offsets,
+            offsets: Offsets::Frames(offsets),
         })
+    }
+
+    /// Gives every pixel its own offsets: frame k's are point `points[k]` of the pixel's
+    /// scrambled Sobol sequence of `seed` (docs/method.md section 1), in place of the
+    /// frames' shared offsets.
+    pub fn with_sobol(mut self, seed: u32, points: &'a [u32]) -> Result<Self> {
+        check_len("offsets", points.len(), self.frames, format!("K={} Sobol point indices", self.frames))?;
+        self.offsets = Offsets::Sobol { seed, points };
+        Ok(self)
     }
 
     /// Pixels in one frame.

@@ -25,11 +25,13 @@ struct Owned {
     normal: Vec<f32>,
     depth: Vec<f32>,
     offsets: Vec<[f32; 2]>,
+    /// Per-pixel Sobol offsets (seed, each frame's point) in place of `offsets`.
+    sobol: Option<(u32, Vec<u32>)>,
 }
 
 impl Owned {
     fn view(&self) -> StackView<'_> {
-        StackView::new(
+        let v = StackView::new(
             self.k,
             self.h,
             self.w,
@@ -39,7 +41,17 @@ impl Owned {
             &self.depth,
             &self.offsets,
         )
-        .unwrap()
+        .unwrap();
+        match &self.sobol {
+            Some((seed, points)) => v.with_sobol(*seed, points).unwrap(),
+            None => v,
+        }
+    }
+
+    /// The same stack with per-pixel Sobol offsets: frame j gets point j.
+    fn with_sobol(mut self, seed: u32) -> Owned {
+        self.sobol = Some((seed, (0..self.k as u32).collect()));
+        self
     }
 }
 
@@ -56,6 +68,7 @@ fn synthetic(k: usize, h: usize, w: usize, seed: u64) -> Owned {
         normal: vec![0.0; n * 3],
         depth: vec![0.0; n],
         offsets: offsets::hammersley(k).unwrap().iter().map(|o| [o[0] as f32, o[1] as f32]).collect(),
+        sobol: None,
     };
     for j in 0..k {
         for y in 0..h {
@@ -415,6 +428,7 @@ impl Owned {
             normal: take(&self.normal, 3),
             depth: take(&self.depth, 1),
             offsets: self.offsets.clone(),
+            sobol: self.sobol.clone(),
         }
     }
 }
@@ -615,4 +629,96 @@ fn adaptive_handles_single_rows_and_columns() {
             assert!(r.hdr.iter().all(|v| v.is_finite()), "{h}x{w}");
         }
     }
+}
+
+#[test]
+fn per_pixel_offsets_enter_the_spatial_weight_as_documented() {
+    // Two frames, every range kernel wide open: the weights are mu_d alone, with each
+    // pixel's own Sobol offsets, |(p + o_k(p)) - (q + o_j(q))|^2.
+    let mut s = synthetic(2, 7, 9, 3).with_sobol(11);
+    s.depth.iter_mut().for_each(|d| *d = 2.0);
+    let p = FilterParams { radius: 2, k_tex: 1e6, k_col: 1e6, z_max: 1e6, n_max: 1e6, ..Default::default() };
+    let sigma = f64::from(p.sigma());
+    let (h, w) = (s.h as i64, s.w as i64);
+    for path in [KernelPath::Reference, KernelPath::Fast(Isa::best())] {
+        let r = denoise(&s.view(), Mode::Shift, &p, &with_path(path)).unwrap();
+        let frames = r.frames.unwrap();
+        for k in 0..2_i64 {
+            for (y, x) in [(0, 0), (3, 4), (6, 8)] {
+                let ok = offsets::sobol_offset(11, k as u32, x as u32, y as u32);
+                let (mut num, mut den) = (0.0_f64, 0.0_f64);
+                for j in 0..2_i64 {
+                    for qy in (y - 2).max(0)..=(y + 2).min(h - 1) {
+                        for qx in (x - 2).max(0)..=(x + 2).min(w - 1) {
+                            let oj = offsets::sobol_offset(11, j as u32, qx as u32, qy as u32);
+                            let ex = (qx - x) as f64 + f64::from(oj[0]) - f64::from(ok[0]);
+                            let ey = (qy - y) as f64 + f64::from(oj[1]) - f64::from(ok[1]);
+                            let wt = (-(ex * ex + ey * ey) / (2.0 * sigma * sigma)).exp();
+                            num += wt * f64::from(s.color[(((j * h + qy) * w + qx) * 3) as usize]);
+                            den += wt;
+                        }
+                    }
+                }
+                let got = f64::from(frames[(((k * h + y) * w + x) * 3) as usize]);
+                assert!((got - num / den).abs() <= 1e-5 * (num / den).abs(), "{path:?} k={k} ({x}, {y})");
+            }
+        }
+    }
+}
+
+#[test]
+fn per_pixel_offsets_fast_paths_match_the_reference() {
+    let params = [
+        FilterParams::default(),
+        params_wide(),
+        FilterParams { radius: 1, ..params_wide() },
+        FilterParams { color_space: ColorSpace::Tonemapped, k_col: 0.3, ..Default::default() },
+    ];
+    for k in [1, 4, 16] {
+        let s = synthetic(k, 2 * bands::BAND_ROWS + 3, 23, 90 + k as u64).with_sobol(5 + k as u32);
+        for p in &params {
+            let want = denoise(&s.view(), Mode::Shift, p, &with_path(KernelPath::Reference)).unwrap();
+            for isa in Isa::available() {
+                let got = denoise(&s.view(), Mode::Shift, p, &with_path(KernelPath::Fast(isa))).unwrap();
+                close(&got.hdr, &want.hdr, 1e-5);
+                close(got.frames.as_ref().unwrap(), want.frames.as_ref().unwrap(), 1e-5);
+                assert_eq!(got.nonfinite, want.nonfinite);
+            }
+        }
+        // Other offsets: another result (the offsets are used at all).
+        let hammersley = denoise(
+            &synthetic(k, 2 * bands::BAND_ROWS + 3, 23, 90 + k as u64).view(),
+            Mode::Shift,
+            &params_wide(),
+            &Exec::SERIAL,
+        )
+        .unwrap();
+        let sobol = denoise(&s.view(), Mode::Shift, &params_wide(), &Exec::SERIAL).unwrap();
+        assert!(k == 1 || hammersley.hdr != sobol.hdr);
+    }
+}
+
+#[test]
+fn per_pixel_offsets_in_strips_and_threads_give_the_same_bits() {
+    let s = synthetic(4, 3 * bands::BAND_ROWS + 7, 10, 71).with_sobol(3);
+    let p = params_wide();
+    let plan: Vec<_> = tiles::strips(s.h, 32, p.radius).unwrap().into_iter().map(|t| t.output).collect();
+    for mode in Mode::ALL {
+        let whole = denoise(&s.view(), mode, &p, &Exec::SERIAL).unwrap();
+        let (strips, frames) = denoise_in_strips(&s, mode, &p, &plan);
+        assert_eq!(strips.hdr, whole.hdr, "{mode:?}");
+        if let Some(f) = &whole.frames {
+            assert_eq!(&frames, f);
+        }
+        let parallel = denoise(&s.view(), mode, &p, &Exec::with_threads(3)).unwrap();
+        assert_eq!(parallel.hdr, whole.hdr, "{mode:?}");
+    }
+}
+
+#[test]
+fn sobol_points_must_match_the_frames() {
+    let s = synthetic(3, 4, 4, 1);
+    let v = s.view();
+    let e = v.with_sobol(1, &[0, 1]).unwrap_err();
+    assert!(e.to_string().contains("offsets"), "{e}");
 }

@@ -62,6 +62,42 @@ fn hammersley(py: Python<'_>, k: usize) -> PyResult<Bound<'_, numpy::PyArray2<f6
     offsets_2d(py, core::offsets::hammersley(k).map_err(value_error)?)
 }
 
+/// sobol_offsets(seed, points, width, height, first_row=0, rows=None) -> float32 array
+/// (K, rows, width, 2): per-pixel offsets, frame k's being point `points[k]` of each pixel's
+/// Owen-scrambled Sobol sequence of `seed`, for image rows first_row..first_row + rows.
+#[pyfunction]
+#[pyo3(signature = (seed, points, width, height, first_row = 0, rows = None))]
+fn sobol_offsets(
+    py: Python<'_>,
+    seed: u32,
+    points: Vec<u32>,
+    width: usize,
+    height: usize,
+    first_row: usize,
+    rows: Option<usize>,
+) -> PyResult<Bound<'_, numpy::PyArray4<f32>>> {
+    let rows = rows.unwrap_or(height.saturating_sub(first_row));
+    if width == 0 || width > core::MAX_SIDE || height > core::MAX_SIDE || first_row + rows > height {
+        return Err(PyValueError::new_err(format!(
+            "rows {first_row}..{} of a {width}x{height} image are not an image's rows",
+            first_row + rows
+        )));
+    }
+    let k = points.len();
+    let flat = py.detach(|| {
+        let mut flat = Vec::with_capacity(k * rows * width * 2);
+        for &i in &points {
+            for y in first_row..first_row + rows {
+                for x in 0..width {
+                    flat.extend(core::offsets::sobol_offset(seed, i, x as u32, y as u32));
+                }
+            }
+        }
+        flat
+    });
+    PyArray1::from_vec(py, flat).reshape([k, rows, width, 2])
+}
+
 /// none_offsets(k) -> float64 array (k, 2) of zeros.
 #[pyfunction]
 fn none_offsets(py: Python<'_>, k: usize) -> PyResult<Bound<'_, numpy::PyArray2<f64>>> {
@@ -134,6 +170,7 @@ fn average<'py>(
 /// denoise(color, albedo, normal, depth, offsets, **params) -> dict.
 ///
 /// Arrays must be C-contiguous float32, (K, H, W, 3) and (K, H, W), offsets float64 (K, 2).
+/// `sobol = (seed, points)`: per-pixel offsets (see `sobol_offsets`) in place of `offsets`.
 /// The dict has `frames` (or None), `hdr`, `ldr`, `nonfinite`, `nonfinite_aux`, `depth_scale`.
 /// `keep_frames=False`: `frames` is None in mode shift too, and the K filtered frames are
 /// never held (the images are the same bits).
@@ -145,7 +182,7 @@ fn average<'py>(
 #[pyfunction]
 #[pyo3(signature = (color, albedo, normal, depth, offsets, *, mode, radius, sigma, k_tex, k_col,
     z_max, n_max, k_s, tonemap, exposure, color_space, search_radius, threads = 0,
-    progress = None, kernel = "auto", strip = None, keep_frames = true))]
+    progress = None, kernel = "auto", strip = None, keep_frames = true, sobol = None))]
 #[allow(clippy::too_many_arguments)]
 fn denoise<'py>(
     py: Python<'py>,
@@ -171,6 +208,7 @@ fn denoise<'py>(
     kernel: &str,
     strip: Option<(usize, usize, usize, usize, f32)>,
     keep_frames: bool,
+    sobol: Option<(u32, Vec<u32>)>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let path = core::KernelPath::parse(kernel).ok_or_else(|| {
         PyValueError::new_err(format!(
@@ -203,6 +241,10 @@ fn denoise<'py>(
     let result = py
         .detach(|| {
             let stack = core::StackView::new(d.k, d.h, d.w, c, a, n, z, &offs)?;
+            let stack = match &sobol {
+                Some((seed, points)) => stack.with_sobol(*seed, points)?,
+                None => stack,
+            };
             match strip {
                 None => core::denoise_with(&stack, mode, &params, &exec, frames),
                 Some((first, image_h, y0, y1, scale)) => {
@@ -328,6 +370,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Progress>()?;
     m.add_function(wrap_pyfunction!(hammersley, m)?)?;
     m.add_function(wrap_pyfunction!(none_offsets, m)?)?;
+    m.add_function(wrap_pyfunction!(sobol_offsets, m)?)?;
     m.add_function(wrap_pyfunction!(tonemap, m)?)?;
     m.add_function(wrap_pyfunction!(average, m)?)?;
     m.add_function(wrap_pyfunction!(denoise, m)?)?;

@@ -7,6 +7,7 @@ use std::ops::Range;
 
 use super::features::{fill_average_isa, normalise_row, split_rgb, AverageSink};
 use super::weight::EXPONENT_CLAMP;
+use crate::offsets::{pixel_seeds, scrambled_offset, sobol_point_bits, Offsets};
 use crate::params::{ColorSpace, FilterParams};
 use crate::stack::StackView;
 use crate::util::simd::{Isa, LANES};
@@ -79,6 +80,11 @@ pub struct ShiftPlanes {
     /// Mode noshift: the plane of each sample's penalty factor exp(-s(q) / (2 k_s^2))
     /// (the last one); 0 (none) in mode shift.
     penalty: usize,
+    /// Mode shift with per-pixel offsets: the first of the two planes of each sample's
+    /// offset (x, then y; the last two), in units of sqrt(2) sigma (see `spatial_unit`),
+    /// so that a pair's spatial exponent is minus its squared distance; 0 (none) where the
+    /// frames' offsets are shared.
+    pub(crate) offset: usize,
     pub(crate) pad: usize,
     pub(crate) stride: usize,
     /// Index of the first block in `data`: where x = 0 falls on a cache line.
@@ -88,11 +94,15 @@ pub struct ShiftPlanes {
     pub nonfinite: usize,
     /// Non-finite albedo or normal values of the counted rows.
     pub nonfinite_aux: usize,
+    /// Per-pixel Sobol offsets: one row's pixel seeds, shared by its frames.
+    row_seeds: Vec<[u32; 2]>,
 }
 
 impl ShiftPlanes {
     /// Sets the shape for rows `first_row..first_row + rows` of `frames` frames (with a
-    /// penalty plane for mode noshift's one averaged frame), its padding set (sentinel depths, zeros).
+    /// penalty plane for mode noshift's one averaged frame, and two offset planes where
+    /// offsets differ per pixel), its padding set (sentinel depths, zeros).
+    #[allow(clippy::too_many_arguments)]
     fn layout(
         &mut self,
         params: &FilterParams,
@@ -101,14 +111,16 @@ impl ShiftPlanes {
         first_row: usize,
         rows: usize,
         penalty: bool,
+        offsets: bool,
     ) {
         self.frames = frames;
         self.width = width;
         self.first_row = first_row;
         self.rows = rows;
         let features = if params.color_space == ColorSpace::Hdr { 10 } else { 13 };
-        self.planes = features + usize::from(penalty);
+        self.planes = features + usize::from(penalty) + 2 * usize::from(offsets);
         self.penalty = if penalty { features } else { 0 };
+        self.offset = if offsets { features } else { 0 };
         self.pad = params.radius;
         // Rows a whole number of chunks long, and x = 0 on a cache line (see `aligned`):
         // the centre chunks' loads, most of the kernel's, then never span two lines.
@@ -172,7 +184,7 @@ impl ShiftPlanes {
             f::AR..=f::AB => A + (p - f::AR),
             f::NX..=f::NZ => N + (p - f::NX),
             f::Z => Z,
-            f::GR..=f::GB if self.planes - usize::from(self.penalty > 0) > G => G + (p - f::GR),
+            f::GR..=f::GB if self.penalty > G => G + (p - f::GR),
             f::PEN if self.penalty > 0 => self.penalty,
             _ => panic!("plane {p} is not stored in this layout"),
         }
@@ -250,10 +262,16 @@ impl ShiftPlanes {
         self.width = w;
         self.first_row = rows.start;
         self.rows = rows.len();
-        self.layout(params, k, w, rows.start, rows.len(), false);
-        let (s, np, pad) = (self.stride, self.planes, self.pad);
+        let per_pixel = stack.offsets.per_pixel();
+        self.layout(params, k, w, rows.start, rows.len(), false, per_pixel);
+        let (s, np, pad, op) = (self.stride, self.planes, self.pad, self.offset);
+        let guide = params.color_space != ColorSpace::Hdr;
         for y in rows {
             let count = counted.contains(&y);
+            if let Offsets::Sobol { seed, .. } = stack.offsets {
+                self.row_seeds.clear();
+                self.row_seeds.extend((0..w as u32).map(|x| pixel_seeds(seed, x, y as u32)));
+            }
             for j in 0..k {
                 let block = self.base(y, j) - pad;
                 let block = &mut self.data[block..block + np * s];
@@ -267,7 +285,16 @@ impl ShiftPlanes {
                     split_rgb::<false>(&stack.albedo[3 * i..3 * (i + w)], three_planes(a, s, pad, w))
                         + split_rgb::<false>(&stack.normal[3 * i..3 * (i + w)], three_planes(n, s, pad, w));
                 normalise_row(&stack.depth[i..i + w], &mut z[pad..pad + w], scale, params.z_max);
-                if np > G {
+                if let Offsets::Sobol { points, .. } = stack.offsets {
+                    let (ox, oy) = g[(op - Z - 1) * s..].split_at_mut(s);
+                    let (bits, unit) = (sobol_point_bits(points[j]), spatial_unit(params));
+                    for (x, seeds) in self.row_seeds.iter().enumerate() {
+                        let o = scrambled_offset(bits, *seeds);
+                        ox[pad + x] = o[0] * unit;
+                        oy[pad + x] = o[1] * unit;
+                    }
+                }
+                if guide {
                     for (src, dst) in three_planes(c, s, pad, w).into_iter().zip(three_planes(g, s, pad, w)) {
                         params.tonemap.map_slice(src, dst);
                     }
@@ -283,7 +310,7 @@ impl ShiftPlanes {
 
 impl AverageSink for ShiftPlanes {
     fn reset_average(&mut self, params: &FilterParams, width: usize, first_row: usize, rows: usize) {
-        self.layout(params, 1, width, first_row, rows, true);
+        self.layout(params, 1, width, first_row, rows, true, false);
     }
 
     #[inline(always)]
@@ -306,6 +333,12 @@ impl AverageSink for ShiftPlanes {
         self.nonfinite += bad;
         self.nonfinite_aux += bad_aux;
     }
+}
+
+/// The scale of distances in the offset planes: 1 / (sqrt(2) sigma), so that the spatial
+/// exponent dd / (2 sigma^2) is a plain squared distance.
+pub(crate) fn spatial_unit(params: &FilterParams) -> f32 {
+    (0.5 / (params.sigma() * params.sigma())).sqrt()
 }
 
 /// The three planes (`s` apart) from the start of `b`, each cut to a row's `w` pixels

@@ -24,6 +24,7 @@
 
 use crate::kernels::features::{Planes, AR, CR, GR, NX, PEN, Z};
 use crate::kernels::WEIGHT_MIN;
+use crate::offsets::Offsets;
 use crate::params::FilterParams;
 
 /// `-ln(WEIGHT_MIN)`: an exponent above it gives a weight below `WEIGHT_MIN`, whatever the
@@ -49,7 +50,7 @@ pub(crate) fn spatial_exponent(params: &FilterParams, dx: i64, dy: i64, oj: [f32
 }
 
 /// A kernel bound to one stack's offsets and one parameter set.
-pub struct Kernel {
+pub struct Kernel<'a> {
     frames: usize,
     radius: usize,
     diameter: usize,
@@ -58,6 +59,9 @@ pub struct Kernel {
     /// Spatial exponents `dd / (2 sigma^2)`, indexed `[k][dy][dx][j]`, so that a window row
     /// is contiguous in the same order as the samples it weighs.
     spatial: Vec<f32>,
+    /// Per-pixel offsets: the spatial exponent is computed for each pair instead.
+    per_pixel: Option<Offsets<'a>>,
+    params: FilterParams,
     inv_2ktex2: f32,
     inv_2kcol2: f32,
     z_max: f32,
@@ -71,10 +75,14 @@ struct Window {
     y1: usize,
 }
 
-impl Kernel {
-    /// `offsets` has one (x, y) per frame of the planes it will filter.
-    pub fn new(frames: usize, offsets: &[[f32; 2]], params: &FilterParams) -> Self {
+impl<'a> Kernel<'a> {
+    /// `offsets` describes every frame of the planes it will filter.
+    pub fn new(frames: usize, offsets: Offsets<'a>, params: &FilterParams) -> Self {
         debug_assert_eq!(offsets.len(), frames);
+        let (per_pixel, offsets) = match offsets {
+            Offsets::Frames(o) => (None, o),
+            sobol => (Some(sobol), &[][..]),
+        };
         let r = params.radius as i64;
         let d = 2 * params.radius + 1;
         let row_stride = d * frames;
@@ -95,6 +103,8 @@ impl Kernel {
             diameter: d,
             row_stride,
             spatial,
+            per_pixel,
+            params: *params,
             inv_2ktex2: 1.0 / (2.0 * params.k_tex * params.k_tex),
             inv_2kcol2: 1.0 / (2.0 * params.k_col * params.k_col),
             z_max: params.z_max,
@@ -126,7 +136,16 @@ impl Kernel {
                 let ix = qx + self.radius - x;
                 for j in 0..kf {
                     let q = pl.index(qx, qy, j);
-                    let spatial = self.spatial[(k * self.diameter + iy) * self.row_stride + ix * kf + j];
+                    let spatial = match &self.per_pixel {
+                        None => self.spatial[(k * self.diameter + iy) * self.row_stride + ix * kf + j],
+                        Some(o) => spatial_exponent(
+                            &self.params,
+                            qx as i64 - x as i64,
+                            qy as i64 - y as i64,
+                            o.at(j, qx, qy),
+                            o.at(k, x, y),
+                        ),
+                    };
                     let e = spatial
                         + self.inv_2ktex2 * dist2(rgb(AR, c), rgb(AR, q))
                         + self.inv_2kcol2 * dist2(rgb(GR, c), rgb(GR, q))

@@ -33,11 +33,12 @@
 
 use std::ops::Range;
 
-use super::planes::{aligned, zeroed, Feat, ShiftPlanes, C};
+use super::planes::{aligned, load_plane, spatial_unit, zeroed, Feat, ShiftPlanes, C};
 use super::reference::spatial_exponent;
 use super::weight::{
     accumulate, pipelined, weights, weights_begin, Factors, Fused, MulAdd, PairList, Separate, Stage, Sums,
 };
+use crate::offsets::Offsets;
 use crate::params::{ColorSpace, FilterParams};
 use crate::util::simd::{Isa, LANES};
 
@@ -105,8 +106,9 @@ pub struct ShiftScratch {
 
 /// Partner chunk `q` against the centre chunks of frames 0..`nsp.len()` at `centre`
 /// (plane-0 index of frame 0; frames `frame_step` apart), `nsp[k]` being the negated spatial
-/// exponent of the pair with frame k.
-struct Centres<'a, const GUIDE: bool> {
+/// exponent of the pair with frame k. `PIX`: offsets differ per pixel, and the spatial
+/// exponent is computed for each pair of lanes from their offset planes instead.
+struct Centres<'a, const GUIDE: bool, const PIX: bool> {
     factors: &'a Factors,
     data: &'a [f32],
     s: usize,
@@ -114,31 +116,60 @@ struct Centres<'a, const GUIDE: bool> {
     nsp: &'a [f32],
     centre: usize,
     frame_step: usize,
+    pix: &'a PixelSpatial,
 }
 
-impl<const GUIDE: bool> Centres<'_, GUIDE> {
+/// What a pair's spatial exponent needs where offsets differ per pixel: the partner chunk's
+/// position relative to the centres' pixels, `d + o_q` (the window offset and the partner's
+/// offsets), and the plane of the centres' offsets, all in units of sqrt(2) sigma.
+struct PixelSpatial {
+    q: [[f32; LANES]; 2],
+    plane: usize,
+}
+
+impl<const GUIDE: bool, const PIX: bool> Centres<'_, GUIDE, PIX> {
     /// Centre chunk `k`.
     #[inline(always)]
     fn load(&self, k: usize) -> Feat {
         // SAFETY: `band_impl` checked that every centre chunk of the band lies in `data`.
         unsafe { Feat::load::<GUIDE>(self.data, self.centre + k * self.frame_step, self.s) }
     }
+
+    /// The negated spatial exponents of centre chunk `k` with the partner.
+    #[inline(always)]
+    fn spatial<M: MulAdd>(&self, k: usize) -> [f32; LANES] {
+        if !PIX {
+            return [self.nsp[k]; LANES];
+        }
+        let p = self.pix;
+        let i = self.centre + k * self.frame_step;
+        // SAFETY: as for `load`; the offset planes are planes of the same block.
+        let (cx, cy) = unsafe {
+            (load_plane(self.data, i, self.s, p.plane), load_plane(self.data, i, self.s, p.plane + 1))
+        };
+        let mut out = [0.0_f32; LANES];
+        for l in 0..LANES {
+            let (ex, ey) = (p.q[0][l] - cx[l], p.q[1][l] - cy[l]);
+            out[l] = -M::fma(ey, ey, ex * ex);
+        }
+        out
+    }
 }
 
-impl<const GUIDE: bool> PairList for Centres<'_, GUIDE> {
+impl<const GUIDE: bool, const PIX: bool> PairList for Centres<'_, GUIDE, PIX> {
     #[inline(always)]
     fn begin<M: MulAdd>(&self, k: usize) -> [Stage; 2] {
         let (c0, c1) = (self.load(k), self.load(k + 1));
         weights_begin::<M, 2>(
             self.factors,
-            [[self.nsp[k]; LANES], [self.nsp[k + 1]; LANES]],
+            [self.spatial::<M>(k), self.spatial::<M>(k + 1)],
             [(&c0, self.q), (&c1, self.q)],
         )
     }
 
     #[inline(always)]
     fn single<M: MulAdd>(&self, k: usize) -> [f32; LANES] {
-        weights::<M, 1>(self.factors, [[self.nsp[k]; LANES]], [(&self.load(k), self.q)])[0]
+        weights::<M, 1>(self.factors, [self.spatial::<M>(k)], [(&self.load(k), self.q)])[0]
     }
 }
 
@@ -151,11 +182,21 @@ pub struct ShiftKernel {
     neg_spatial: Vec<f32>,
     factors: Factors,
     guide: bool,
+    /// Offsets differ per pixel: `neg_spatial` is all zeros, and each pair's spatial
+    /// exponent comes from the planes' offsets (in units of `unit`).
+    per_pixel: bool,
+    unit: f32,
 }
 
 impl ShiftKernel {
-    pub fn new(frames: usize, offsets: &[[f32; 2]], params: &FilterParams) -> Self {
+    pub fn new(frames: usize, offsets: Offsets, params: &FilterParams) -> Self {
         debug_assert_eq!(offsets.len(), frames);
+        let per_pixel = offsets.per_pixel();
+        let shared = vec![[0.0_f32; 2]; frames];
+        let offsets = match offsets {
+            Offsets::Frames(o) => o,
+            Offsets::Sobol { .. } => &shared[..],
+        };
         let r = params.radius as i64;
         let mut neg_spatial = Vec::with_capacity((2 * params.radius + 1).pow(2) * frames * frames);
         for dy in -r..=r {
@@ -171,6 +212,8 @@ impl ShiftKernel {
             neg_spatial,
             factors: Factors::new(params),
             guide: params.color_space != ColorSpace::Hdr,
+            per_pixel,
+            unit: spatial_unit(params),
         }
     }
 
@@ -180,11 +223,12 @@ impl ShiftKernel {
     /// sums too (returned).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn partner<M: MulAdd, const GUIDE: bool, const BOTH: bool>(
+    fn partner<M: MulAdd, const GUIDE: bool, const PIX: bool, const BOTH: bool>(
         &self,
         data: &[f32],
         s: usize,
         q: &Feat,
+        pix: &PixelSpatial,
         nsp: &[f32],
         centre: usize,
         frame_step: usize,
@@ -196,7 +240,8 @@ impl ShiftKernel {
         // for the end of a chain, and the core stalled (a microbenchmark of this function:
         // 68 cycles per 16 weights, against 47 in two passes).
         let wbuf = &mut wbuf[..nsp.len()];
-        let centres = Centres::<GUIDE> { factors: &self.factors, data, s, q, nsp, centre, frame_step };
+        let centres =
+            Centres::<GUIDE, PIX> { factors: &self.factors, data, s, q, nsp, centre, frame_step, pix };
         pipelined::<M, _>(&centres, wbuf);
         let mut qs: Sums = [[0.0; LANES]; 4];
         for (k, (w, cs)) in wbuf.iter().zip(sums.iter_mut()).enumerate() {
@@ -212,7 +257,7 @@ impl ShiftKernel {
 
     /// Filters rows `band` of every frame into `outputs`.
     #[inline(always)]
-    fn band_impl<M: MulAdd, const GUIDE: bool, O: BandRows + ?Sized>(
+    fn band_impl<M: MulAdd, const GUIDE: bool, const PIX: bool, O: BandRows + ?Sized>(
         &self,
         pl: &ShiftPlanes,
         band: Range<usize>,
@@ -222,7 +267,8 @@ impl ShiftKernel {
     ) {
         let (kf, w, r) = (self.frames, pl.width, self.radius as isize);
         let (s, np, d) = (pl.stride, pl.planes, 2 * self.radius + 1);
-        assert_eq!(np, if GUIDE { 13 } else { 10 });
+        assert_eq!(np, if GUIDE { 13 } else { 10 } + if PIX { 2 } else { 0 });
+        assert_eq!(pl.offset > 0, PIX);
         assert!(
             pl.frames == kf
                 && pl.pad == self.radius
@@ -280,12 +326,29 @@ impl ShiftKernel {
                             let qi = (pl.base(qy, j) + xc + (dx + r) as usize) - self.radius;
                             // SAFETY: see the assertion on `data.len()` above.
                             let q = unsafe { Feat::load::<GUIDE>(data, qi, s) };
+                            let pix = PixelSpatial {
+                                q: if PIX {
+                                    // SAFETY: as above.
+                                    let (ox, oy) = unsafe {
+                                        (
+                                            load_plane(data, qi, s, pl.offset),
+                                            load_plane(data, qi, s, pl.offset + 1),
+                                        )
+                                    };
+                                    let (ux, uy) = (dx as f32 * self.unit, dy as f32 * self.unit);
+                                    [ox.map(|o| ux + o), oy.map(|o| uy + o)]
+                                } else {
+                                    [[0.0; LANES]; 2]
+                                },
+                                plane: pl.offset,
+                            };
                             let nsp = &self.neg_spatial[(at + j) * kf..][..k_end];
                             if !in_band {
-                                self.partner::<M, GUIDE, false>(
+                                self.partner::<M, GUIDE, PIX, false>(
                                     data,
                                     s,
                                     &q,
+                                    &pix,
                                     nsp,
                                     centre,
                                     frame_step,
@@ -294,10 +357,11 @@ impl ShiftKernel {
                                 );
                                 continue;
                             }
-                            let qs = self.partner::<M, GUIDE, true>(
+                            let qs = self.partner::<M, GUIDE, PIX, true>(
                                 data,
                                 s,
                                 &q,
+                                &pix,
                                 nsp,
                                 centre,
                                 frame_step,
@@ -345,10 +409,11 @@ impl ShiftKernel {
         scratch: &mut ShiftScratch,
         outputs: &mut O,
     ) {
-        if self.guide {
-            self.band_impl::<M, true, O>(pl, band, height, scratch, outputs)
-        } else {
-            self.band_impl::<M, false, O>(pl, band, height, scratch, outputs)
+        match (self.guide, self.per_pixel) {
+            (true, false) => self.band_impl::<M, true, false, O>(pl, band, height, scratch, outputs),
+            (false, false) => self.band_impl::<M, false, false, O>(pl, band, height, scratch, outputs),
+            (true, true) => self.band_impl::<M, true, true, O>(pl, band, height, scratch, outputs),
+            (false, true) => self.band_impl::<M, false, true, O>(pl, band, height, scratch, outputs),
         }
     }
 

@@ -11,6 +11,7 @@ use crate::kernels::noshift::{NoShiftKernel, NoShiftScratch};
 use crate::kernels::planes::ShiftPlanes;
 use crate::kernels::reference::Kernel;
 use crate::kernels::shift::{BandRows, ShiftKernel, ShiftScratch};
+use crate::offsets::Offsets;
 use crate::params::{FilterParams, Mode};
 use crate::pipeline::reconstruct::{ImageRows, RowMean};
 use crate::stack::{check_strip, input_rows, StackView};
@@ -21,13 +22,13 @@ use crate::util::simd::{Isa, KernelPath};
 pub const BAND_ROWS: usize = 32;
 
 /// The kernel a filter runs.
-enum Filter {
+enum Filter<'a> {
     /// Mode shift's fast kernel on the given instruction set.
     Shift(ShiftKernel, Isa),
     /// Mode noshift's fast kernel on the given instruction set.
     NoShift(NoShiftKernel, Isa),
     /// The plain reference, either mode.
-    Reference(Kernel),
+    Reference(Kernel<'a>),
 }
 
 /// The most bands per task in mode noshift: a task prepares its rows once, with one halo
@@ -125,9 +126,9 @@ fn band_slices<'a>(
         .collect()
 }
 
-impl Filter {
+impl<'a> Filter<'a> {
     /// The kernel of `mode` on the path `exec` asks for.
-    fn new(stack: &StackView, mode: Mode, params: &FilterParams, path: KernelPath) -> Self {
+    fn new(stack: &StackView<'a>, mode: Mode, params: &FilterParams, path: KernelPath) -> Self {
         match (mode, path) {
             (Mode::Shift, KernelPath::Fast(isa)) => {
                 Filter::Shift(ShiftKernel::new(stack.frames, stack.offsets, params), isa)
@@ -136,7 +137,9 @@ impl Filter {
             (Mode::Shift, KernelPath::Reference) => {
                 Filter::Reference(Kernel::new(stack.frames, stack.offsets, params))
             }
-            (_, KernelPath::Reference) => Filter::Reference(Kernel::new(1, &[[0.0, 0.0]], params)),
+            (_, KernelPath::Reference) => {
+                Filter::Reference(Kernel::new(1, Offsets::Frames(&[[0.0, 0.0]]), params))
+            }
         }
     }
 }
@@ -188,7 +191,7 @@ struct BandJob<'a> {
     mode: Mode,
     params: &'a FilterParams,
     depth_scale: f32,
-    kernel: Filter,
+    kernel: Filter<'a>,
     /// Filtered frames: K in mode shift, 1 in mode noshift.
     frames: usize,
     row_len: usize,
