@@ -76,6 +76,60 @@ def _weight(dd, sigma, alb_p, alb_q, g_p, g_q, z_p, z_q, n_p, n_q, k_tex, k_col,
     return mu_d * mu_tex * mu_col * mu_z * mu_n
 
 
+def _u32(x):
+    return np.asarray(x, np.uint64) & 0xFFFFFFFF
+
+
+def _mix32(h):
+    h = _u32(h)
+    h ^= h >> 16
+    h = _u32(h * 0x85EBCA6B)
+    h ^= h >> 13
+    h = _u32(h * 0xC2B2AE35)
+    return h ^ (h >> 16)
+
+
+def _reverse32(x):
+    x = _u32(x)
+    out = np.zeros_like(x)
+    for b in range(32):
+        out |= ((x >> b) & 1) << (31 - b)
+    return out
+
+
+def _sobol_dim1(i):
+    """The second dimension of the base-2 Sobol sequence: XOR of direction numbers
+    v_0 = 2^31, v_(b+1) = v_b ^ (v_b >> 1) over the set bits of i."""
+    i, out, v = int(i), 0, 1 << 31
+    while i:
+        if i & 1:
+            out ^= v
+        i >>= 1
+        v ^= v >> 1
+    return out
+
+
+def _owen(x, seed):
+    """Laine-Karras nested uniform scramble, in bit-reversed order."""
+    v = _u32(_reverse32(x) + seed)
+    for c in (0x6C50B47C, 0xB82F1E52, 0xC7AFE638, 0x8D22F6E6):
+        v ^= _u32(v * c)
+    return _reverse32(v)
+
+
+def sobol_offsets(seed, points, width, height):
+    """(K, H, W, 2) float64: frame k's offset at each pixel, point points[k] of the pixel's
+    Owen-scrambled Sobol sequence (docs/method.md section 1), written apart from the core."""
+    y, x = np.mgrid[0:height, 0:width].astype(np.uint64)
+    h = _mix32(seed ^ _mix32(_u32(x * 0x8DA6B343) ^ _mix32(_u32(y * 0xD8163841))))
+    s0, s1 = _mix32(h ^ 0x68E31DA4), _mix32(h ^ 0xB5297A4D)
+    out = np.zeros((len(points), height, width, 2))
+    for k, i in enumerate(points):
+        for d, (bits, sd) in enumerate(((_reverse32(i), s0), (_sobol_dim1(i), s1))):
+            out[k, ..., d] = (_owen(np.full_like(sd, bits), sd) >> 8).astype(np.float64) / 2**24 - 0.5
+    return out
+
+
 def reference_denoise(color, albedo, normal, depth, offsets, *, mode="shift", radius=3,
                       sigma=None, k_tex=0.002, k_col=0.1, z_max=0.1, n_max=0.1, k_s=0.1,
                       tonemap_op="srgb", exposure=1.0, color_space="hdr"):
@@ -85,6 +139,8 @@ def reference_denoise(color, albedo, normal, depth, offsets, *, mode="shift", ra
     c, alb, nrm, z, nonfinite, aux_bad = _prepare(color, albedo, normal, depth, z_max)
     guide = c if color_space == "hdr" else tonemap(c, tonemap_op, exposure)
     o = np.asarray(offsets, np.float64)
+    # Per-pixel offsets (K, H, W, 2): o_k(p) and o_j(q) are the pixels' own.
+    per_pixel = o.ndim == 4
     if mode == "shift":
         F = np.zeros((K, H, W, 3))
         for k in range(K):
@@ -99,7 +155,12 @@ def reference_denoise(color, albedo, normal, depth, offsets, *, mode="shift", ra
                         zq, _ = _shifted(z[j], dy, dx)
                         nq, _ = _shifted(nrm[j], dy, dx)
                         # squared distance of the virtual sub-pixel centres p + o_k, q + o_j
-                        dd = (dx + o[j, 0] - o[k, 0]) ** 2 + (dy + o[j, 1] - o[k, 1]) ** 2
+                        if per_pixel:
+                            oq, _ = _shifted(o[j], dy, dx)
+                            dd = ((dx + oq[..., 0] - o[k, ..., 0]) ** 2
+                                  + (dy + oq[..., 1] - o[k, ..., 1]) ** 2)
+                        else:
+                            dd = (dx + o[j, 0] - o[k, 0]) ** 2 + (dy + o[j, 1] - o[k, 1]) ** 2
                         w = _weight(dd, sigma, alb[k], aq, guide[k], gq, z[k], zq, nrm[k], nq,
                                     k_tex, k_col, z_max, n_max)
                         w = np.where(valid & (w >= WEIGHT_MIN), w, 0.0)

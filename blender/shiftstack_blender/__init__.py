@@ -20,7 +20,7 @@ import bpy
 from bpy.props import EnumProperty, FloatProperty, IntProperty, PointerProperty, StringProperty
 
 from shiftstack.core.params import DEFAULTS, MODES, TONEMAPS
-from shiftstack.core.stack import OFFSET_SEQUENCES
+from shiftstack.core.stack import FRAME_SEQUENCES
 from shiftstack.errors import ShiftstackError
 from shiftstack.outofcore import denoise_stack_dir
 from shiftstack.render import RenderJob
@@ -47,7 +47,8 @@ class ShiftstackSettings(bpy.types.PropertyGroup):
                         max=4096)
     spp: IntProperty(name="Samples per frame", description="Cycles samples of each frame",
                      default=4, min=1, max=1 << 20)
-    offsets: EnumProperty(name="Offsets", items=_items(OFFSET_SEQUENCES), default="hammersley",
+    # Cycles shifts the whole image plane only: the per-pixel Sobol offsets are not offered.
+    offsets: EnumProperty(name="Offsets", items=_items(FRAME_SEQUENCES), default="hammersley",
                           description="Sub-pixel offsets of the frames")
     seed: IntProperty(name="Seed", description="Base seed of the frames' Cycles seeds",
                       default=0, min=0)

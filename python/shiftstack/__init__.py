@@ -18,7 +18,7 @@ from ._core import WEIGHT_MIN
 from .core.denoise import Result, denoise
 from .core.images import tonemap
 from .core.params import DEFAULTS, kernels
-from .core.stack import Stack, hammersley, make_offsets, none_offsets
+from .core.stack import SobolOffsets, Stack, hammersley, make_offsets, none_offsets
 from .errors import DependencyError, RenderError, ShiftstackError, StackFormatError
 from .io.png import write_png
 from .io.stackdir import load_stack, save_stack
@@ -32,6 +32,7 @@ __all__ = [
     "RenderError",
     "Result",
     "ShiftstackError",
+    "SobolOffsets",
     "Stack",
     "StackFormatError",
     "denoise",

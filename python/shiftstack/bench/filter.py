@@ -23,7 +23,7 @@ import numpy as np
 
 from .. import _core
 from ..core.params import DEFAULTS, validate_params
-from ..core.stack import Stack, hammersley
+from ..core.stack import Stack, core_offsets, hammersley
 from ..io.atomic import write_text_atomic
 
 __all__ = ["BenchConfig", "BenchResult", "run_bench", "write_json", "main_bench",
@@ -87,10 +87,11 @@ def _filter(stack: Stack, radius: int, *, mode: str = "shift", threads: int = 0,
     """One denoise of `stack` to its images (LDR and HDR): what the CLI, the out-of-core
     path and the evaluation run, and what OIDN's one image compares with; the K filtered
     frames, which a caller may also keep, are not (`keep_frames=False`)."""
-    args = (stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets)
+    offsets, sobol = core_offsets(stack.offsets)
+    args = (stack.color, stack.albedo, stack.normal, stack.depth, offsets)
     params = validate_params(mode=mode, radius=radius)
     return lambda: _core.denoise(*args, threads=threads, kernel=kernel, keep_frames=False,
-                                 **params)
+                                 sobol=sobol, **params)
 
 
 def _weights(k: int, radius: int, mode: str = "shift") -> int:

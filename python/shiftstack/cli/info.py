@@ -6,6 +6,7 @@ import argparse
 import json
 from typing import Any
 
+from ..core.stack import SobolOffsets
 from ..io.stackdir import frame_path, load_frame, read_manifest, stack_dir
 from .common import EXIT_OK
 
@@ -21,13 +22,17 @@ def run(a: argparse.Namespace) -> int:
     m = read_manifest(d)
     for f in m.frames:
         load_frame(frame_path(d, f.file), m.width, m.height)
+    offs = m.offsets()
+    sobol = offs if isinstance(offs, SobolOffsets) else None
     info: dict[str, Any] = {
         "path": str(d),
         "width": m.width,
         "height": m.height,
         "frames": len(m.frames),
         "frames_planned": m.extra.get("frames_planned", len(m.frames)),
-        "offsets": [list(f.offset) for f in m.frames],
+        "offset_kind": "sobol" if sobol else "frames",
+        "offsets": ({"kind": "sobol", "seed": sobol.seed, "points": list(sobol.points)} if sobol
+                    else [list(f.offset) for f in m.frames]),  # type: ignore[arg-type]
         "spp": [f.extra.get("spp") for f in m.frames],
         "renderer": m.extra.get("renderer"),
         "scene": m.extra.get("scene"),
@@ -47,7 +52,11 @@ def run(a: argparse.Namespace) -> int:
     if info["reference"]:
         print(f"  reference: {info['reference'].get('file')} "
               f"({info['reference'].get('spp')} spp)")
+    print("  offsets: " + (f"per pixel, Owen-scrambled Sobol (seed {sobol.seed})" if sobol
+                           else "per frame (a camera shift each)"))
     for f in m.frames:
-        print(f"  {f.file}  offset ({f.offset[0]:+.4f}, {f.offset[1]:+.4f})"
+        where = (f"Sobol point {f.offset}" if isinstance(f.offset, int)
+                 else f"offset ({f.offset[0]:+.4f}, {f.offset[1]:+.4f})")
+        print(f"  {f.file}  {where}"
               + (f"  {f.extra['spp']} spp" if "spp" in f.extra else ""))
     return EXIT_OK

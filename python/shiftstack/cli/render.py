@@ -27,7 +27,8 @@ def add_parser(sub: Any) -> None:
     r.add_argument("--spp", type=positive_int, default=4,
                    help="samples per pixel of each frame (default: %(default)s)")
     r.add_argument("--offsets", choices=OFFSET_SEQUENCES, default="hammersley",
-                   help="sub-pixel offset sequence (default: %(default)s)")
+                   help="sub-pixel offsets: hammersley (a camera shift per frame), none, or "
+                        "sobol (per pixel, Owen-scrambled; Mitsuba only) (default: %(default)s)")
     r.add_argument("--width", type=positive_int, default=None,
                    help="image width (default: the scene's); alone, keeps the aspect ratio")
     r.add_argument("--height", type=positive_int, default=None, help="image height")

@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from .. import _core
 from .params import DEFAULTS, check_kernel, nonneg_int, validate_params
-from .stack import Stack
+from .stack import Stack, core_offsets
 
 __all__ = ["Result", "denoise"]
 
@@ -90,13 +90,14 @@ def denoise(
     if not isinstance(keep_frames, bool):
         raise ValueError(f"keep_frames must be True or False, got {keep_frames!r}")
     t0 = time.perf_counter()
-    args = (stack.color, stack.albedo, stack.normal, stack.depth, stack.offsets)
+    offsets, sobol = core_offsets(stack.offsets)
+    args = (stack.color, stack.albedo, stack.normal, stack.depth, offsets)
     if progress:
         out = _with_progress_bar(args, threads=threads, kernel=kernel, keep_frames=keep_frames,
-                                 **params)
+                                 sobol=sobol, **params)
     else:
         out = _core.denoise(*args, threads=threads, kernel=kernel, keep_frames=keep_frames,
-                            **params)
+                            sobol=sobol, **params)
     return Result(
         ldr=out["ldr"],
         hdr=out["hdr"],

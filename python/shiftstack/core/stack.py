@@ -2,15 +2,85 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from .. import _core
 
-__all__ = ["Stack", "hammersley", "none_offsets", "make_offsets", "OFFSET_SEQUENCES"]
+__all__ = ["Stack", "SobolOffsets", "Offsets", "hammersley", "none_offsets", "make_offsets",
+           "frame_offset", "core_offsets", "OFFSET_SEQUENCES", "FRAME_SEQUENCES"]
 
-OFFSET_SEQUENCES = ("hammersley", "none")
+OFFSET_SEQUENCES = ("hammersley", "none", "sobol")
+#: The sequences of one offset per frame (a camera shift), which any renderer can render.
+FRAME_SEQUENCES = ("hammersley", "none")
+#: Largest Sobol seed and point index: both are 32-bit.
+SOBOL_MAX = (1 << 32) - 1
+
+
+@dataclass(frozen=True)
+class SobolOffsets:
+    """Per-pixel offsets: frame k's offset at pixel (x, y) is point `points[k]` of that
+    pixel's own Owen-scrambled Sobol (0, 2)-sequence under `seed` (docs/method.md section 1).
+    The seed and the points are all it takes to recompute them."""
+
+    seed: int
+    points: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        for name, v in (("seed", self.seed), *((f"point {i}", p) for i, p in enumerate(self.points))):
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 0 <= v <= SOBOL_MAX:
+                raise ValueError(f"Sobol offsets: {name} must be an integer in 0..{SOBOL_MAX}, "
+                                 f"got {v!r}")
+        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "points", tuple(int(p) for p in self.points))
+        if not self.points:
+            raise ValueError("a stack needs at least one frame, got K = 0")
+
+    @property
+    def kind(self) -> str:
+        return "sobol"
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def __getitem__(self, idx: Any) -> SobolOffsets:
+        """The offsets of the frames `idx` (an index array or slice)."""
+        picked = np.asarray(self.points, dtype=np.int64)[idx]
+        return SobolOffsets(self.seed, tuple(int(p) for p in np.atleast_1d(picked)))
+
+    def per_pixel(self, width: int, height: int, first_row: int = 0,
+                  rows: int | None = None) -> np.ndarray:
+        """float32 (K, rows, width, 2): every frame's offsets at image rows
+        first_row..first_row + rows (all rows by default)."""
+        return _core.sobol_offsets(self.seed, list(self.points), int(width), int(height),
+                                   int(first_row), rows)
+
+    def frame(self, k: int, width: int, height: int) -> np.ndarray:
+        """float32 (height, width, 2): frame k's offset at every pixel."""
+        return self[[k]].per_pixel(width, height)[0]
+
+
+#: A stack's offsets: (K, 2) float64 shared by each frame's pixels, or per pixel.
+Offsets = np.ndarray | SobolOffsets
+
+
+def core_offsets(offsets: Offsets) -> tuple[np.ndarray, tuple[int, list[int]] | None]:
+    """The offsets as the core takes them: the (K, 2) array and, for per-pixel offsets, its
+    `sobol=(seed, points)` argument (the array is then zeros, unused)."""
+    if isinstance(offsets, SobolOffsets):
+        return np.zeros((len(offsets), 2)), (offsets.seed, list(offsets.points))
+    return np.require(offsets, np.float64, ["C", "A"]), None
+
+
+def frame_offset(offsets: Offsets, k: int, width: int,
+                 height: int) -> tuple[float, float] | np.ndarray:
+    """What a renderer needs for frame k: the frame's (x, y), or its (H, W, 2) per-pixel
+    offsets."""
+    if isinstance(offsets, SobolOffsets):
+        return offsets.frame(k, width, height)
+    return (float(offsets[k, 0]), float(offsets[k, 1]))
 
 
 def hammersley(k: int) -> np.ndarray:
@@ -26,12 +96,15 @@ def none_offsets(k: int) -> np.ndarray:
     return _core.none_offsets(_count(k))
 
 
-def make_offsets(name: str, k: int) -> np.ndarray:
-    """Offsets of a named sequence: "hammersley" or "none"."""
+def make_offsets(name: str, k: int, seed: int = 0) -> Offsets:
+    """Offsets of a named sequence: "hammersley", "none", or "sobol" (per pixel, scrambled
+    with `seed`)."""
     if name == "hammersley":
         return hammersley(k)
     if name == "none":
         return none_offsets(k)
+    if name == "sobol":
+        return SobolOffsets(seed, tuple(range(_count(k))))
     raise ValueError(f"unknown offset sequence {name!r}; expected one of {OFFSET_SEQUENCES}")
 
 
@@ -59,8 +132,9 @@ class Stack:
     """K frames of H x W pixels and their sub-pixel offsets.
 
     color, albedo, normal: float32 (K, H, W, 3); depth: float32 (K, H, W);
-    offsets: (K, 2) float, in pixels, (x, y). Frame k's pixel (x, y) integrates the footprint
-    centred at (x + 0.5 + ox, y + 0.5 + oy) of the unshifted image plane (x right, y down).
+    offsets: (K, 2) float, in pixels, (x, y), or per pixel (`SobolOffsets`). Frame k's pixel
+    (x, y) integrates the footprint centred at (x + 0.5 + ox, y + 0.5 + oy) of the unshifted
+    image plane (x right, y down).
     `metadata` is free-form (it is written to the manifest by `save`).
     """
 
@@ -93,6 +167,12 @@ class Stack:
                 )
         if self.depth.shape != (k, h, w):
             raise ValueError(f"depth has shape {self.depth.shape}, expected {(k, h, w)}")
+        self.metadata = dict(metadata or {})
+        if isinstance(offsets, SobolOffsets):
+            if len(offsets) != k:
+                raise ValueError(f"Sobol offsets name {len(offsets)} points for K = {k} frames")
+            self.offsets: Offsets = offsets
+            return
         offs = np.asarray(offsets)
         if offs.dtype.kind not in "fiu":
             raise ValueError(f"offsets must be numbers, got dtype {offs.dtype}")
@@ -103,7 +183,6 @@ class Stack:
         if bad.size:
             raise ValueError(f"offset of frame {bad[0]} is not finite: {offs[bad[0]].tolist()}")
         self.offsets = offs
-        self.metadata = dict(metadata or {})
 
     @property
     def frames(self) -> int:
@@ -130,6 +209,11 @@ class Stack:
             self.color[idx], self.albedo[idx], self.normal[idx], self.depth[idx],
             self.offsets[idx], metadata=self.metadata,
         )
+
+    @property
+    def offset_kind(self) -> str:
+        """"sobol" for per-pixel offsets, else "frames" (one shared offset per frame)."""
+        return "sobol" if isinstance(self.offsets, SobolOffsets) else "frames"
 
     def __repr__(self) -> str:
         return f"Stack(K={self.frames}, {self.width}x{self.height})"

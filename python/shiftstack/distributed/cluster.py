@@ -38,6 +38,7 @@ from ..io.atomic import remove_stale_temporaries
 from ..io.stackdir import frame_file_name, write_frame
 from ..outofcore import StackFiles, Strip, denoise_stack_dir, filter_strip, filter_strip_from_files
 from ..render import RenderJob, make_renderer
+from ..render.base import FrameOffset
 
 __all__ = ["TRANSFERS", "connect", "render_on_cluster", "BatchJob", "run_batch", "ClusterStrips",
            "FrameFailure"]
@@ -108,7 +109,7 @@ def _renderer(spec: dict[str, Any]) -> Any:
     return _RENDERERS[key]
 
 
-def render_frame_task(spec: dict[str, Any], k: int, offset: tuple[float, float], spp: int,
+def render_frame_task(spec: dict[str, Any], k: int, offset: FrameOffset, spp: int,
                       seeds: list[int], out: str | None) -> dict[str, Any]:
     """Renders frame k. With `out` (shared filesystem) writes it there atomically and
     returns its timing; else returns the pixels too."""
@@ -127,7 +128,7 @@ def render_frame_task(spec: dict[str, Any], k: int, offset: tuple[float, float],
     return {"k": k, "seconds": seconds, "frame": None}
 
 
-def render_pass_task(spec: dict[str, Any], k: int, offset: tuple[float, float], n: int,
+def render_pass_task(spec: dict[str, Any], k: int, offset: FrameOffset, n: int,
                      seeds: list[int]) -> tuple[int, np.ndarray]:
     """One pass of the reference: `n` samples at frame k's offset (always sent back)."""
     return k, _renderer(spec).render_color(offset, n, seeds)
@@ -209,13 +210,13 @@ def _submit_job(client: Any, job: Any, transfer: str, name: str) -> dict[Any, tu
     token = os.urandom(4).hex()  # keys are unique per run: a rerun must not reuse results
     futures: dict[Any, tuple[str, Any]] = {}
     for k in job.todo:
-        f = client.submit(render_frame_task, spec, k, (float(job.offs[k, 0]), float(job.offs[k, 1])),
+        f = client.submit(render_frame_task, spec, k, job.frame_offset(k),
                           job.spp, job.seeds(k), out, key=f"{name}-frame-{k}-{token}",
                           retries=RETRIES, pure=False)
         futures[f] = ("frame", k)
     if job.ref_needed:
         for k, n, seeds in job.reference_passes():
-            f = client.submit(render_pass_task, spec, k, (float(job.offs[k, 0]), float(job.offs[k, 1])),
+            f = client.submit(render_pass_task, spec, k, job.frame_offset(k),
                               n, seeds, key=f"{name}-reference-{k}-{token}", retries=RETRIES,
                               pure=False)
             futures[f] = ("reference", k)

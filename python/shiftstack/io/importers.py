@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.stack import OFFSET_SEQUENCES, make_offsets
+from ..core.stack import FRAME_SEQUENCES, make_offsets
 from ..errors import StackFormatError
 from .exr import read_all_channels
 from .stackdir import FrameEntry, Manifest, frame_file_name, write_frame, write_manifest
@@ -226,9 +226,13 @@ def import_frames(files: list[str], out: str | os.PathLike[str], *, layout: str 
         if all(o is not None for o in found):
             offs, source = np.array(found, np.float64), "exr header"
         else:
-            offs, source = make_offsets("hammersley", k), "hammersley"
-    elif offsets in OFFSET_SEQUENCES:
-        offs = make_offsets(offsets, k)
+            offs, source = np.asarray(make_offsets("hammersley", k)), "hammersley"
+    elif offsets == "sobol":
+        raise ValueError("imported frames cannot carry per-pixel Sobol offsets: only "
+                         "`shiftstack render --offsets sobol` knows each pixel's (give a file "
+                         "of per-frame offsets, hammersley, none or auto)")
+    elif offsets in FRAME_SEQUENCES:
+        offs = np.asarray(make_offsets(offsets, k))
     else:
         offs = read_offsets_file(offsets, k)
         source = f"file {offsets}"

@@ -1,7 +1,9 @@
 """The stack directory: `stack.json` plus one OpenEXR file per frame.
 
 Only `version`, `width`, `height` and each frame's `file` and `offset` are required; every
-other key is metadata, so stacks written by other tools load too.
+other key is metadata, so stacks written by other tools load too. A frame's `offset` is
+`[x, y]` (shared by its pixels), or `{"sobol": i}` (per pixel: point i of each pixel's
+scrambled Sobol sequence), which needs the seed in `"offsets": {"kind": "sobol", "seed": S}`.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.stack import Stack
+from ..core.stack import SOBOL_MAX, Offsets, SobolOffsets, Stack
 from ..errors import StackFormatError
 from .atomic import write_text_atomic
 from .exr import read_channels, write_channels
@@ -51,11 +53,14 @@ FRAME_CHANNELS = {
 @dataclass
 class FrameEntry:
     file: str
-    offset: tuple[float, float]
+    #: (x, y) shared by the frame's pixels, or the frame's Sobol point index (per pixel).
+    offset: tuple[float, float] | int
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        return {"file": self.file, "offset": list(self.offset), **self.extra}
+        offset: Any = ({"sobol": self.offset} if isinstance(self.offset, int)
+                       else list(self.offset))
+        return {"file": self.file, "offset": offset, **self.extra}
 
 
 @dataclass
@@ -65,6 +70,14 @@ class Manifest:
     frames: list[FrameEntry]
     version: int = FORMAT_VERSION
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def offsets(self) -> Offsets:
+        """The frames' offsets: (K, 2) float64, or per pixel (`SobolOffsets`)."""
+        first = self.frames[0].offset
+        if isinstance(first, int):
+            return SobolOffsets(int(self.extra["offsets"]["seed"]),
+                                tuple(int(f.offset) for f in self.frames))  # type: ignore[arg-type]
+        return np.array([f.offset for f in self.frames], dtype=np.float64)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -110,15 +123,45 @@ def _safe_relative(name: Any, where: str) -> str:
     return name
 
 
-def _offset(v: Any, where: str) -> tuple[float, float]:
+def _u32(v: Any) -> bool:
+    return not isinstance(v, bool) and isinstance(v, int) and 0 <= v <= SOBOL_MAX
+
+
+def _offset(v: Any, where: str) -> tuple[float, float] | int:
+    if isinstance(v, dict):
+        if set(v) != {"sobol"} or not _u32(v["sobol"]):
+            raise StackFormatError(f"{where}: a per-pixel 'offset' must be {{\"sobol\": i}} with "
+                                   f"i an integer in 0..{SOBOL_MAX}, got {v!r}")
+        return int(v["sobol"])
     ok = (
         isinstance(v, (list, tuple))
         and len(v) == 2
         and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v)
     )
     if not ok or not all(math.isfinite(c) for c in v):
-        raise StackFormatError(f"{where}: 'offset' must be two finite numbers [x, y], got {v!r}")
+        raise StackFormatError(f"{where}: 'offset' must be two finite numbers [x, y] (or "
+                               f"{{\"sobol\": i}}), got {v!r}")
     return (float(v[0]), float(v[1]))
+
+
+def _check_offsets(data: dict[str, Any], frames: list[FrameEntry], where: str) -> None:
+    """Per-pixel offsets need every frame's point and the seed; shared ones, neither."""
+    sobol = [isinstance(f.offset, int) for f in frames]
+    claim = data.get("offsets")
+    kind = claim.get("kind") if isinstance(claim, dict) else None
+    if not any(sobol) and kind != "sobol":
+        return
+    if not all(sobol):
+        i = sobol.index(False) if kind == "sobol" or sobol[0] else sobol.index(True)
+        raise StackFormatError(
+            f"{where}: frames[{i}] has {'an [x, y]' if not sobol[i] else 'a Sobol'} offset, but "
+            f"{'the stack claims Sobol offsets' if kind == 'sobol' else 'other frames do not'}: "
+            "a stack's offsets are all per frame ([x, y]) or all per pixel ({\"sobol\": i})")
+    if kind != "sobol" or not _u32(claim.get("seed")):  # type: ignore[union-attr]
+        raise StackFormatError(
+            f"{where}: the frames have Sobol offsets, but the seed needed to recompute them is "
+            f"missing: expected \"offsets\": {{\"kind\": \"sobol\", \"seed\": S}} with S an "
+            f"integer in 0..{SOBOL_MAX}, got \"offsets\": {json.dumps(claim)}")
 
 
 def parse_manifest(data: Any, where: str) -> Manifest:
@@ -152,6 +195,7 @@ def parse_manifest(data: Any, where: str) -> Manifest:
         seen[name] = i
         extra = {k: v for k, v in f.items() if k not in ("file", "offset")}
         frames.append(FrameEntry(name, _offset(f["offset"], fw), extra))
+    _check_offsets(data, frames, where)
     extra = {k: v for k, v in data.items() if k not in ("version", "width", "height", "frames")}
     return Manifest(width, height, frames, version, extra)
 
@@ -225,10 +269,9 @@ def load_stack(path: str | os.PathLike[str]) -> Stack:
         color[i], albedo[i], normal[i], depth[i] = (
             fr["color"], fr["albedo"], fr["normal"], fr["depth"]
         )
-    offsets = np.array([f.offset for f in m.frames], dtype=np.float64)
     meta = dict(m.extra)
     meta["frames"] = [f.extra for f in m.frames]
-    return Stack(color, albedo, normal, depth, offsets, metadata=meta)
+    return Stack(color, albedo, normal, depth, m.offsets(), metadata=meta)
 
 
 def write_frame(path: Path, color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
@@ -255,12 +298,17 @@ def save_stack(stack: Stack, path: str | os.PathLike[str]) -> None:
     if not isinstance(per_frame, list) or len(per_frame) != stack.frames:
         per_frame = [{} for _ in range(stack.frames)]
     entries = []
+    offs = stack.offsets
+    meta.pop("offsets", None)
+    if isinstance(offs, SobolOffsets):
+        meta["offsets"] = {"kind": "sobol", "seed": offs.seed}
     for i in range(stack.frames):
         name = frame_file_name(i)
         write_frame(d / name, stack.color[i], stack.albedo[i], stack.normal[i], stack.depth[i])
         extra = {k: v for k, v in dict(per_frame[i]).items() if k not in ("file", "offset")}
-        entries.append(FrameEntry(name, (float(stack.offsets[i, 0]), float(stack.offsets[i, 1])),
-                                  extra))
+        offset = (offs.points[i] if isinstance(offs, SobolOffsets)
+                  else (float(offs[i, 0]), float(offs[i, 1])))
+        entries.append(FrameEntry(name, offset, extra))
     for key in ("version", "width", "height"):
         meta.pop(key, None)
     write_manifest(d, Manifest(stack.width, stack.height, entries, extra=meta))

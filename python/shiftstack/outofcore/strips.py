@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from .. import _core
+from ..core.stack import Offsets, core_offsets
 from ..io.exr import RowReader
 from ..io.stackdir import FRAME_CHANNELS, Manifest, frame_path, read_manifest, stack_dir
 
@@ -52,7 +53,7 @@ class StackFiles:
         self.manifest: Manifest = read_manifest(self.dir)
         m = self.manifest
         self.width, self.height, self.frames = m.width, m.height, len(m.frames)
-        self.offsets = np.array([f.offset for f in m.frames], dtype=np.float64)
+        self.offsets: Offsets = m.offsets()
         self._readers = [RowReader(frame_path(self.dir, f.file), _CHANNELS, m.width, m.height,
                                    "frame", "the manifest says") for f in m.frames]
 
@@ -83,7 +84,7 @@ class StackFiles:
 
 
 def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, depth: np.ndarray,
-                 offsets: np.ndarray, strip: Strip,
+                 offsets: Offsets, strip: Strip,
                  params: dict[str, Any], average: bool, threads: int = 0,
                  kernel: str = "auto", keep_frames: bool = True) -> dict[str, Any]:
     """The filter of one strip (and the plain average of its output rows): the unit of work
@@ -93,9 +94,9 @@ def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, dept
     # the core refuses: copy those (and only those) into aligned, contiguous memory.
     color, albedo, normal, depth = (np.require(a, np.float32, ["C", "A"])
                                     for a in (color, albedo, normal, depth))
-    offsets = np.require(offsets, np.float64, ["C", "A"])
-    res = _core.denoise(color, albedo, normal, depth, offsets, threads=threads, kernel=kernel,
-                        strip=strip.core_args(), keep_frames=keep_frames, **params)
+    shared, sobol = core_offsets(offsets)
+    res = _core.denoise(color, albedo, normal, depth, shared, threads=threads, kernel=kernel,
+                        strip=strip.core_args(), keep_frames=keep_frames, sobol=sobol, **params)
     if average:
         i0, o0, o1 = strip.in_start, strip.out_start, strip.out_end
         res["average"] = _core.average(np.ascontiguousarray(color[:, o0 - i0:o1 - i0]))[0]

@@ -12,10 +12,13 @@ from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["Frame", "Renderer", "RenderPlan", "RenderSummary", "render_seed",
+__all__ = ["Frame", "FrameOffset", "Renderer", "RenderPlan", "RenderSummary", "render_seed",
            "reference_spp_split", "REFERENCE_FILE"]
 
 REFERENCE_FILE = "reference.exr"
+#: A frame's offset as a renderer takes it: (x, y) in pixels for the whole frame (a camera
+#: shift), or float32 (H, W, 2) with each pixel's own.
+FrameOffset = tuple[float, float] | np.ndarray
 
 
 def render_seed(base: int, role: str, index: int, chunk: int = 0) -> int:
@@ -41,13 +44,15 @@ class Renderer(Protocol):
     scene_info: dict[str, Any]
     #: The variant or device that renders (`.variant`, `.reason`).
     choice: Any
+    #: Whether it can shift each pixel's samples on its own (a per-pixel FrameOffset).
+    per_pixel_offsets: bool
 
     @property
     def info(self) -> dict[str, Any]: ...
 
     def seeds(self, base: int, role: str, index: int, spp: int) -> list[int]: ...
-    def render_frame(self, offset: tuple[float, float], spp: int, seeds: list[int]) -> Frame: ...
-    def render_color(self, offset: tuple[float, float], spp: int,
+    def render_frame(self, offset: FrameOffset, spp: int, seeds: list[int]) -> Frame: ...
+    def render_color(self, offset: FrameOffset, spp: int,
                      seeds: list[int]) -> np.ndarray: ...
 
 

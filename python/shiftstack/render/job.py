@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from ..core.stack import OFFSET_SEQUENCES, make_offsets
-from ..errors import ShiftstackError, StackFormatError
+from ..core.stack import OFFSET_SEQUENCES, Offsets, SobolOffsets, frame_offset, make_offsets
+from ..errors import RenderError, ShiftstackError, StackFormatError
 from ..io.atomic import remove_stale_temporaries
 from ..io.exr import write_rgb
 from ..io.stackdir import (
@@ -30,7 +30,7 @@ from ..io.stackdir import (
     write_frame,
     write_manifest,
 )
-from .base import REFERENCE_FILE, Renderer, RenderPlan, RenderSummary, reference_spp_split
+from .base import REFERENCE_FILE, Renderer, RenderPlan, RenderSummary, reference_spp_split, render_seed
 from .cycles.driver import CyclesRenderer
 from .mitsuba.driver import MitsubaRenderer
 
@@ -101,6 +101,10 @@ class RenderJob:
             self.renderer_name = str(renderer.info["name"])
             self.renderer = r = renderer
         self.log(f"{self.renderer_name} variant {r.choice.variant} ({r.choice.reason})")
+        if offsets == "sobol" and not getattr(r, "per_pixel_offsets", False):
+            raise RenderError(f"{self.renderer_name} cannot shift each pixel's samples on its "
+                              "own, which --offsets sobol needs (docs/renderers.md); use "
+                              "--offsets hammersley or render with Mitsuba")
         scene_name = r.scene_info["name"]
         if r.scene_info["kind"] == "file":
             scene_name = r.scene_info["path"]
@@ -111,7 +115,7 @@ class RenderJob:
         for name in [MANIFEST, REFERENCE_FILE, *(frame_file_name(k) for k in range(self.frames))]:
             remove_stale_temporaries(out / name)
         prior = _existing(out, plan)
-        self.offs = make_offsets(offsets, self.frames)
+        self.offs: Offsets = make_offsets(offsets, self.frames, sobol_seed(self.seed))
         self.done: dict[int, FrameEntry] = {}
         if prior is not None:
             by_file = {f.file: f for f in prior.frames}
@@ -126,6 +130,8 @@ class RenderJob:
             "render": asdict(plan),
             "frames_planned": self.frames,
         }
+        if isinstance(self.offs, SobolOffsets):
+            self.extra["offsets"] = {"kind": "sobol", "seed": self.offs.seed}
         if prior is not None and isinstance(prior.extra.get("reference"), dict):
             self.extra["reference"] = prior.extra["reference"]
         # A frame file renamed into place just before a kill, but not yet in the manifest, is
@@ -150,8 +156,14 @@ class RenderJob:
     def seeds(self, k: int) -> list[int]:
         return self.renderer.seeds(self.seed, "frame", k, self.spp)
 
+    def frame_offset(self, k: int) -> tuple[float, float] | np.ndarray:
+        """Frame k's offset as the renderer takes it: (x, y), or (H, W, 2) per pixel."""
+        return frame_offset(self.offs, k, self.plan.width, self.plan.height)
+
     def entry(self, k: int, seconds: float | None) -> FrameEntry:
-        return _entry(k, self.offs[k], self.spp, self.seeds(k), self.renderer.choice.variant,
+        offset = (self.offs.points[k] if isinstance(self.offs, SobolOffsets)
+                  else (float(self.offs[k, 0]), float(self.offs[k, 1])))
+        return _entry(k, offset, self.spp, self.seeds(k), self.renderer.choice.variant,
                       seconds)
 
     def save_manifest(self) -> None:
@@ -163,8 +175,7 @@ class RenderJob:
     def render_frame(self, k: int) -> None:
         """Renders frame k here, with this job's renderer, and records it."""
         t = time.perf_counter()
-        frame = self.renderer.render_frame((self.offs[k, 0], self.offs[k, 1]), self.spp,
-                                           self.seeds(k))
+        frame = self.renderer.render_frame(self.frame_offset(k), self.spp, self.seeds(k))
         self.frame_finished(k, frame, time.perf_counter() - t)
 
     def frame_finished(self, k: int, frame: Any | None, seconds: float) -> None:
@@ -263,7 +274,7 @@ def render_stack(
         bar.set_description("reference")
         passes = []
         for k, n, seeds in job.reference_passes():
-            passes.append((k, rend.render_color((job.offs[k, 0], job.offs[k, 1]), n, seeds)))
+            passes.append((k, rend.render_color(job.frame_offset(k), n, seeds)))
             bar.update(1)
         job.reference_finished(passes)
         bar.set_description("render")
@@ -285,14 +296,19 @@ def render_stack(
     return job.finish()
 
 
-def _entry(k: int, off: np.ndarray, spp: int, seeds: list[int], variant: str,
+def sobol_seed(seed: int) -> int:
+    """The scrambling seed of a render's per-pixel Sobol offsets (apart from its samplers')."""
+    return render_seed(seed, "sobol", 0)
+
+
+def _entry(k: int, off: tuple[float, float] | int, spp: int, seeds: list[int], variant: str,
            seconds: float | None) -> FrameEntry:
     extra: dict[str, Any] = {"index": k, "spp": spp, "seed": seeds[0], "variant": variant}
     if len(seeds) > 1:
         extra["seeds"] = seeds
     if seconds is not None:
         extra["seconds"] = round(seconds, 3)
-    return FrameEntry(frame_file_name(k), (float(off[0]), float(off[1])), extra)
+    return FrameEntry(frame_file_name(k), off, extra)
 
 
 def _reference_done(out: Path, extra: dict[str, Any], spp: int) -> bool:
@@ -309,13 +325,14 @@ def _pass_mean(passes: list[tuple[int, np.ndarray]], total: int) -> np.ndarray:
     return (acc / total).astype(np.float32)
 
 
-def _reference_image(renderer: Any, offs: np.ndarray, total: int, seed: int,
+def _reference_image(renderer: Any, offs: Offsets, total: int, seed: int,
                      bar: Any) -> np.ndarray:
     """The HDR average over the offsets, `total` samples in all."""
     passes = []
     for k, n in enumerate(reference_spp_split(total, len(offs))):
         if n > 0:
-            passes.append((n, renderer.render_color((offs[k, 0], offs[k, 1]), n,
+            at = frame_offset(offs, k, renderer.width, renderer.height)
+            passes.append((n, renderer.render_color(at, n,
                                                     renderer.seeds(seed, "reference", k, n))))
         bar.update(1)
     return _pass_mean(passes, total)
@@ -351,7 +368,8 @@ def render_reference(
     path.parent.mkdir(parents=True, exist_ok=True)
     bar = _progress(frames, progress)
     bar.set_description("reference")
-    img = _reference_image(renderer, make_offsets(offsets, frames), spp, seed, bar)
+    img = _reference_image(renderer, make_offsets(offsets, frames, sobol_seed(seed)), spp, seed,
+                           bar)
     bar.close()
     write_rgb(path, img)
     return path

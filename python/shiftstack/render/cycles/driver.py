@@ -34,7 +34,7 @@ import numpy as np
 from ...errors import DependencyError, RenderError
 from ...io.exr import read_all_channels
 from ...io.importers import detect_layout, layout_arrays
-from ..base import Frame, render_seed
+from ..base import Frame, FrameOffset, render_seed
 
 __all__ = ["CyclesFrames", "CyclesRenderer", "bpy_python"]
 
@@ -81,6 +81,9 @@ class CyclesFrames:
     choice: Any
     threads: int | None
     _tmp: Path
+    #: Cycles' camera shifts the whole image plane; Python cannot move each pixel's samples
+    #: (an OSL camera, which could, runs only where OSL does).
+    per_pixel_offsets = False
 
     def _render_file(self, shift: tuple[float, float], spp: int, seed: int, out: Path) -> None:
         raise NotImplementedError
@@ -88,7 +91,10 @@ class CyclesFrames:
     def seeds(self, base: int, role: str, index: int, spp: int) -> list[int]:
         return [render_seed(base, role, index)]
 
-    def _render(self, offset: tuple[float, float], spp: int, seed: int) -> dict[str, np.ndarray]:
+    def _render(self, offset: FrameOffset, spp: int, seed: int) -> dict[str, np.ndarray]:
+        if not isinstance(offset, tuple):
+            raise RenderError(f"{self.scene_info['name']}: Cycles cannot shift each pixel's "
+                              "samples on its own (per-pixel offsets need Mitsuba)")
         # Blender's shift is in units of the larger image side, y up (docs/method.md section 1).
         side = max(self.width, self.height)
         out = self._tmp / "frame.exr"
@@ -101,12 +107,12 @@ class CyclesFrames:
         out.unlink()
         return fr
 
-    def render_frame(self, offset: tuple[float, float], spp: int, seeds: list[int]) -> Frame:
+    def render_frame(self, offset: FrameOffset, spp: int, seeds: list[int]) -> Frame:
         fr = self._render(offset, spp, seeds[0])
         return Frame(**{k: np.ascontiguousarray(fr[k], np.float32)
                         for k in ("color", "albedo", "normal", "depth")})
 
-    def render_color(self, offset: tuple[float, float], spp: int, seeds: list[int]) -> np.ndarray:
+    def render_color(self, offset: FrameOffset, spp: int, seeds: list[int]) -> np.ndarray:
         return np.ascontiguousarray(self._render(offset, spp, seeds[0])["color"], np.float32)
 
     @property

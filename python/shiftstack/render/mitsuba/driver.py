@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from ...errors import RenderError
-from ..base import Frame, render_seed
+from ..base import Frame, FrameOffset, render_seed
+from .pixel_shift import pixel_shift_sensor
 from .scenes import BUILTIN_SCENES, builtin_scene
 from .variant import activate, choose_variant
 
@@ -42,6 +43,9 @@ class MitsubaRenderer:
     renders agree only to float rounding (a few values in a hundred differ in the last
     bit); with 1 they are bitwise reproducible.
     """
+
+    #: Per-pixel offsets through a sensor that moves each pixel's samples (`pixel_shift`).
+    per_pixel_offsets = True
 
     def __init__(self, scene: str | os.PathLike[str] | dict[str, Any] | Any, *,
                  width: int | None = None, height: int | None = None,
@@ -90,6 +94,7 @@ class MitsubaRenderer:
         self.integrator = self.scene.integrator()
         self.scene_info["integrator"] = self.integrator.class_name()
         self.aov = mi.load_dict({"type": "aov", "aovs": _AOVS, "img": self.integrator})
+        self._pixel_sensor: Any = None
 
     @staticmethod
     def _describe(scene: Any) -> dict[str, Any]:
@@ -130,23 +135,40 @@ class MitsubaRenderer:
         full, rest = divmod(int(spp), per)
         return [per] * full + ([rest] if rest else [])
 
-    def _render(self, integrator: Any, spp: int, seed: int) -> np.ndarray:
+    def _sensor_for(self, offset: FrameOffset) -> Any:
+        """The sensor that renders a frame at `offset`: the scene's, its principal point
+        shifted, or for per-pixel offsets the wrapping sensor of `pixel_shift`."""
+        if isinstance(offset, tuple):
+            self._shift(offset)
+            return self.sensor
+        offs = np.asarray(offset, np.float32)
+        if offs.shape != (self.height, self.width, 2):
+            raise ValueError(f"per-pixel offsets must have shape (H, W, 2) = "
+                             f"({self.height}, {self.width}, 2), got {offs.shape}")
+        self._shift((0.0, 0.0))
+        if self._pixel_sensor is None:
+            self._pixel_sensor = pixel_shift_sensor(self.mi, self.sensor, self.width,
+                                                    self.height)
+        self._pixel_sensor.set_offsets(offs)
+        return self._pixel_sensor
+
+    def _render(self, integrator: Any, sensor: Any, spp: int, seed: int) -> np.ndarray:
         try:
-            img = self.mi.render(self.scene, sensor=self.sensor, integrator=integrator,
+            img = self.mi.render(self.scene, sensor=sensor, integrator=integrator,
                                  spp=int(spp), seed=int(seed))
         except Exception as e:
             raise RenderError(f"{self.scene_info['name']}: rendering failed: "
                               f"{' '.join(str(e).split())[:500]}") from None
         return np.array(img, dtype=np.float32)
 
-    def _accumulate(self, integrator: Any, offset: tuple[float, float], spp: int,
+    def _accumulate(self, integrator: Any, offset: FrameOffset, spp: int,
                     seeds: list[int]) -> np.ndarray:
         if spp < 1:
             raise ValueError(f"spp must be >= 1, got {spp}")
-        self._shift(offset)
+        sensor = self._sensor_for(offset)
         total = None
         for n, seed in zip(self._passes(spp), seeds):
-            img = self._render(integrator, n, seed).astype(np.float64) * n
+            img = self._render(integrator, sensor, n, seed).astype(np.float64) * n
             total = img if total is None else total + img
         assert total is not None
         return (total / spp).astype(np.float32)
@@ -154,7 +176,7 @@ class MitsubaRenderer:
     def seeds(self, base: int, role: str, index: int, spp: int) -> list[int]:
         return [render_seed(base, role, index, c) for c in range(len(self._passes(spp)))]
 
-    def render_frame(self, offset: tuple[float, float], spp: int, seeds: list[int]) -> Frame:
+    def render_frame(self, offset: FrameOffset, spp: int, seeds: list[int]) -> Frame:
         """One frame with its AOVs. `seeds` has one seed per pass (see `seeds`)."""
         a = self._accumulate(self.aov, offset, spp, seeds)
         if a.shape[2] == 11:  # an RGBA film puts alpha after RGB
@@ -170,7 +192,7 @@ class MitsubaRenderer:
             albedo=np.ascontiguousarray(a[..., 7:10]),
         )
 
-    def render_color(self, offset: tuple[float, float], spp: int, seeds: list[int]) -> np.ndarray:
+    def render_color(self, offset: FrameOffset, spp: int, seeds: list[int]) -> np.ndarray:
         """RGB only, with the scene's own integrator (for references)."""
         a = self._accumulate(self.integrator, offset, spp, seeds)
         return np.ascontiguousarray(a[..., 0:3])
