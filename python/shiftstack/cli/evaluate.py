@@ -23,8 +23,8 @@ def add_parser(sub: Any) -> None:
                    help="a folder of scenes (NAME/scene.xml), instead of the default "
                         f"${SCENES_ENV} or ./scenes; repeatable")
     e.add_argument("--out", "-o", required=True, help="report folder (also holds the cache)")
-    e.add_argument("--config", default="quick", help="quick, full, or a JSON file "
-                                                     "(default: %(default)s)")
+    e.add_argument("--config", default="quick", help="quick, full, production, or a JSON "
+                                                     "file (default: %(default)s)")
     e.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 

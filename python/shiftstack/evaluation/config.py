@@ -40,6 +40,10 @@ class EvalConfig:
     crop: int = 48
     #: Add the scenes of the scene folders (`scene_folders`) to the built-in ones.
     folder_scenes: bool = True
+    #: Render the reference as two independent halves of reference_spp / 2 each: the
+    #: reference's own error is measured (between the halves), MSE-based metrics use the
+    #: unbiased mean((D - R1)(D - R2)), and a scene whose reference is too noisy is marked.
+    reference_halves: bool = False
 
     def validate(self) -> None:
         for n in self.budgets:
@@ -52,6 +56,9 @@ class EvalConfig:
             raise ValueError(f"unknown methods {unknown}; known: {', '.join(ALL_METHODS)}")
         if self.width < 8:
             raise ValueError(f"width must be at least 8, got {self.width}")
+        if self.reference_halves and self.reference_spp % 2:
+            raise ValueError(f"reference_spp = {self.reference_spp} cannot be split into two "
+                             "equal halves (reference_halves)")
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -68,6 +75,12 @@ PRESETS = {
     # (rendering dominates: about 360 M samples a scene, the references two thirds of it).
     "full": EvalConfig(name="full", width=256, budgets=[16, 64, 256], frames=[16, 4],
                        reference_spp=2048),
+    # Production-size images with references that are measured, not assumed: two halves of
+    # 1024 spp each. About 6x the pixels of `full`: several hours on 2 cores with the
+    # shipped scenes (the references dominate; they resume where a kill left them).
+    "production": EvalConfig(name="production", width=640, budgets=[16, 64, 256],
+                             frames=[16, 4], reference_spp=2048, crop=96,
+                             reference_halves=True),
 }
 
 

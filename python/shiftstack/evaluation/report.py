@@ -184,19 +184,62 @@ def _figure_row(panel: dict[str, Any], crops: dict[str, str], entries: list[str]
     return "<div class='row'>" + "".join(parts) + "</div>"
 
 
+def _references_md(results: dict[str, Any]) -> list[str]:
+    """The references' own error (halves) and what every part of the study took."""
+    refs = results.get("references", [])
+    if not refs:
+        return []
+    lines = ["## References and time", "",
+             "| scene | K | reference spp | halves | relMSE between halves | FLIP between halves "
+             "| best FLIP at the largest N | reference | reference render s | stacks render s "
+             "| denoise s |", "|" + "---|" * 11]
+    for ref in refs:
+        rows = [r for r in results["rows"] if (r["scene"], r["frames"]) == (ref["scene"], ref["frames"])]
+        stacks = sum({(r["spp"], r["method"] == "noshift"): r.get("seconds_render", 0.0)
+                      for r in rows if "seconds_render" in r}.values())
+        denoise = sum(r.get("seconds_denoise", 0.0) for r in rows)
+        secs = ref.get("seconds_render") or {}
+        took = " + ".join(f"{v:.0f}" if isinstance(v, (int, float)) else "-" for v in secs.values())
+        verdict = ("**too noisy**" if ref.get("too_noisy") else "ok") if "too_noisy" in ref else "-"
+        lines.append(
+            f"| {ref['scene']} | {ref['frames']} | {ref['spp']} | {ref['halves']} | "
+            f"{_fmt(ref.get('relmse_halves'), 'relmse')} | {_fmt(ref.get('flip_halves'), 'flip')} | "
+            f"{_fmt(ref.get('best_flip'), 'flip')} | {verdict} | {took or '-'} | {stacks:.0f} | "
+            f"{denoise:.0f} |")
+    lines += ["", "A reference is too noisy where the FLIP between its halves is above a tenth "
+              "of the best method's FLIP at the largest budget; its tables are marked.", ""]
+    return lines
+
+
+def _noisy(results: dict[str, Any], scene: str, k: int) -> bool:
+    return any(r.get("too_noisy") for r in results.get("references", [])
+               if (r["scene"], r["frames"]) == (scene, k))
+
+
 def write_report(out: Path, results: dict[str, Any]) -> None:
     plots = _convergence_plots(out, results)
     cfg = results["config"]
+    halves = cfg.get("reference_halves")
     md = [f"# shiftstack evaluation ({cfg['name']})", "",
           f"Width {cfg['width']} px; budgets N = {cfg['budgets']} total spp; K = {cfg['frames']}; "
-          f"reference {cfg['reference_spp']} spp over the same offsets; radius {cfg['radius']}. "
+          f"reference {cfg['reference_spp']} spp over the same offsets"
+          + (" in two independent halves (PSNR and relMSE from the unbiased mean((D - R1)(D - R2)), "
+             "which removes the reference's noise)" if halves else "")
+          + f"; radius {cfg['radius']}. "
           "Bold: best of the equal-budget methods. worth spp: the spp the plain average needs "
           "for the same FLIP (log-log interpolation on its curve; * extrapolated).", ""]
+    md += _references_md(results)
     body = [f"<h1>shiftstack evaluation ({html.escape(cfg['name'])})</h1>",
             f"<p>{html.escape(md[2])}</p>", f"<p>Total time {results['seconds']:.0f} s.</p>"]
+    refs_md = _references_md(results)
+    if refs_md:
+        body.append("<h2>References and time</h2><pre>"
+                    + html.escape("\n".join(refs_md[2:])) + "</pre>")
     for panel, rows in _groups(results):
         crops = _crops(out, panel)
         title = f"{panel['scene']}, K = {panel['frames']}, N = {panel['spp']}"
+        if _noisy(results, panel["scene"], panel["frames"]):
+            title += " (reference too noisy)"
         md += [f"## {title}", "", _table_md(rows), ""]
         body.append(f"<h2>{html.escape(title)}</h2>")
         body.append(_table_html(rows))

@@ -16,12 +16,17 @@ from ..core.images import tonemap
 from ..io.exr import read_channels
 from ..io.png import write_png
 from ..io.stackdir import load_stack
-from ..render import render_reference, render_stack
+from ..render import reference_timing, render_reference, render_stack
 from .config import EvalConfig
 from .methods import Inputs, Output, Skipped, bilateral_one_frame, run_method
 from .report import write_report
 
-__all__ = ["run_eval", "scene_id", "worth_spp", "choose_crop"]
+__all__ = ["run_eval", "scene_id", "worth_spp", "choose_crop", "unbiased_mse",
+           "reference_too_noisy", "NOISY_REFERENCE_SHARE"]
+
+#: A reference whose noise floor (FLIP between its halves) is above this share of the best
+#: method's FLIP at the largest budget is marked "reference too noisy".
+NOISY_REFERENCE_SHARE = 0.1
 
 
 def scene_id(scene: str) -> str:
@@ -79,17 +84,78 @@ def worth_spp(budgets: list[int], average_flip: list[float], flip: float) -> tup
     return float(math.exp(x)), tag
 
 
-def _measure(out: Output, ref_hdr: np.ndarray, ref_ldr: np.ndarray) -> dict[str, Any]:
-    flip_mean, flip_map = metrics.flip(out.ldr, ref_ldr)
-    return {
-        "psnr": metrics.psnr(out.ldr, ref_ldr),
-        "ssim": metrics.ssim(out.ldr, ref_ldr),
-        "flip": flip_mean,
-        "relmse": metrics.relmse(out.hdr, ref_hdr),
-        "relmse_trim": metrics.relmse_trimmed(out.hdr, ref_hdr),
-        "smape": metrics.smape(out.hdr, ref_hdr),
-        "_flip_map": flip_map,
-    }
+def unbiased_mse(test: np.ndarray, half1: np.ndarray, half2: np.ndarray,
+                 weight: np.ndarray | None = None) -> float:
+    """mean((D - R1)(D - R2) w): the squared error of D against the reference's expectation,
+    without the reference's own noise (R1, R2 independent). It can be negative where D is
+    closer to the expectation than the halves' noise lets one tell."""
+    d1 = test.astype(np.float64) - half1
+    d2 = test.astype(np.float64) - half2
+    prod = d1 * d2 if weight is None else d1 * d2 * weight
+    return float(prod.mean())
+
+
+class Reference:
+    """A study's reference for one scene and K: the image, and where it was rendered as two
+    halves, the halves (for unbiased MSE-based metrics) and the halves' disagreement."""
+
+    def __init__(self, halves: list[np.ndarray]) -> None:
+        self.halves = [h.astype(np.float64) for h in halves]
+        self.hdr = (np.mean(self.halves, axis=0) if len(halves) > 1 else self.halves[0]
+                    ).astype(np.float32)
+        self.ldr = tonemap(self.hdr)
+        self.quality: dict[str, float] = {}
+        if len(halves) == 2:
+            h1, h2 = halves
+            self.quality = {"relmse_halves": metrics.relmse(h1, h2),
+                            "flip_halves": metrics.flip(tonemap(h1), tonemap(h2))[0]}
+
+    def measure(self, out: Output) -> dict[str, Any]:
+        flip_mean, flip_map = metrics.flip(out.ldr, self.ldr)
+        m = {
+            "psnr": metrics.psnr(out.ldr, self.ldr),
+            "ssim": metrics.ssim(out.ldr, self.ldr),
+            "flip": flip_mean,
+            "relmse": metrics.relmse(out.hdr, self.hdr),
+            "relmse_trim": metrics.relmse_trimmed(out.hdr, self.hdr),
+            "smape": metrics.smape(out.hdr, self.hdr),
+            "_flip_map": flip_map,
+        }
+        if len(self.halves) == 2:
+            # relMSE's normaliser from the mean of the halves, as relmse's from the reference.
+            w = 1.0 / (self.hdr.astype(np.float64) ** 2 + 1e-2)
+            m["relmse"] = unbiased_mse(out.hdr, self.halves[0], self.halves[1], w)
+            t1, t2 = (tonemap(h.astype(np.float32)) for h in self.halves)
+            mse = unbiased_mse(np.clip(out.ldr, 0, 1), np.clip(t1, 0, 1), np.clip(t2, 0, 1))
+            m["psnr"] = -10.0 * math.log10(mse) if mse > 0 else float("inf")
+        return m
+
+
+def reference_too_noisy(flip_halves: float, best_flip: float) -> bool:
+    """Whether a reference's noise floor is above NOISY_REFERENCE_SHARE of the best FLIP."""
+    return math.isfinite(best_flip) and flip_halves > NOISY_REFERENCE_SHARE * best_flip
+
+
+def _reference(scene: str, cache: Path, cfg: EvalConfig, k: int, progress: bool,
+               log: Any) -> tuple[Reference, dict[str, Any]]:
+    """Renders (or finds in the cache) the reference of K = k: one image, or two halves
+    with their own seeds; and what each took."""
+    halves = 2 if cfg.reference_halves else 1
+    spp = cfg.reference_spp // halves
+    images, timing = [], {}
+    for h in range(halves):
+        name = (f"reference_K{k}_hammersley_{cfg.reference_spp}spp.exr" if halves == 1
+                else f"reference_K{k}_hammersley_{spp}spp_half{h + 1}.exr")
+        path = cache / name
+        log(f"[{scene_id(scene)}] reference{'' if halves == 1 else f' half {h + 1}'}: "
+            f"{spp} spp over K = {k} Hammersley offsets")
+        render_reference(scene, path, frames=k, spp=spp, width=cfg.width,
+                         seed=cfg.seed + 1000 * (h + 1), variant=cfg.variant, progress=progress)
+        t = reference_timing(path)
+        timing[f"half{h + 1}" if halves == 2 else "reference"] = (
+            json.loads(t.read_text()).get("seconds") if t.is_file() else None)
+        images.append(_rgb(path))
+    return Reference(images), timing
 
 
 def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
@@ -104,18 +170,18 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
     panels: list[dict[str, Any]] = []
+    references: list[dict[str, Any]] = []
     for scene in scenes:
         sid = scene_id(scene)
         cache = out / "cache" / sid / f"w{cfg.width}"
         for k in cfg.frames:
-            ref_path = cache / f"reference_K{k}_hammersley_{cfg.reference_spp}spp.exr"
-            log(f"[{sid}] reference: {cfg.reference_spp} spp over K = {k} Hammersley offsets")
             t = time.perf_counter()
-            render_reference(scene, ref_path, frames=k, spp=cfg.reference_spp, width=cfg.width,
-                             seed=cfg.seed + 1000, variant=cfg.variant, progress=progress)
+            ref, ref_timing = _reference(scene, cache, cfg, k, progress, log)
             ref_seconds = time.perf_counter() - t
-            ref_hdr = _rgb(ref_path)
-            ref_ldr = tonemap(ref_hdr)
+            ref_ldr = ref.ldr
+            references.append({"scene": sid, "frames": k, "spp": cfg.reference_spp,
+                               "halves": 2 if cfg.reference_halves else 1,
+                               "seconds_render": ref_timing, **ref.quality})
             img_dir = out / "images" / sid / f"K{k}"
             img_dir.mkdir(parents=True, exist_ok=True)
             write_png(img_dir / "reference.png", ref_ldr)
@@ -145,7 +211,7 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
                         log(f"  {name}: skipped ({res.reason})")
                         rows.append(row)
                         continue
-                    m = _measure(res, ref_hdr, ref_ldr)
+                    m = ref.measure(res)
                     flip_map = m.pop("_flip_map")
                     row.update(m, seconds_denoise=res.seconds, input_spp=res.spp,
                                seconds_render=render_s["none" if name == "noshift" else "hammersley"],
@@ -167,11 +233,29 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
                 panel["reference_seconds"] = ref_seconds
                 panels.append(panel)
     results = {"config": cfg.to_json(), "scenes": [scene_id(s) for s in scenes],
-               "rows": rows, "panels": panels, "seconds": 0.0}
+               "rows": rows, "panels": panels, "references": references, "seconds": 0.0}
     _add_worth(results, cfg)
+    _mark_noisy_references(results, cfg)
     results["seconds"] = time.perf_counter() - t0
     write_report(out, results)
     return results
+
+
+def _mark_noisy_references(results: dict[str, Any], cfg: EvalConfig) -> None:
+    """Marks each reference whose halves disagree by more than NOISY_REFERENCE_SHARE of the
+    best equal-budget FLIP at the largest budget (`too_noisy`), and that reference's rows."""
+    top = max(cfg.budgets)
+    for ref in results["references"]:
+        if "flip_halves" not in ref:
+            continue
+        best = min((r["flip"] for r in results["rows"]
+                    if (r["scene"], r["frames"], r["spp"]) == (ref["scene"], ref["frames"], top)
+                    and r.get("equal_budget") and "flip" in r), default=float("nan"))
+        ref["best_flip"] = best
+        ref["too_noisy"] = reference_too_noisy(ref["flip_halves"], best)
+        for r in results["rows"]:
+            if (r["scene"], r["frames"]) == (ref["scene"], ref["frames"]):
+                r["reference_too_noisy"] = ref["too_noisy"]
 
 
 def _add_worth(results: dict[str, Any], cfg: EvalConfig) -> None:

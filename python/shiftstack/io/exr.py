@@ -25,6 +25,7 @@ __all__ = [
     "RowWriter",
     "read_channels",
     "read_all_channels",
+    "read_rgb",
     "write_channels",
     "write_rgb",
 ]
@@ -215,6 +216,16 @@ def write_channels(
             f.write(str(tmp))
 
     write_atomic(path, _write)
+
+
+def read_rgb(path: str | os.PathLike[str], expected: tuple[int, int] | None = None) -> np.ndarray:
+    """An EXR's channels R, G, B as one (H, W, 3) float32 image (of `expected` (W, H))."""
+    ch = read_channels(path, expected)
+    missing = [c for c in "RGB" if c not in ch]
+    if missing:
+        raise StackFormatError(f"{path}: no channel{'s' if len(missing) > 1 else ''} "
+                               f"{', '.join(missing)} (the file has {', '.join(sorted(ch))})")
+    return np.stack([ch["R"], ch["G"], ch["B"]], axis=-1)
 
 
 def write_rgb(path: str | os.PathLike[str], rgb: np.ndarray) -> None:

@@ -2,7 +2,16 @@
 writes a stack directory frame by frame (`job`), and the drivers (`mitsuba`, `cycles`)."""
 
 from .base import REFERENCE_FILE, Frame, Renderer, RenderPlan, RenderSummary
-from .job import RENDERERS, RenderJob, make_renderer, render_reference, render_stack, renderer_for
+from .job import (
+                  RENDERERS,
+                  RenderJob,
+                  make_renderer,
+                  reference_timing,
+                  render_reference,
+                  render_stack,
+                  renderer_for,
+)
 
 __all__ = ["REFERENCE_FILE", "RENDERERS", "Frame", "RenderJob", "RenderPlan", "RenderSummary",
-           "Renderer", "make_renderer", "render_reference", "render_stack", "renderer_for"]
+           "Renderer", "make_renderer", "reference_timing", "render_reference", "render_stack",
+           "renderer_for"]

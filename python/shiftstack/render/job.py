@@ -4,7 +4,9 @@ each written atomically as soon as it is done, resumable after a kill.
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import signal
 import sys
 import time
@@ -18,8 +20,8 @@ from tqdm import tqdm
 
 from ..core.stack import OFFSET_SEQUENCES, Offsets, SobolOffsets, frame_offset, make_offsets
 from ..errors import RenderError, ShiftstackError, StackFormatError
-from ..io.atomic import remove_stale_temporaries
-from ..io.exr import write_rgb
+from ..io.atomic import remove_stale_temporaries, write_text_atomic
+from ..io.exr import read_rgb, write_rgb
 from ..io.stackdir import (
     MANIFEST,
     FrameEntry,
@@ -35,6 +37,7 @@ from .cycles.driver import CyclesRenderer
 from .mitsuba.driver import MitsubaRenderer
 
 __all__ = ["RENDERERS", "RenderJob", "make_renderer", "render_stack", "render_reference",
+           "reference_timing",
            "renderer_for"]
 
 # Test hook: the render SIGKILLs itself after writing this many frames, like a crash.
@@ -326,16 +329,31 @@ def _pass_mean(passes: list[tuple[int, np.ndarray]], total: int) -> np.ndarray:
 
 
 def _reference_image(renderer: Any, offs: Offsets, total: int, seed: int,
-                     bar: Any) -> np.ndarray:
-    """The HDR average over the offsets, `total` samples in all."""
-    passes = []
+                     bar: Any, pass_dir: Path | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    """The HDR average over the offsets, `total` samples in all, and what it took
+    (`seconds`: the passes' render time, `rendered`: passes rendered by this call). With
+    `pass_dir`, each finished pass is kept there (atomically, with its time), and passes
+    already there are taken instead of rendered again: a killed render resumes."""
+    passes, seconds, rendered = [], 0.0, 0
     for k, n in enumerate(reference_spp_split(total, len(offs))):
         if n > 0:
-            at = frame_offset(offs, k, renderer.width, renderer.height)
-            passes.append((n, renderer.render_color(at, n,
-                                                    renderer.seeds(seed, "reference", k, n))))
+            kept = pass_dir / f"pass_{k:04d}_{n}spp.exr" if pass_dir is not None else None
+            timing = kept.with_suffix(".json") if kept is not None else None
+            if kept is not None and timing is not None and kept.is_file() and timing.is_file():
+                img = read_rgb(kept, (renderer.width, renderer.height))
+                seconds += float(json.loads(timing.read_text())["seconds"])
+            else:
+                t = time.perf_counter()
+                at = frame_offset(offs, k, renderer.width, renderer.height)
+                img = renderer.render_color(at, n, renderer.seeds(seed, "reference", k, n))
+                took = time.perf_counter() - t
+                seconds, rendered = seconds + took, rendered + 1
+                if kept is not None and timing is not None:
+                    write_rgb(kept, img)
+                    write_text_atomic(timing, json.dumps({"seconds": round(took, 3)}) + "\n")
+            passes.append((n, img))
         bar.update(1)
-    return _pass_mean(passes, total)
+    return _pass_mean(passes, total), {"seconds": round(seconds, 3), "rendered": rendered}
 
 
 def _progress(total: int, enabled: bool) -> Any:
@@ -357,8 +375,10 @@ def render_reference(
     progress: bool = True,
 ) -> Path:
     """Renders only a converged reference: `spp` samples in all over the K offsets of the
-    named sequence, averaged in HDR, written atomically to `path` (an EXR). An existing
-    file is kept: the caller names the file by what it holds (scene, size, spp, offsets)."""
+    named sequence, averaged in HDR, written atomically to `path` (an EXR), with what it
+    took in `reference_timing(path)`. An existing file is kept: the caller names the file by
+    what it holds (scene, size, spp, offsets, seed). Passes are kept as they finish (in
+    `PATH.passes/`, removed at the end), so a killed render resumes where it stopped."""
     path = Path(path)
     if path.is_file():
         return path
@@ -368,8 +388,21 @@ def render_reference(
     path.parent.mkdir(parents=True, exist_ok=True)
     bar = _progress(frames, progress)
     bar.set_description("reference")
-    img = _reference_image(renderer, make_offsets(offsets, frames, sobol_seed(seed)), spp, seed,
-                           bar)
+    pass_dir = path.with_name(path.name + ".passes")
+    pass_dir.mkdir(exist_ok=True)
+    for stale in pass_dir.glob(".*.tmp*"):  # what a kill left mid-write
+        stale.unlink()
+    img, took = _reference_image(renderer, make_offsets(offsets, frames, sobol_seed(seed)), spp,
+                                 seed, bar, pass_dir)
     bar.close()
+    write_text_atomic(reference_timing(path), json.dumps({"spp": spp, **took}) + "\n")
     write_rgb(path, img)
+    shutil.rmtree(pass_dir, ignore_errors=True)
     return path
+
+
+def reference_timing(path: str | os.PathLike[str]) -> Path:
+    """Where `render_reference` records what a reference took (JSON: spp, seconds of render
+    over every run that made it, passes rendered by the last)."""
+    p = Path(path)
+    return p.with_name(p.name + ".json")
