@@ -12,10 +12,10 @@ per kind of offsets (the same seeds for both: paired differences), one reference
   scene's pixel filter);
 - `sobol`: `shiftstack render --offsets sobol` (per-pixel Owen-scrambled Sobol offsets,
   which record each sample in its own pixel: a box pixel filter);
-- `hammersley-box` (first seed only): the Hammersley offsets through the per-pixel sensor
-  (every pixel of a frame at the frame's offset, box filter): the control that differs from
-  `sobol` in the offsets alone (where the scene's own filter is a box, it is the camera
-  shift's image).
+- `hammersley-box` (first seed only; `--no-control` skips it): the Hammersley offsets
+  through the per-pixel sensor (every pixel of a frame at the frame's offset, box filter):
+  the control that differs from `sobol` in the offsets alone (where the scene's own filter
+  is a box, it is the camera shift's image).
 
 Each is denoised by the plain average, mode shift (the paper's filter, whose weakness the
 offsets address) and mode adaptive. FLIP, PSNR and relMSE are taken over the image and over
@@ -86,7 +86,7 @@ def _box_control(scene: str, out: Path, a: argparse.Namespace) -> None:
 def _stacks(scene: str, sid: str, a: argparse.Namespace) -> dict[str, list[Path]]:
     """Each arm's stack folders, one per seed; the first holds the arm's reference."""
     dirs: dict[str, list[Path]] = {}
-    for arm in ARMS:
+    for arm in ARMS if a.control else ARMS[:2]:
         dirs[arm] = []
         for i in range(1 if arm == "hammersley-box" else a.seeds):
             d = (a.out / "cache"
@@ -267,6 +267,8 @@ def main() -> None:
                    help="SCENE=Y,X: a crop's top-left corner (default for others: the "
                         "window with the most thin pixels); classroom's chair legs by default")
     p.add_argument("--cost", action="store_true")
+    p.add_argument("--no-control", dest="control", action="store_false",
+                   help="skip the hammersley-box control")
     a = p.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
     results = [_study_scene(s, a) for s in a.scenes]
@@ -280,7 +282,7 @@ def main() -> None:
     print("| scene | offsets | method | FLIP | FLIP thin | PSNR | relMSE | relMSE thin |")
     print("|---|---|---|---|---|---|---|---|")
     for r in summary["scenes"]:
-        for arm in ARMS:
+        for arm in r["arms"]:
             for m in METHODS:
                 sc = r["arms"][arm][m]
                 print(f"| {r['scene']} | {arm} | {m} | {sc['flip']:.4f} | {sc['flip_thin']:.4f} "
