@@ -97,6 +97,35 @@ def test_report_references_only_files_that_exist(study):
 
 
 @pytest.mark.render
+def test_report_has_crops_at_1_and_4_and_adaptive_against_oidn(study):
+    from PIL import Image
+
+    out, res = study
+    panel = res["panels"][0]
+    y, x, size = panel["crop"]
+    one = Image.open(out / panel["dir"] / "crop1.adaptive.png")
+    four = Image.open(out / panel["dir"] / "crop4.adaptive.png")
+    assert one.size == (size, size) and four.size == (4 * size, 4 * size)
+    full = Image.open(out / panel["methods"]["adaptive"]["image"]).convert("RGB")
+    np.testing.assert_array_equal(np.asarray(one.convert("RGB")),
+                                  np.asarray(full.crop((x, y, x + size, y + size))))
+    md = (out / "results.md").read_text()
+    oidn = [r for r in res["rows"] if r["method"] == "oidn" and "flip" in r]
+    if not oidn:
+        pytest.skip("pyoidn is not installed: no OIDN rows")
+    section = md.split("## Adaptive against OIDN")[1].split("\n## ")[0]
+    table = [line for line in section.splitlines() if line.startswith("| cornell") or
+             line.startswith("| grille")]
+    assert len(table) == len(oidn)
+    for r in oidn:
+        a = next(q for q in res["rows"] if (q["scene"], q["frames"], q["spp"], q["method"]) ==
+                 (r["scene"], r["frames"], r["spp"], "adaptive"))
+        row = next(line for line in table if line.startswith(f"| {r['scene']} | {r['frames']} | "
+                                                             f"{r['spp']} |"))
+        assert row.endswith("| adaptive |" if a["flip"] < r["flip"] else "| oidn |")
+
+
+@pytest.mark.render
 def test_rerun_reuses_the_cache(study, tmp_path):
     from shiftstack.evaluation.runner import run_eval
 

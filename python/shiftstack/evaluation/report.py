@@ -55,21 +55,49 @@ def _groups(results: dict[str, Any]):
         yield p, rows
 
 
-def _crops(out: Path, panel: dict[str, Any]) -> dict[str, str]:
-    """Enlarged crops of every image of a panel (nearest neighbour), as files."""
+#: The enlargements of the crops: at 1:1 (the pixels as rendered) and at 4:1.
+CROP_SCALES = (1, 4)
+
+
+def _crops(out: Path, panel: dict[str, Any]) -> dict[str, dict[int, str]]:
+    """Crops of every image of a panel where the methods differ most, at each of
+    CROP_SCALES (nearest neighbour), as files: name -> scale -> file."""
     y, x, size = panel["crop"]
-    scale = max(1, 192 // size)
     sources = {"reference": panel["reference"], "frame": panel["frame"]}
     sources.update({m: v["image"] for m, v in panel["methods"].items()})
     sources.update({f"{m}.flip": v["flip"] for m, v in panel["methods"].items()})
-    crops = {}
+    crops: dict[str, dict[int, str]] = {}
     for name, rel in sources.items():
         im = Image.open(out / rel).convert("RGB").crop((x, y, x + size, y + size))
-        im = im.resize((size * scale, size * scale), Image.Resampling.NEAREST)
-        dst = f"{panel['dir']}/crop.{name}.png"
-        im.save(out / dst)
-        crops[name] = dst
+        crops[name] = {}
+        for scale in CROP_SCALES:
+            dst = f"{panel['dir']}/crop{scale}.{name}.png"
+            im.resize((size * scale, size * scale), Image.Resampling.NEAREST).save(out / dst)
+            crops[name][scale] = dst
     return crops
+
+
+def _against_oidn_md(results: dict[str, Any]) -> list[str]:
+    """Mode adaptive against OIDN (high, HDR, albedo + normal) per scene, K and budget."""
+    by = {(r["scene"], r["frames"], r["spp"], r["method"]): r for r in results["rows"]
+          if "flip" in r}
+    keys = sorted({(r["scene"], r["frames"], r["spp"]) for r in results["rows"]})
+    lines = []
+    for scene, k, n in keys:
+        a, o = by.get((scene, k, n, "adaptive")), by.get((scene, k, n, "oidn"))
+        if a is None or o is None:
+            continue
+        wins = "adaptive" if a["flip"] < o["flip"] else "oidn" if o["flip"] < a["flip"] else "tie"
+        mark = " (reference too noisy)" if a.get("reference_too_noisy") else ""
+        lines.append(f"| {scene}{mark} | {k} | {n} | {_fmt(a['flip'], 'flip')} | "
+                     f"{_fmt(o['flip'], 'flip')} | {_fmt(a['relmse'], 'relmse')} | "
+                     f"{_fmt(o['relmse'], 'relmse')} | {wins} |")
+    if not lines:
+        return []
+    return ["## Adaptive against OIDN", "",
+            "| scene | K | N | adaptive FLIP | OIDN FLIP | adaptive relMSE | OIDN relMSE | lower FLIP |",
+            "|---|---|---|---|---|---|---|---|", *lines, "",
+            "NFOR is not among the methods yet.", ""]
 
 
 def _convergence_plots(out: Path, results: dict[str, Any]) -> dict[str, str]:
@@ -157,7 +185,7 @@ def _table_html(rows: list[dict[str, Any]]) -> str:
 
 
 _CSS = """body{font-family:sans-serif;margin:1.5em;max-width:1400px}
-img{image-rendering:pixelated;display:block}
+img{image-rendering:pixelated;display:block}img.native{margin:2px 0}
 figure{display:inline-block;margin:0 .4em .8em 0;vertical-align:top}
 figcaption{font-size:.8em;text-align:center}
 table{border-collapse:collapse;margin:.5em 0 1.5em}td,th{border:1px solid #ccc;padding:2px 6px;
@@ -166,7 +194,7 @@ background:#dfd}.row{white-space:nowrap;overflow-x:auto}.skip{width:160px;height
 border:1px dashed #999;font-size:.8em;padding:4px}"""
 
 
-def _figure_row(panel: dict[str, Any], crops: dict[str, str], entries: list[str],
+def _figure_row(panel: dict[str, Any], crops: dict[str, dict[int, str]], entries: list[str],
                 rows: list[dict[str, Any]]) -> str:
     parts = []
     skipped = {r["method"]: r.get("skipped") for r in rows if "skipped" in r}
@@ -178,8 +206,12 @@ def _figure_row(panel: dict[str, Any], crops: dict[str, str], entries: list[str]
             continue
         full = panel["reference"] if e == "reference" else panel["frame"] if e == "frame" \
             else panel["methods"][e]["image"]
-        flip = f"<img src='{crops[e + '.flip']}' width='160'>" if e + ".flip" in crops else ""
-        parts.append(f"<figure><img src='{full}' width='160'><img src='{crops[e]}' width='160'>"
+        flip = (f"<img src='{crops[e + '.flip'][4]}' width='160' title='FLIP map, 4:1'>"
+                if e + ".flip" in crops else "")
+        one = crops[e][1]
+        parts.append(f"<figure><img src='{full}' width='160'>"
+                     f"<img src='{one}' title='1:1' class='native'>"
+                     f"<img src='{crops[e][4]}' width='160' title='4:1'>"
                      f"{flip}<figcaption>{html.escape(e)}</figcaption></figure>")
     return "<div class='row'>" + "".join(parts) + "</div>"
 
@@ -228,9 +260,14 @@ def write_report(out: Path, results: dict[str, Any]) -> None:
           + f"; radius {cfg['radius']}. "
           "Bold: best of the equal-budget methods. worth spp: the spp the plain average needs "
           "for the same FLIP (log-log interpolation on its curve; * extrapolated).", ""]
+    md += _against_oidn_md(results)
     md += _references_md(results)
     body = [f"<h1>shiftstack evaluation ({html.escape(cfg['name'])})</h1>",
             f"<p>{html.escape(md[2])}</p>", f"<p>Total time {results['seconds']:.0f} s.</p>"]
+    vs_oidn = _against_oidn_md(results)
+    if vs_oidn:
+        body.append("<h2>Adaptive against OIDN</h2><pre>"
+                    + html.escape("\n".join(vs_oidn[2:])) + "</pre>")
     refs_md = _references_md(results)
     if refs_md:
         body.append("<h2>References and time</h2><pre>"
