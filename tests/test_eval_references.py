@@ -114,3 +114,22 @@ def test_a_killed_reference_resumes_from_its_finished_passes(tmp_path, monkeypat
     fresh = tmp_path / "fresh.exr"
     render_reference("cornell", fresh, frames=3, spp=6, width=12, progress=False)
     np.testing.assert_allclose(read_rgb(path), read_rgb(fresh), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.render
+def test_a_study_with_sobol_offsets(tmp_path):
+    pytest.importorskip("mitsuba")
+    import shiftstack
+    from shiftstack.evaluation.runner import run_eval
+
+    cfg = EvalConfig(name="sobol", width=16, budgets=[4], frames=[2], reference_spp=8,
+                     methods=["average", "shift"], crop=8, folder_scenes=False,
+                     offsets="sobol")
+    res = run_eval(["cornell"], tmp_path, cfg, progress=False, log=lambda m: None)
+    cache = tmp_path / "cache" / "cornell" / "w16"
+    assert (cache / "reference_K2_sobol_8spp.exr").is_file()
+    stack = shiftstack.load_stack(cache / "K2_N4_sobol")
+    assert isinstance(stack.offsets, shiftstack.SobolOffsets)
+    assert {r["method"] for r in res["rows"] if "flip" in r} >= {"average", "shift"}
+    with pytest.raises(ValueError, match="hammersley or sobol"):
+        EvalConfig(offsets="none").validate()

@@ -44,6 +44,9 @@ class EvalConfig:
     #: reference's own error is measured (between the halves), MSE-based metrics use the
     #: unbiased mean((D - R1)(D - R2)), and a scene whose reference is too noisy is marked.
     reference_halves: bool = False
+    #: The shifted stacks' offsets and their references': "hammersley" (a camera shift per
+    #: frame) or "sobol" (per pixel; docs/offsets.md).
+    offsets: str = "hammersley"
 
     def validate(self) -> None:
         for n in self.budgets:
@@ -56,6 +59,8 @@ class EvalConfig:
             raise ValueError(f"unknown methods {unknown}; known: {', '.join(ALL_METHODS)}")
         if self.width < 8:
             raise ValueError(f"width must be at least 8, got {self.width}")
+        if self.offsets not in ("hammersley", "sobol"):
+            raise ValueError(f"offsets must be hammersley or sobol, got {self.offsets!r}")
         if self.reference_halves and self.reference_spp % 2:
             raise ValueError(f"reference_spp = {self.reference_spp} cannot be split into two "
                              "equal halves (reference_halves)")

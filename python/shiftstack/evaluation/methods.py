@@ -26,7 +26,7 @@ __all__ = ["Inputs", "Output", "Skipped", "METHODS", "run_method", "surface_blur
 
 @dataclass
 class Inputs:
-    shifted: Stack  # K frames of N/K spp, Hammersley offsets
+    shifted: Stack  # K frames of N/K spp, the config's offsets (Hammersley by default)
     unshifted: Stack  # K frames of N/K spp, no offsets
     radius: int
     _average: np.ndarray | None = field(default=None, repr=False)

@@ -144,12 +144,12 @@ def _reference(scene: str, cache: Path, cfg: EvalConfig, k: int, progress: bool,
     spp = cfg.reference_spp // halves
     images, timing = [], {}
     for h in range(halves):
-        name = (f"reference_K{k}_hammersley_{cfg.reference_spp}spp.exr" if halves == 1
-                else f"reference_K{k}_hammersley_{spp}spp_half{h + 1}.exr")
+        name = (f"reference_K{k}_{cfg.offsets}_{cfg.reference_spp}spp.exr" if halves == 1
+                else f"reference_K{k}_{cfg.offsets}_{spp}spp_half{h + 1}.exr")
         path = cache / name
         log(f"[{scene_id(scene)}] reference{'' if halves == 1 else f' half {h + 1}'}: "
-            f"{spp} spp over K = {k} Hammersley offsets")
-        render_reference(scene, path, frames=k, spp=spp, width=cfg.width,
+            f"{spp} spp over K = {k} {cfg.offsets} offsets")
+        render_reference(scene, path, frames=k, spp=spp, offsets=cfg.offsets, width=cfg.width,
                          seed=cfg.seed + 1000 * (h + 1), variant=cfg.variant, progress=progress)
         t = reference_timing(path)
         timing[f"half{h + 1}" if halves == 2 else "reference"] = (
@@ -188,13 +188,13 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
             for n in cfg.budgets:
                 log(f"[{sid}] K = {k}, N = {n}: {n // k} spp a frame")
                 dirs = {}
-                for offsets in ("hammersley", "none"):
+                for offsets in (cfg.offsets, "none"):
                     d = cache / f"K{k}_N{n}_{offsets}"
                     render_stack(scene, d, frames=k, spp=n // k, offsets=offsets, width=cfg.width,
                                  seed=cfg.seed, variant=cfg.variant, progress=progress,
                                  log=lambda m: None)
                     dirs[offsets] = d
-                inp = Inputs(load_stack(dirs["hammersley"]), load_stack(dirs["none"]), cfg.radius)
+                inp = Inputs(load_stack(dirs[cfg.offsets]), load_stack(dirs["none"]), cfg.radius)
                 render_s = {o: _render_seconds(d) for o, d in dirs.items()}
                 panel: dict[str, Any] = {
                     "scene": sid, "frames": k, "spp": n, "dir": f"images/{sid}/K{k}/N{n}",
@@ -214,7 +214,7 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
                     m = ref.measure(res)
                     flip_map = m.pop("_flip_map")
                     row.update(m, seconds_denoise=res.seconds, input_spp=res.spp,
-                               seconds_render=render_s["none" if name == "noshift" else "hammersley"],
+                               seconds_render=render_s["none" if name == "noshift" else cfg.offsets],
                                ldr_only=res.ldr_only, note=res.note)
                     write_png(out / panel["dir"] / f"{name}.png", res.ldr)
                     write_png(out / panel["dir"] / f"{name}.flip.png", flip_map)
