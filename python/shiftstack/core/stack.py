@@ -38,10 +38,6 @@ class SobolOffsets:
         if not self.points:
             raise ValueError("a stack needs at least one frame, got K = 0")
 
-    @property
-    def kind(self) -> str:
-        return "sobol"
-
     def __len__(self) -> int:
         return len(self.points)
 

@@ -92,7 +92,7 @@ class CyclesFrames:
         return [render_seed(base, role, index)]
 
     def _render(self, offset: FrameOffset, spp: int, seed: int) -> dict[str, np.ndarray]:
-        if not isinstance(offset, tuple):
+        if np.shape(offset) != (2,):
             raise RenderError(f"{self.scene_info['name']}: Cycles cannot shift each pixel's "
                               "samples on its own (per-pixel offsets need Mitsuba)")
         # Blender's shift is in units of the larger image side, y up (docs/method.md section 1).

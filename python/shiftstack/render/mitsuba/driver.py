@@ -138,13 +138,15 @@ class MitsubaRenderer:
     def _sensor_for(self, offset: FrameOffset) -> Any:
         """The sensor that renders a frame at `offset`: the scene's, its principal point
         shifted, or for per-pixel offsets the wrapping sensor of `pixel_shift`."""
-        if isinstance(offset, tuple):
-            self._shift(offset)
+        if np.shape(offset) == (2,):
+            self._shift((float(offset[0]), float(offset[1])))
             return self.sensor
         offs = np.asarray(offset, np.float32)
         if offs.shape != (self.height, self.width, 2):
-            raise ValueError(f"per-pixel offsets must have shape (H, W, 2) = "
-                             f"({self.height}, {self.width}, 2), got {offs.shape}")
+            raise ValueError(f"an offset must be (x, y) or per pixel, (H, W, 2) = "
+                             f"({self.height}, {self.width}, 2), got shape {offs.shape}")
+        if not np.isfinite(offs).all():
+            raise ValueError("per-pixel offsets must be finite")
         self._shift((0.0, 0.0))
         if self._pixel_sensor is None:
             self._pixel_sensor = pixel_shift_sensor(self.mi, self.sensor, self.width,
