@@ -28,8 +28,12 @@ SCENE = dict(frames=6, spp=4, width=40, reference_spp=24, seed=3, threads=1)
 
 def same_stack(a, b):
     sa, sb = shiftstack.load_stack(a), shiftstack.load_stack(b)
-    for name in ("color", "albedo", "normal", "depth", "offsets"):
+    for name in ("color", "albedo", "normal", "depth"):
         np.testing.assert_array_equal(getattr(sa, name), getattr(sb, name), err_msg=name)
+    if isinstance(sa.offsets, shiftstack.SobolOffsets):
+        assert sa.offsets == sb.offsets
+    else:
+        np.testing.assert_array_equal(sa.offsets, sb.offsets)
     if (a / "reference.exr").exists() or (b / "reference.exr").exists():
         ra, rb = read_channels(a / "reference.exr"), read_channels(b / "reference.exr")
         for c in "RGB":
@@ -62,6 +66,17 @@ def test_cluster_render_equals_local_render_bitwise(tmp_path, client, local_rend
     job = RenderJob("cornell", tmp_path / "stack", log=lambda m: None, **SCENE)
     summary, _ = render_on_cluster(client, job, transfer=transfer, progress=False)
     assert summary.rendered == [] and len(summary.skipped) == 6 and summary.reference == "skipped"
+
+
+@pytest.mark.render
+def test_cluster_render_with_sobol_offsets_equals_local_bitwise(tmp_path, client):
+    render_stack("cornell", tmp_path / "local", offsets="sobol", progress=False,
+                 log=lambda m: None, **SCENE)
+    job = RenderJob("cornell", tmp_path / "stack", offsets="sobol", log=lambda m: None, **SCENE)
+    summary, failures = render_on_cluster(client, job, transfer="send", progress=False)
+    assert failures == [] and sorted(summary.rendered) == list(range(6))
+    assert isinstance(shiftstack.load_stack(tmp_path / "stack").offsets, shiftstack.SobolOffsets)
+    same_stack(tmp_path / "stack", tmp_path / "local")
 
 
 @pytest.mark.parametrize("transfer", ["shared", "send"])
