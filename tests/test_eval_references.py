@@ -10,7 +10,7 @@ import pytest
 
 from shiftstack.core import metrics
 from shiftstack.evaluation.config import EvalConfig, load_config
-from shiftstack.evaluation.runner import reference_too_noisy, unbiased_mse
+from shiftstack.evaluation.runner import mean_ratio, reference_too_noisy, unbiased_mse
 
 
 def test_the_unbiased_mse_removes_the_references_noise():
@@ -27,6 +27,12 @@ def test_the_unbiased_mse_removes_the_references_noise():
     assert unbiased_mse(test, r1, r1) == pytest.approx(float(((test - r1) ** 2).mean()))
     w = np.full(truth.shape, 2.0)
     assert unbiased_mse(test, r1, r2, w) == pytest.approx(2 * got)
+
+
+def test_mean_radiance_ratio():
+    ref = np.full((4, 4, 3), 0.5)
+    assert mean_ratio(ref * 0.98, ref) == pytest.approx(0.98)
+    assert np.isnan(mean_ratio(ref, 0 * ref))
 
 
 def test_the_noisy_reference_mark():
@@ -81,6 +87,9 @@ def test_a_study_with_halves_measures_its_references(halves_study):
     md = (out / "results.md").read_text()
     assert "## References and time" in md and "(reference too noisy)" in md
     assert "**too noisy**" in md
+    assert row["mean_ratio"] == pytest.approx(float(avg.mean(dtype=np.float64) / mean.mean()),
+                                              rel=1e-6)
+    assert "| mean / reference |" in md
     assert json.loads((out / "results.json").read_text())["references"][0]["too_noisy"]
 
 

@@ -138,13 +138,25 @@ def _convergence_plots(out: Path, results: dict[str, Any]) -> dict[str, str]:
     return plots
 
 
+#: A mean radiance further than this from the reference's is marked (with "!").
+MEAN_TOLERANCE = 0.01
+
+
+def _mean_cell(r: dict[str, Any]) -> str:
+    v = r.get("mean_ratio")
+    if v is None or not math.isfinite(v):
+        return "-"
+    return f"{v:.3f}" + ("!" if abs(v - 1) > MEAN_TOLERANCE else "")
+
+
 def _table_md(rows: list[dict[str, Any]]) -> str:
-    head = "| method | " + " | ".join(label for _, label, _ in METRICS) + " | worth spp | denoise s |"
-    lines = [head, "|" + "---|" * (len(METRICS) + 3)]
+    head = ("| method | " + " | ".join(label for _, label, _ in METRICS)
+            + " | mean / reference | worth spp | denoise s |")
+    lines = [head, "|" + "---|" * (len(METRICS) + 4)]
     best = {k: _best(rows, k, hi) for k, _, hi in METRICS}
     for r in rows:
         if "skipped" in r:
-            lines.append(f"| {r['method']} | skipped: {r['skipped']} |" + " |" * (len(METRICS) + 1))
+            lines.append(f"| {r['method']} | skipped: {r['skipped']} |" + " |" * (len(METRICS) + 2))
             continue
         cells = []
         for k, _, _ in METRICS:
@@ -154,7 +166,8 @@ def _table_md(rows: list[dict[str, Any]]) -> str:
         worth = f"{r['worth_spp']:.0f}" if math.isfinite(r.get("worth_spp", math.nan)) else "-"
         if r.get("worth_how") == "extrapolated":
             worth += "*"
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {worth} | {r['seconds_denoise']:.2f} |")
+        lines.append(f"| {name} | " + " | ".join(cells)
+                     + f" | {_mean_cell(r)} | {worth} | {r['seconds_denoise']:.2f} |")
     return "\n".join(lines)
 
 
@@ -163,11 +176,11 @@ def _table_html(rows: list[dict[str, Any]]) -> str:
     out = ["<table><tr><th>method</th>" + "".join(
         f"<th>{html.escape(label)} {'&uarr;' if hi else '&darr;'}</th>"
         for _, label, hi in METRICS)
-        + "<th>worth spp</th><th>denoise s</th></tr>"]
+        + "<th>mean / reference</th><th>worth spp</th><th>denoise s</th></tr>"]
     for r in rows:
         name = html.escape(r["method"] + ("" if r["equal_budget"] else " (N/K spp)"))
         if "skipped" in r:
-            out.append(f"<tr><td>{name}</td><td colspan='{len(METRICS) + 2}'>skipped: "
+            out.append(f"<tr><td>{name}</td><td colspan='{len(METRICS) + 3}'>skipped: "
                        f"{html.escape(r['skipped'])}</td></tr>")
             continue
         cells = []
@@ -179,7 +192,7 @@ def _table_html(rows: list[dict[str, Any]]) -> str:
         if r.get("worth_how") == "extrapolated":
             worth += "*"
         out.append(f"<tr><td title='{html.escape(r.get('note', ''))}'>{name}</td>{''.join(cells)}"
-                   f"<td>{worth}</td><td>{r['seconds_denoise']:.2f}</td></tr>")
+                   f"<td>{_mean_cell(r)}</td><td>{worth}</td><td>{r['seconds_denoise']:.2f}</td></tr>")
     out.append("</table>")
     return "\n".join(out)
 
@@ -258,8 +271,10 @@ def write_report(out: Path, results: dict[str, Any]) -> None:
           + (" in two independent halves (PSNR and relMSE from the unbiased mean((D - R1)(D - R2)), "
              "which removes the reference's noise)" if halves else "")
           + f"; radius {cfg['radius']}. "
-          "Bold: best of the equal-budget methods. worth spp: the spp the plain average needs "
-          "for the same FLIP (log-log interpolation on its curve; * extrapolated).", ""]
+          "Bold: best of the equal-budget methods. mean / reference: the image's mean radiance "
+          "over the reference's (! where it is more than 1% off). worth spp: the spp the plain "
+          "average needs for the same FLIP (log-log interpolation on its curve; * extrapolated).",
+          ""]
     md += _against_oidn_md(results)
     md += _references_md(results)
     body = [f"<h1>shiftstack evaluation ({html.escape(cfg['name'])})</h1>",

@@ -21,7 +21,7 @@ from .config import EvalConfig
 from .methods import Inputs, Output, Skipped, bilateral_one_frame, run_method
 from .report import write_report
 
-__all__ = ["run_eval", "scene_id", "worth_spp", "choose_crop", "unbiased_mse",
+__all__ = ["run_eval", "scene_id", "worth_spp", "choose_crop", "unbiased_mse", "mean_ratio",
            "reference_too_noisy", "NOISY_REFERENCE_SHARE"]
 
 #: A reference whose noise floor (FLIP between its halves) is above this share of the best
@@ -119,6 +119,7 @@ class Reference:
             "relmse": metrics.relmse(out.hdr, self.hdr),
             "relmse_trim": metrics.relmse_trimmed(out.hdr, self.hdr),
             "smape": metrics.smape(out.hdr, self.hdr),
+            "mean_ratio": mean_ratio(out.hdr, self.hdr),
             "_flip_map": flip_map,
         }
         if len(self.halves) == 2:
@@ -129,6 +130,13 @@ class Reference:
             mse = unbiased_mse(np.clip(out.ldr, 0, 1), np.clip(t1, 0, 1), np.clip(t2, 0, 1))
             m["psnr"] = -10.0 * math.log10(mse) if mse > 0 else float("inf")
         return m
+
+
+def mean_ratio(test: np.ndarray, reference: np.ndarray) -> float:
+    """The image's mean radiance over the reference's (over pixels and channels, HDR): how
+    much energy a method adds or removes (fireflies clipped away darken it)."""
+    ref = float(np.mean(reference, dtype=np.float64))
+    return float(np.mean(test, dtype=np.float64)) / ref if ref > 0 else float("nan")
 
 
 def reference_too_noisy(flip_halves: float, best_flip: float) -> bool:
