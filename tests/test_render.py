@@ -68,6 +68,27 @@ def test_offset_moves_an_edge_the_documented_way(mi_renderer, vertical):
     assert pos[+0.5] == pytest.approx(pos[0.0] - 0.5, abs=0.1)
 
 
+def _cuda_reason() -> str | None:
+    from shiftstack.render.mitsuba.variant import cuda_devices
+
+    n, why = cuda_devices()
+    return None if n else why
+
+
+@pytest.mark.skipif(_cuda_reason() is not None, reason=f"cuda_ad_rgb: {_cuda_reason()}")
+@pytest.mark.parametrize("vertical", [True, False])
+def test_offset_moves_an_edge_the_documented_way_on_the_gpu(mi_renderer, vertical):
+    """The same check with the GPU's variant (only where a CUDA device is present)."""
+    r = mi_renderer(lambda mi: _edge_scene(mi, vertical), variant="cuda_ad_rgb")
+    assert r.choice.variant == "cuda_ad_rgb", r.choice.reason
+    pos = {}
+    for o in (+0.5, -0.5):
+        f = r.render_frame((o, 0.0) if vertical else (0.0, o), 256, r.seeds(1, "frame", 0, 256))
+        lum = f.color[..., 0]
+        pos[o] = _crossing(lum[r.height // 2, :] if vertical else lum[:, r.width // 2])
+    assert pos[-0.5] - pos[+0.5] == pytest.approx(1.0, abs=0.1)
+
+
 def test_cornell_aovs_are_sane(mi_renderer):
     r = mi_renderer("cornell", width=32)
     assert (r.width, r.height) == (32, 32)

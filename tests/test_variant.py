@@ -41,4 +41,26 @@ def test_old_llvm_versions_are_not_picked(monkeypatch, tmp_path):
 
 def test_unknown_variant():
     with pytest.raises(ValueError, match="unknown variant"):
+        variant.choose_variant("optix_rgb")
+
+
+def test_auto_takes_the_gpu_where_the_driver_reports_one(monkeypatch):
+    monkeypatch.setattr(variant, "cuda_devices", lambda: (2, "2 CUDA devices"))
+    c = variant.choose_variant("auto")
+    assert c.variant == "cuda_ad_rgb" and "2 CUDA devices" in c.reason
+    assert variant.choose_variant("cuda_ad_rgb").variant == "cuda_ad_rgb"
+    assert variant.choose_variant("scalar_rgb").variant == "scalar_rgb"
+
+
+def test_without_a_gpu_auto_takes_the_cpu_and_cuda_is_refused(monkeypatch):
+    monkeypatch.setattr(variant, "cuda_devices", lambda: (0, "no NVIDIA driver (libcuda.so.1)"))
+    monkeypatch.delenv("DRJIT_LIBLLVM_PATH", raising=False)
+    monkeypatch.setattr(variant, "find_llvm", lambda: None)
+    assert variant.choose_variant("auto").variant == "scalar_rgb"
+    with pytest.raises(DependencyError, match="needs an NVIDIA GPU: no NVIDIA driver"):
         variant.choose_variant("cuda_ad_rgb")
+
+
+def test_the_driver_probe_answers_on_any_machine():
+    n, why = variant.cuda_devices()
+    assert n >= 0 and why
