@@ -50,6 +50,8 @@ def test_auto_takes_the_gpu_where_the_driver_reports_one(monkeypatch):
     assert c.variant == "cuda_ad_rgb" and "2 CUDA devices" in c.reason
     assert variant.choose_variant("cuda_ad_rgb").variant == "cuda_ad_rgb"
     assert variant.choose_variant("scalar_rgb").variant == "scalar_rgb"
+    # With a render thread count (reproducible renders) `auto` stays on the CPU.
+    assert variant.choose_variant("auto", gpu=False).variant in ("llvm_ad_rgb", "scalar_rgb")
 
 
 def test_without_a_gpu_auto_takes_the_cpu_and_cuda_is_refused(monkeypatch):

@@ -50,7 +50,9 @@ class MitsubaRenderer:
     def __init__(self, scene: str | os.PathLike[str] | dict[str, Any] | Any, *,
                  width: int | None = None, height: int | None = None,
                  variant: str = "auto", threads: int | None = None) -> None:
-        self.mi, self.choice = activate(choose_variant(variant))
+        # A render thread count is a CPU setting and asks for reproducible renders: `auto`
+        # then stays on the CPU (the GPU's order of adding samples into the film is not fixed).
+        self.mi, self.choice = activate(choose_variant(variant, gpu=threads is None))
         mi = self.mi
         if threads is not None:
             import drjit as dr

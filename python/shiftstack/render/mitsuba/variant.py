@@ -72,13 +72,13 @@ def cuda_devices() -> tuple[int, str]:
     return count.value, f"{count.value} CUDA device{'s' if count.value > 1 else ''}"
 
 
-def choose_variant(requested: str = "auto") -> Choice:
-    """Resolves `auto` to a variant, and says why."""
+def choose_variant(requested: str = "auto", gpu: bool = True) -> Choice:
+    """Resolves `auto` to a variant, and says why; `gpu=False` keeps `auto` on the CPU."""
     if requested not in VARIANTS:
         raise ValueError(f"unknown variant {requested!r}; expected one of {', '.join(VARIANTS)}")
     if requested == "scalar_rgb":
         return Choice("scalar_rgb", "requested")
-    if requested in ("auto", "cuda_ad_rgb"):
+    if requested == "cuda_ad_rgb" or (requested == "auto" and gpu):
         n, why = cuda_devices()
         if n:
             return Choice("cuda_ad_rgb", f"found {why}")
