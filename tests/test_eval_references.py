@@ -40,10 +40,17 @@ def test_the_noisy_reference_mark():
     assert not reference_too_noisy(0.5, float("nan"))
 
 
-def test_the_production_preset():
+def test_the_production_preset(monkeypatch):
+    from shiftstack.evaluation import config
+
+    monkeypatch.setattr(config, "cuda_devices", lambda: (0, "no NVIDIA driver"))
     cfg = load_config("production")
     assert (cfg.width, cfg.budgets, cfg.frames) == (640, [16, 64, 256], [16, 4])
     assert cfg.reference_halves and cfg.reference_spp == 2048
+    # Where Mitsuba renders on a CUDA GPU, production-size means 1280 px.
+    monkeypatch.setattr(config, "cuda_devices", lambda: (1, "1 CUDA device"))
+    assert load_config("production").width == 1280
+    assert load_config("full").width == 256
     with pytest.raises(ValueError, match="two equal halves"):
         EvalConfig(reference_spp=1025, reference_halves=True).validate()
 

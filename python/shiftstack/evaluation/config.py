@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
+
+from ..render.mitsuba.variant import cuda_devices
 
 __all__ = ["EvalConfig", "PRESETS", "SCENES_ENV", "load_config", "default_scenes",
            "scene_folders"]
@@ -82,17 +84,24 @@ PRESETS = {
                        reference_spp=2048),
     # Production-size images with references that are measured, not assumed: two halves of
     # 1024 spp each. About 6x the pixels of `full`: several hours on 2 cores with the
-    # shipped scenes (the references dominate; they resume where a kill left them).
+    # shipped scenes (the references dominate; they resume where a kill left them). Where
+    # Mitsuba can render on a CUDA GPU, 1280 px wide (PRODUCTION_GPU_WIDTH).
     "production": EvalConfig(name="production", width=640, budgets=[16, 64, 256],
                              frames=[16, 4], reference_spp=2048, crop=96,
                              reference_halves=True),
 }
 
 
+#: The `production` preset's width where `--variant auto` renders on a CUDA GPU.
+PRODUCTION_GPU_WIDTH = 1280
+
+
 def load_config(spec: str) -> EvalConfig:
     """A preset name or a JSON file with any of EvalConfig's fields."""
     if spec in PRESETS:
         cfg = PRESETS[spec]
+        if spec == "production" and cuda_devices()[0] > 0:
+            cfg = replace(cfg, width=PRODUCTION_GPU_WIDTH)
     else:
         path = Path(spec)
         if not path.is_file():
