@@ -232,34 +232,6 @@ def _mean_and_variance(x):
     return m, v
 
 
-def _grouped_variance(c, z, n, z_max, n_max):
-    """The variance of the frames' mean from the spread *within* groups of frames that see
-    the same surface: frames are taken in order, each joins the first group whose first
-    frame is within z_max in normalised depth and n_max in normal distance, else starts one.
-    Where all frames see one surface this is the plain variance; where they see several (a
-    silhouette or an edge across the pixel's sub-pixel offsets) the spread between surfaces
-    is the offsets' doing, not noise. Where every frame is its own group, the plain
-    variance."""
-    K = c.shape[0]
-    leader = np.zeros((K,) + z.shape[1:], np.int64)  # the group (its first frame) of each
-    for k in range(1, K):
-        leader[k] = k
-        for g in range(k - 1, -1, -1):  # the earliest matching leader wins
-            is_leader = leader[g] == g
-            close = (np.abs(z[k] - z[g]) < z_max) & (np.linalg.norm(n[k] - n[g], axis=-1) < n_max)
-            leader[k] = np.where(is_leader & close, g, leader[k])
-    groups = (leader == np.arange(K).reshape((K,) + (1,) * (z.ndim - 1))).sum(axis=0)
-    ss = np.zeros(c.shape[1:])
-    for g in range(K):
-        member = (leader == g)[..., None]
-        cnt = member.sum(axis=0)
-        m = np.where(cnt > 0, (c * member).sum(axis=0) / np.maximum(cnt, 1), 0.0)
-        ss += (((c - m) ** 2) * member).sum(axis=0)
-    _, v = _mean_and_variance(c)
-    dof = (K - groups)[..., None]
-    return np.where(dof > 0, ss / np.maximum(dof, 1) / K, v)
-
-
 def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="srgb",
                        exposure=1.0, demodulate=True, feature_variance=True, select=True,
                        noise="pixel", features="mean", **overrides):
@@ -272,8 +244,7 @@ def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="s
     variance over a (2 variance_radius + 1)^2 box; `spatial_sigma` multiplies the weights by
     a Gaussian of the offset (the shipped window is flat); `cancel="min"` subtracts
     ve_p + min(ve_p, ve_q) from squared colour differences (Rousselle et al. 2012) instead of
-    the unbiased ve_p + ve_q; `noise="grouped"` measures the noise within groups of frames
-    that see the same surface (`_grouped_variance`, `group_n_max`)."""
+    the unbiased ve_p + ve_q."""
     p = {**ADAPTIVE, **overrides}
     if features == "first":
         albedo = np.repeat(np.asarray(albedo)[:1], len(albedo), axis=0)
@@ -286,8 +257,6 @@ def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="s
         return {"hdr": mu, "ldr": tonemap(mu, tonemap_op, exposure), "nonfinite": nonfinite,
                 "nonfinite_aux": aux_bad, "choice": None}
     _, v = _mean_and_variance(c)
-    if noise == "grouped":
-        v = _grouped_variance(c, z, nrm, z_max, p.get("group_n_max", 0.1))
     feats = []
     for f in (alb, nrm, z[..., None]):
         m, fv = _mean_and_variance(f)

@@ -65,4 +65,7 @@ def test_without_a_gpu_auto_takes_the_cpu_and_cuda_is_refused(monkeypatch):
 
 def test_the_driver_probe_answers_on_any_machine():
     n, why = variant.cuda_devices()
-    assert n >= 0 and why
+    if n:
+        assert why == f"{n} CUDA device{'s' if n > 1 else ''}"
+    else:
+        assert why.startswith(("no NVIDIA driver", "the NVIDIA driver")), why

@@ -29,6 +29,7 @@ sys.path.insert(0, str(ROOT / "python"))
 import shiftstack  # noqa: E402
 from shiftstack.core import metrics  # noqa: E402
 from shiftstack.core.images import tonemap  # noqa: E402
+from shiftstack.evaluation.methods import Inputs, Skipped, run_method  # noqa: E402
 from shiftstack.io.exr import read_rgb  # noqa: E402
 from shiftstack.render import render_stack  # noqa: E402
 
@@ -64,8 +65,6 @@ def main() -> None:
     p.add_argument("--spp", type=int, default=4)
     p.add_argument("--reference-spp", type=int, default=1024)
     a = p.parse_args()
-    import pyoidn
-
     a.out.mkdir(parents=True, exist_ok=True)
     scenes = {"as shipped": a.scene, "box filter": _box_copy(a.scene, a.out)}
     print("| filter | noise lag-1 correlation | average FLIP | OIDN FLIP | adaptive FLIP "
@@ -80,11 +79,13 @@ def main() -> None:
                          progress=False, log=lambda m: None)
         s = shiftstack.load_stack(dirs[0])
         ref = read_rgb(dirs[0] / "reference.exr")
-        avg = np.ascontiguousarray(s.average())
-        oidn = np.asarray(pyoidn.denoise(avg, np.ascontiguousarray(s.albedo.mean(0)),
-                                         np.ascontiguousarray(s.normal.mean(0)), hdr=True,
-                                         quality="high"), np.float32)
-        ada = shiftstack.denoise(s).hdr
+        # The evaluation's own methods (its OIDN call: high, HDR, albedo + normal).
+        inp = Inputs(s, s, 3)
+        outs = [run_method(m, inp) for m in ("average", "oidn", "adaptive")]
+        skipped = [o.reason for o in outs if isinstance(o, Skipped)]
+        if skipped:
+            raise SystemExit(f"cannot compare: {skipped[0]}")
+        avg, oidn, ada = (o.hdr for o in outs)
         lag = _lag1(avg, shiftstack.load_stack(dirs[1]).average())
         r = tonemap(ref)
         flips = [metrics.flip(tonemap(x), r)[0] for x in (avg, oidn, ada)]

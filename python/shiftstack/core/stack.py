@@ -10,7 +10,7 @@ import numpy as np
 from .. import _core
 
 __all__ = ["Stack", "SobolOffsets", "Offsets", "hammersley", "none_offsets", "make_offsets",
-           "frame_offset", "core_offsets", "OFFSET_SEQUENCES", "FRAME_SEQUENCES"]
+           "frame_offset", "recorded_offset", "core_offsets", "OFFSET_SEQUENCES", "FRAME_SEQUENCES"]
 
 OFFSET_SEQUENCES = ("hammersley", "none", "sobol")
 #: The sequences of one offset per frame (a camera shift), which any renderer can render.
@@ -68,6 +68,13 @@ def core_offsets(offsets: Offsets) -> tuple[np.ndarray, tuple[int, list[int]] | 
     if isinstance(offsets, SobolOffsets):
         return np.zeros((len(offsets), 2)), (offsets.seed, list(offsets.points))
     return np.require(offsets, np.float64, ["C", "A"]), None
+
+
+def recorded_offset(offsets: Offsets, k: int) -> tuple[float, float] | int:
+    """What a stack's manifest records for frame k: its (x, y), or its Sobol point."""
+    if isinstance(offsets, SobolOffsets):
+        return offsets.points[k]
+    return (float(offsets[k, 0]), float(offsets[k, 1]))
 
 
 def frame_offset(offsets: Offsets, k: int, width: int,

@@ -275,15 +275,13 @@ def write_report(out: Path, results: dict[str, Any]) -> None:
           "over the reference's (! where it is more than 1% off). worth spp: the spp the plain "
           "average needs for the same FLIP (log-log interpolation on its curve; * extrapolated).",
           ""]
-    md += _against_oidn_md(results)
-    md += _references_md(results)
+    vs_oidn, refs_md = _against_oidn_md(results), _references_md(results)
+    md += vs_oidn + refs_md
     body = [f"<h1>shiftstack evaluation ({html.escape(cfg['name'])})</h1>",
             f"<p>{html.escape(md[2])}</p>", f"<p>Total time {results['seconds']:.0f} s.</p>"]
-    vs_oidn = _against_oidn_md(results)
     if vs_oidn:
         body.append("<h2>Adaptive against OIDN</h2><pre>"
                     + html.escape("\n".join(vs_oidn[2:])) + "</pre>")
-    refs_md = _references_md(results)
     if refs_md:
         body.append("<h2>References and time</h2><pre>"
                     + html.escape("\n".join(refs_md[2:])) + "</pre>")

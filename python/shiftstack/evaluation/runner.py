@@ -107,6 +107,9 @@ class Reference:
         self.quality: dict[str, float] = {}
         if len(halves) == 2:
             h1, h2 = halves
+            # What every result's unbiased metrics need (see `measure`).
+            self.weight = 1.0 / (self.hdr.astype(np.float64) ** 2 + 1e-2)
+            self.ldr_halves = [np.clip(tonemap(h), 0, 1) for h in halves]
             self.quality = {"relmse_halves": metrics.relmse(h1, h2),
                             "flip_halves": metrics.flip(tonemap(h1), tonemap(h2))[0]}
 
@@ -124,10 +127,8 @@ class Reference:
         }
         if len(self.halves) == 2:
             # relMSE's normaliser from the mean of the halves, as relmse's from the reference.
-            w = 1.0 / (self.hdr.astype(np.float64) ** 2 + 1e-2)
-            m["relmse"] = unbiased_mse(out.hdr, self.halves[0], self.halves[1], w)
-            t1, t2 = (tonemap(h.astype(np.float32)) for h in self.halves)
-            mse = unbiased_mse(np.clip(out.ldr, 0, 1), np.clip(t1, 0, 1), np.clip(t2, 0, 1))
+            m["relmse"] = unbiased_mse(out.hdr, self.halves[0], self.halves[1], self.weight)
+            mse = unbiased_mse(np.clip(out.ldr, 0, 1), self.ldr_halves[0], self.ldr_halves[1])
             m["psnr"] = -10.0 * math.log10(mse) if mse > 0 else float("inf")
         return m
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.stack import SOBOL_MAX, Offsets, SobolOffsets, Stack
+from ..core.stack import SOBOL_MAX, Offsets, SobolOffsets, Stack, recorded_offset
 from ..errors import StackFormatError
 from .atomic import write_text_atomic
 from .exr import read_channels, write_channels
@@ -148,16 +148,20 @@ def _check_offsets(data: dict[str, Any], frames: list[FrameEntry], where: str) -
     """Per-pixel offsets need every frame's point and the seed; shared ones, neither."""
     sobol = [isinstance(f.offset, int) for f in frames]
     claim = data.get("offsets")
-    kind = claim.get("kind") if isinstance(claim, dict) else None
-    if not any(sobol) and kind != "sobol":
+    claims_sobol = isinstance(claim, dict) and claim.get("kind") == "sobol"
+    if not any(sobol) and not claims_sobol:
         return
     if not all(sobol):
-        i = sobol.index(False) if kind == "sobol" or sobol[0] else sobol.index(True)
+        # The first frame that breaks the rule: an [x, y] where Sobol points are claimed or
+        # lead, else the first Sobol point among [x, y] frames.
+        expect_sobol = claims_sobol or sobol[0]
+        i = sobol.index(not expect_sobol)
+        why = "the stack claims Sobol offsets" if claims_sobol else "other frames do not"
         raise StackFormatError(
-            f"{where}: frames[{i}] has {'an [x, y]' if not sobol[i] else 'a Sobol'} offset, but "
-            f"{'the stack claims Sobol offsets' if kind == 'sobol' else 'other frames do not'}: "
-            "a stack's offsets are all per frame ([x, y]) or all per pixel ({\"sobol\": i})")
-    if kind != "sobol" or not _u32(claim.get("seed")):  # type: ignore[union-attr]
+            f"{where}: frames[{i}] has {'a Sobol' if sobol[i] else 'an [x, y]'} offset, but "
+            f"{why}: a stack's offsets are all per frame ([x, y]) or all per pixel "
+            "({\"sobol\": i})")
+    if not claims_sobol or not _u32(claim.get("seed")):  # type: ignore[union-attr]
         raise StackFormatError(
             f"{where}: the frames have Sobol offsets, but the seed needed to recompute them is "
             f"missing: expected \"offsets\": {{\"kind\": \"sobol\", \"seed\": S}} with S an "
@@ -306,9 +310,7 @@ def save_stack(stack: Stack, path: str | os.PathLike[str]) -> None:
         name = frame_file_name(i)
         write_frame(d / name, stack.color[i], stack.albedo[i], stack.normal[i], stack.depth[i])
         extra = {k: v for k, v in dict(per_frame[i]).items() if k not in ("file", "offset")}
-        offset = (offs.points[i] if isinstance(offs, SobolOffsets)
-                  else (float(offs[i, 0]), float(offs[i, 1])))
-        entries.append(FrameEntry(name, offset, extra))
+        entries.append(FrameEntry(name, recorded_offset(offs, i), extra))
     for key in ("version", "width", "height"):
         meta.pop(key, None)
     write_manifest(d, Manifest(stack.width, stack.height, entries, extra=meta))

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from ..core.stack import OFFSET_SEQUENCES, Offsets, SobolOffsets, frame_offset, make_offsets
+from ..core.stack import OFFSET_SEQUENCES, Offsets, SobolOffsets, frame_offset, make_offsets, recorded_offset
 from ..errors import RenderError, ShiftstackError, StackFormatError
 from ..io.atomic import remove_stale_temporaries, write_text_atomic
 from ..io.exr import read_rgb, write_rgb
@@ -104,7 +104,7 @@ class RenderJob:
             self.renderer_name = str(renderer.info["name"])
             self.renderer = r = renderer
         self.log(f"{self.renderer_name} variant {r.choice.variant} ({r.choice.reason})")
-        if offsets == "sobol" and not getattr(r, "per_pixel_offsets", False):
+        if offsets == "sobol" and not r.per_pixel_offsets:
             raise RenderError(f"{self.renderer_name} cannot shift each pixel's samples on its "
                               "own, which --offsets sobol needs (docs/renderers.md); use "
                               "--offsets hammersley or render with Mitsuba")
@@ -164,9 +164,7 @@ class RenderJob:
         return frame_offset(self.offs, k, self.plan.width, self.plan.height)
 
     def entry(self, k: int, seconds: float | None) -> FrameEntry:
-        offset = (self.offs.points[k] if isinstance(self.offs, SobolOffsets)
-                  else (float(self.offs[k, 0]), float(self.offs[k, 1])))
-        return _entry(k, offset, self.spp, self.seeds(k), self.renderer.choice.variant,
+        return _entry(k, recorded_offset(self.offs, k), self.spp, self.seeds(k), self.renderer.choice.variant,
                       seconds)
 
     def save_manifest(self) -> None:

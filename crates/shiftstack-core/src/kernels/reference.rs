@@ -128,6 +128,8 @@ impl<'a> Kernel<'a> {
         let rgb = |p: usize, i: usize| [get(p, i), get(p + 1, i), get(p + 2, i)];
         let c = pl.index(x, y, k);
         let win = self.window(x, y, pl.width, height);
+        // The centre's own offset, where offsets differ per pixel.
+        let ok = self.per_pixel.as_ref().map(|o| o.at(k, x, y));
         let mut num = [0.0_f64; 3];
         let mut den = 0.0_f64;
         for qy in win.y0..=win.y1 {
@@ -136,15 +138,15 @@ impl<'a> Kernel<'a> {
                 let ix = qx + self.radius - x;
                 for j in 0..kf {
                     let q = pl.index(qx, qy, j);
-                    let spatial = match &self.per_pixel {
-                        None => self.spatial[(k * self.diameter + iy) * self.row_stride + ix * kf + j],
-                        Some(o) => spatial_exponent(
+                    let spatial = match (&self.per_pixel, ok) {
+                        (Some(o), Some(ok)) => spatial_exponent(
                             &self.params,
                             qx as i64 - x as i64,
                             qy as i64 - y as i64,
                             o.at(j, qx, qy),
-                            o.at(k, x, y),
+                            ok,
                         ),
+                        _ => self.spatial[(k * self.diameter + iy) * self.row_stride + ix * kf + j],
                     };
                     let e = spatial
                         + self.inv_2ktex2 * dist2(rgb(AR, c), rgb(AR, q))

@@ -182,8 +182,9 @@ pub struct ShiftKernel {
     neg_spatial: Vec<f32>,
     factors: Factors,
     guide: bool,
-    /// Offsets differ per pixel: `neg_spatial` is all zeros, and each pair's spatial
-    /// exponent comes from the planes' offsets (in units of `unit`).
+    /// Offsets differ per pixel: each pair's spatial exponent comes from the planes' offsets
+    /// (in units of `unit`); `neg_spatial` then holds the zero-offset table, of which only
+    /// the slices' lengths (the centre frames a partner meets) are read.
     per_pixel: bool,
     unit: f32,
 }
