@@ -62,13 +62,15 @@ def test_render_a_stack_with_cycles(tmp_path, blend):
     d = tmp_path / "stack"
     r = subprocess.run([sys.executable, "-m", "shiftstack", "render", str(blend), "--frames", "4",
                         "--spp", "4", "--width", "24", "--out", str(d), "--render-threads", "1",
-                        "--no-progress"], capture_output=True, text=True, timeout=600)
+                        "--pixel-filter", "box", "--no-progress"],
+                       capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     assert "4 frames rendered" in r.stdout and "cycles-cpu" in r.stdout
     s = shiftstack.load_stack(d)
     assert s.frames == 4 and (s.height, s.width) == (24, 24)
     m = json.loads((d / "stack.json").read_text())
     assert m["renderer"]["name"] == "cycles"
+    assert m["render"]["pixel_filter"] == "box" and m["scene"]["pixel_filter"] == "BOX 1 px"
     assert len({f["seed"] for f in m["frames"]}) == 4
     assert np.isfinite(s.color).all() and np.isfinite(s.albedo).all()
     hit = np.isfinite(s.depth)

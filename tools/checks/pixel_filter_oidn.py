@@ -1,23 +1,20 @@
 """How a scene's pixel filter changes OIDN's result against mode adaptive
 (docs/evaluation.md, "Fairness to OIDN").
 
-    .venv/bin/python tools/checks/pixel_filter_oidn.py scenes/cornell-box/scene.xml \
+    .venv/bin/python tools/checks/pixel_filter_oidn.py scenes/cornell-box/scene.xml|cornell \
         [--out out/pixel-filter] [--width 256] [--frames 4] [--spp 4] [--reference-spp 1024]
 
 Renders the scene twice, as shipped and with its film's reconstruction filter replaced by a
-box (a copy of the scene folder with the XML's `<rfilter type="..."/>` rewritten), each with
-its own reference over the same offsets, then scores the plain average, OIDN (high, HDR,
-albedo + normal) and mode adaptive on both, and prints the lag-1 correlation of the noise
-between neighbouring pixels (from two independent renders' difference). Wide filters splat
-each sample into several pixels, which correlates the noise; OIDN is trained on noise that
-is not.
+box (`render --pixel-filter box`), each with its own reference over the same offsets, then
+scores the plain average, OIDN (high, HDR, albedo + normal) and mode adaptive on both, and
+prints the lag-1 correlation of the noise between neighbouring pixels (from two independent
+renders' difference). Wide filters splat each sample into several pixels, which correlates
+the noise; OIDN is trained on noise that is not.
 """
 
 from __future__ import annotations
 
 import argparse
-import re
-import shutil
 import sys
 from pathlib import Path
 
@@ -33,22 +30,6 @@ from shiftstack.evaluation.methods import Inputs, Skipped, run_method  # noqa: E
 from shiftstack.io.exr import read_rgb  # noqa: E402
 from shiftstack.render import render_stack  # noqa: E402
 
-_RFILTER = re.compile(r'<rfilter\s+type="[^"]+"\s*/>')
-
-
-def _box_copy(scene: Path, out: Path) -> Path:
-    """A copy of the scene's folder whose film has a box filter."""
-    folder = out / "box-scene"
-    if folder.exists():
-        shutil.rmtree(folder)
-    shutil.copytree(scene.parent, folder)
-    xml = folder / scene.name
-    text = xml.read_text(encoding="utf-8")
-    if not _RFILTER.search(text):
-        raise SystemExit(f"{scene}: no <rfilter type=.../> to replace")
-    xml.write_text(_RFILTER.sub('<rfilter type="box"/>', text), encoding="utf-8")
-    return xml
-
 
 def _lag1(a: np.ndarray, b: np.ndarray) -> float:
     e = (a - b).mean(axis=-1).astype(np.float64)
@@ -58,7 +39,7 @@ def _lag1(a: np.ndarray, b: np.ndarray) -> float:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("scene", type=Path)
+    p.add_argument("scene", help="a Mitsuba XML file or a built-in scene")
     p.add_argument("--out", type=Path, default=ROOT / "out" / "pixel-filter")
     p.add_argument("--width", type=int, default=256)
     p.add_argument("--frames", type=int, default=4)
@@ -66,17 +47,17 @@ def main() -> None:
     p.add_argument("--reference-spp", type=int, default=1024)
     a = p.parse_args()
     a.out.mkdir(parents=True, exist_ok=True)
-    scenes = {"as shipped": a.scene, "box filter": _box_copy(a.scene, a.out)}
+    filters = {"as shipped": "scene", "box filter": "box"}
     print("| filter | noise lag-1 correlation | average FLIP | OIDN FLIP | adaptive FLIP "
           "| average PSNR | OIDN PSNR | adaptive PSNR |")
     print("|---|---|---|---|---|---|---|---|")
-    for label, scene in scenes.items():
+    for label, pixel_filter in filters.items():
         tag = label.replace(" ", "-")
         dirs = [a.out / f"{tag}-{seed}" for seed in (0, 1)]
         for seed, d in enumerate(dirs):
-            render_stack(str(scene), d, frames=a.frames, spp=a.spp, width=a.width, seed=seed,
+            render_stack(a.scene, d, frames=a.frames, spp=a.spp, width=a.width, seed=seed,
                          reference_spp=a.reference_spp if seed == 0 else None,
-                         progress=False, log=lambda m: None)
+                         progress=False, log=lambda m: None, pixel_filter=pixel_filter)
         s = shiftstack.load_stack(dirs[0])
         ref = read_rgb(dirs[0] / "reference.exr")
         # The evaluation's own methods (its OIDN call: high, HDR, albedo + normal).

@@ -10,6 +10,7 @@ from ..core.stack import OFFSET_SEQUENCES
 from ..distributed import connect, render_on_cluster
 from ..preview import preview_after_frame
 from ..render import RENDERERS, RenderJob, render_stack
+from ..render.base import PIXEL_FILTERS
 from ..render.mitsuba.scenes import BUILTIN_SCENES
 from ..render.mitsuba.variant import VARIANTS
 from .common import EXIT_OK, EXIT_USAGE, UsageError, add_cluster_args, nonneg_int, positive_int
@@ -29,6 +30,10 @@ def add_parser(sub: Any) -> None:
     r.add_argument("--offsets", choices=OFFSET_SEQUENCES, default="hammersley",
                    help="sub-pixel offsets: hammersley (a camera shift per frame), none, or "
                         "sobol (per pixel, Owen-scrambled; Mitsuba only) (default: %(default)s)")
+    r.add_argument("--pixel-filter", choices=PIXEL_FILTERS, default="scene",
+                   help="scene: the scene's own reconstruction filter; box: each sample in "
+                        "its own pixel (uncorrelated pixel noise, what OIDN expects) "
+                        "(default: %(default)s)")
     r.add_argument("--width", type=positive_int, default=None,
                    help="image width (default: the scene's); alone, keeps the aspect ratio")
     r.add_argument("--height", type=positive_int, default=None, help="image height")
@@ -57,7 +62,7 @@ def run(a: argparse.Namespace) -> int:
     kwargs = dict(frames=a.frames, spp=a.spp, offsets=a.offsets, width=a.width,
                   height=a.height, seed=a.seed, variant=a.variant,
                   reference_spp=a.reference_spp, threads=a.render_threads,
-                  renderer=a.renderer)
+                  renderer=a.renderer, pixel_filter=a.pixel_filter)
     failures: list[Any] = []
     if a.cluster:
         if a.preview:

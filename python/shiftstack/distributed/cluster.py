@@ -100,12 +100,13 @@ _RENDERERS: dict[tuple[Any, ...], Any] = {}
 def _renderer(spec: dict[str, Any]) -> Any:
     """The worker's renderer for a scene, loaded once per process."""
     key = (spec["renderer"], spec["scene"], spec["width"], spec["height"], spec["variant"],
-           spec["threads"])
+           spec["threads"], spec["pixel_filter"])
     if key not in _RENDERERS:
         variant = spec["variant"] if spec["renderer"] == "mitsuba" else "auto"
         _RENDERERS[key] = make_renderer(spec["renderer"], spec["scene"], width=spec["width"],
                                         height=spec["height"], variant=variant,
-                                        threads=spec["threads"])
+                                        threads=spec["threads"],
+                                        pixel_filter=spec["pixel_filter"])
     return _RENDERERS[key]
 
 
@@ -194,7 +195,8 @@ def _spec(job: Any) -> dict[str, Any]:
         scene = str(Path(scene).resolve())  # workers resolve it against their own folder
     r = job.renderer
     return {"renderer": job.renderer_name, "scene": scene, "width": r.width, "height": r.height,
-            "variant": r.choice.variant, "threads": r.threads}
+            "variant": r.choice.variant, "threads": r.threads,
+            "pixel_filter": job.plan.pixel_filter}
 
 
 def _check_transfer(transfer: str) -> str:
@@ -302,13 +304,14 @@ class BatchJob:
     seed: int = 0
     reference_spp: int | None = None
     variant: str = "auto"
+    pixel_filter: str = "scene"
     denoise: dict[str, Any] | None = None
     name: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
 
 _JOB_KEYS = {"scene", "out", "frames", "spp", "offsets", "width", "height", "seed",
-             "reference_spp", "variant", "denoise", "name"}
+             "reference_spp", "variant", "pixel_filter", "denoise", "name"}
 
 
 def read_jobfile(path: str | os.PathLike[str]) -> list[BatchJob]:
@@ -361,7 +364,7 @@ def run_batch(client: Any, jobs: list[BatchJob], *, transfer: str = "shared",
             job = RenderJob(bj.scene, bj.out, frames=bj.frames, spp=bj.spp, offsets=bj.offsets,
                             width=bj.width, height=bj.height, seed=bj.seed, variant=bj.variant,
                             reference_spp=bj.reference_spp, threads=threads,
-                            log=lambda m, n=bj.name: log(f"{n}: {m}"))
+                            pixel_filter=bj.pixel_filter, log=lambda m, n=bj.name: log(f"{n}: {m}"))
         except (ShiftstackError, ValueError, OSError) as e:
             refused.append((bj, str(e)))
             log(f"{bj.name}: not started: {e}")

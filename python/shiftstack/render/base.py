@@ -13,9 +13,14 @@ from typing import Any, Protocol
 import numpy as np
 
 __all__ = ["Frame", "FrameOffset", "Renderer", "RenderPlan", "RenderSummary", "render_seed",
-           "reference_spp_split", "REFERENCE_FILE"]
+           "reference_spp_split", "REFERENCE_FILE", "PIXEL_FILTERS", "check_pixel_filter"]
 
 REFERENCE_FILE = "reference.exr"
+#: The pixel filters a render can ask for: the scene's own, or a box (each sample counts in
+#: its own pixel only, uniformly over the pixel's footprint). Filters wider than a pixel that
+#: splat a sample into its neighbours (Mitsuba's tent and Gaussian) correlate the noise of
+#: adjacent pixels, which OIDN is not made for (docs/evaluation.md, "Fairness to OIDN").
+PIXEL_FILTERS = ("scene", "box")
 #: A frame's offset as a renderer takes it: (x, y) in pixels for the whole frame (a camera
 #: shift), or float32 (H, W, 2) with each pixel's own.
 FrameOffset = tuple[float, float] | np.ndarray
@@ -24,6 +29,12 @@ FrameOffset = tuple[float, float] | np.ndarray
 def render_seed(base: int, role: str, index: int, chunk: int = 0) -> int:
     """A distinct, reproducible 31-bit sampler seed for each frame and pass."""
     return zlib.crc32(f"shiftstack:{base}:{role}:{index}:{chunk}".encode()) & 0x7FFFFFFF
+
+
+def check_pixel_filter(name: str) -> str:
+    if name not in PIXEL_FILTERS:
+        raise ValueError(f"pixel filter must be one of {', '.join(PIXEL_FILTERS)}, got {name!r}")
+    return name
 
 
 @dataclass
@@ -68,12 +79,15 @@ class RenderPlan:
     height: int
     seed: int
     reference_spp: int | None = None
+    pixel_filter: str = "scene"
 
     def same_frames(self, other: dict[str, Any]) -> list[str]:
-        """Names of the settings that differ from a manifest's plan (reference aside)."""
+        """Names of the settings that differ from a manifest's plan (reference aside). A
+        manifest that names no pixel filter was rendered with the scene's."""
         mine = asdict(self)
-        return [k for k in ("scene", "frames", "spp", "offsets", "width", "height", "seed")
-                if other.get(k) != mine[k]]
+        theirs = {"pixel_filter": "scene", **other}
+        return [k for k in ("scene", "frames", "spp", "offsets", "width", "height", "seed",
+                            "pixel_filter") if theirs.get(k) != mine[k]]
 
 
 @dataclass

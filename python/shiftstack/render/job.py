@@ -32,7 +32,15 @@ from ..io.stackdir import (
     write_frame,
     write_manifest,
 )
-from .base import REFERENCE_FILE, Renderer, RenderPlan, RenderSummary, reference_spp_split, render_seed
+from .base import (
+    REFERENCE_FILE,
+    Renderer,
+    RenderPlan,
+    RenderSummary,
+    check_pixel_filter,
+    reference_spp_split,
+    render_seed,
+)
 from .cycles.driver import CyclesRenderer
 from .mitsuba.driver import MitsubaRenderer
 
@@ -83,7 +91,8 @@ class RenderJob:
                  offsets: str = "hammersley", width: int | None = None,
                  height: int | None = None, seed: int = 0, variant: str = "auto",
                  reference_spp: int | None = None, log: Any = None,
-                 threads: int | None = None, renderer: str | Renderer = "auto") -> None:
+                 threads: int | None = None, renderer: str | Renderer = "auto",
+                 pixel_filter: str = "scene") -> None:
         self.log = log or (lambda msg: print(msg, file=sys.stderr))
         self.frames = _check_int("frames", frames, 1, 4096)
         self.spp = _check_int("spp", spp, 1, 1 << 20)
@@ -99,7 +108,8 @@ class RenderJob:
         if isinstance(renderer, str):
             self.renderer_name = renderer_for(scene, renderer)
             self.renderer = r = make_renderer(self.renderer_name, scene, width=width,
-                                              height=height, variant=variant, threads=threads)
+                                              height=height, variant=variant, threads=threads,
+                                              pixel_filter=check_pixel_filter(pixel_filter))
         else:  # a renderer made by the caller (the Blender extension's, of its open scene)
             self.renderer_name = str(renderer.info["name"])
             self.renderer = r = renderer
@@ -112,7 +122,7 @@ class RenderJob:
         if r.scene_info["kind"] == "file":
             scene_name = r.scene_info["path"]
         self.plan = plan = RenderPlan(scene_name, self.frames, self.spp, offsets, r.width,
-                                      r.height, self.seed, reference_spp)
+                                      r.height, self.seed, reference_spp, pixel_filter)
         out.mkdir(parents=True, exist_ok=True)
         # What a killed render left half-written (finished files are complete: atomic).
         for name in [MANIFEST, REFERENCE_FILE, *(frame_file_name(k) for k in range(self.frames))]:
@@ -251,6 +261,7 @@ def render_stack(
     on_frame: Callable[[Path], None] | None = None,
     threads: int | None = None,
     renderer: str = "auto",
+    pixel_filter: str = "scene",
 ) -> RenderSummary:
     """Renders K frames of `spp` samples with the named offsets into the directory `out`.
 
@@ -259,11 +270,11 @@ def render_stack(
     on disk (the CLI's `--preview` rewrites `out/preview/` there); with it the reference is
     rendered first, so that every call sees it, and called once if only the reference was
     missing. `threads`: the renderer's threads (None: all cores; 1: bitwise reproducible
-    frames, see `MitsubaRenderer`).
+    frames, see `MitsubaRenderer`). `pixel_filter`: "scene" or "box" (`base.PIXEL_FILTERS`).
     """
     job = RenderJob(scene, out, frames=frames, spp=spp, offsets=offsets, width=width,
                     height=height, seed=seed, variant=variant, reference_spp=reference_spp,
-                    log=log, threads=threads, renderer=renderer)
+                    log=log, threads=threads, renderer=renderer, pixel_filter=pixel_filter)
     rend = job.renderer
     kill_after = int(os.environ.get(_KILL_AFTER, "0") or 0)
     bar = _progress(len(job.todo) + (len(job.reference_passes()) if job.ref_needed else 0),
@@ -371,6 +382,7 @@ def render_reference(
     seed: int = 0,
     variant: str = "auto",
     progress: bool = True,
+    pixel_filter: str = "scene",
 ) -> Path:
     """Renders only a converged reference: `spp` samples in all over the K offsets of the
     named sequence, averaged in HDR, written atomically to `path` (an EXR), with what it
@@ -382,7 +394,8 @@ def render_reference(
         return path
     frames = _check_int("frames", frames, 1, 4096)
     spp = _check_int("spp", spp, 1, 1 << 24)
-    renderer = MitsubaRenderer(scene, width=width, height=height, variant=variant)
+    renderer = MitsubaRenderer(scene, width=width, height=height, variant=variant,
+                               pixel_filter=pixel_filter)
     path.parent.mkdir(parents=True, exist_ok=True)
     bar = _progress(frames, progress)
     bar.set_description("reference")

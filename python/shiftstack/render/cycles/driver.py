@@ -34,7 +34,7 @@ import numpy as np
 from ...errors import DependencyError, RenderError
 from ...io.exr import read_all_channels
 from ...io.importers import detect_layout, layout_arrays
-from ..base import Frame, FrameOffset, render_seed
+from ..base import Frame, FrameOffset, check_pixel_filter, render_seed
 
 __all__ = ["CyclesFrames", "CyclesRenderer", "bpy_python"]
 
@@ -127,7 +127,8 @@ class CyclesRenderer(CyclesFrames):
 
     def __init__(self, scene: str | os.PathLike[str], *, width: int | None = None,
                  height: int | None = None, variant: str = "auto",
-                 threads: int | None = None) -> None:
+                 threads: int | None = None, pixel_filter: str = "scene") -> None:
+        check_pixel_filter(pixel_filter)
         py = bpy_python()
         if py is None:
             raise DependencyError(
@@ -146,11 +147,12 @@ class CyclesRenderer(CyclesFrames):
                                       stdout=subprocess.PIPE, stderr=self._log, text=True)
         self.threads = threads
         reply = self._ask({"cmd": "open", "blend": str(path.resolve()), "width": width,
-                           "height": height, "threads": threads}, f"{scene}: Blender cannot open it")
+                           "height": height, "threads": threads, "pixel_filter": pixel_filter},
+                          f"{scene}: Blender cannot open it")
         self.width, self.height = int(reply["width"]), int(reply["height"])
         self.version = reply["version"]
         self.scene_info = {"name": path.stem, "kind": "file", "path": str(path.resolve()),
-                           "integrator": "cycles"}
+                           "integrator": "cycles", "pixel_filter": reply["pixel_filter"]}
         self.choice = Choice("cycles-cpu", "Blender Cycles on the CPU")
 
     def _ask(self, msg: dict[str, Any], what: str) -> dict[str, Any]:

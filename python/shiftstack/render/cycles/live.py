@@ -90,6 +90,7 @@ class LiveCyclesRenderer(CyclesFrames):
         self.scene_info = ({"name": name, "kind": "file", "path": str(Path(path).resolve()),
                             "integrator": "cycles"} if path else
                            {"name": name, "kind": "unsaved", "integrator": "cycles"})
+        self.scene_info["pixel_filter"] = reply["pixel_filter"]
         self.choice = Choice("cycles-cpu", "Blender Cycles on the CPU, in this Blender")
         self._tmp = Path(tempfile.mkdtemp(prefix="shiftstack-live-"))
 

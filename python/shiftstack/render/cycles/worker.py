@@ -6,7 +6,8 @@ that both render the same frames.
 
 Protocol: one JSON object per line on stdin, one JSON reply per line on the original
 stdout (Blender's own messages are sent to stderr):
-  {"cmd": "open", "blend": PATH, "width": W|null, "height": H|null, "threads": N|null}
+  {"cmd": "open", "blend": PATH, "width": W|null, "height": H|null, "threads": N|null,
+   "pixel_filter": "scene"|"box"}
   {"cmd": "render", "shift": [SX, SY], "spp": N, "seed": S, "out": EXR_PATH}
 Replies: {"ok": true, ...} or {"ok": false, "error": "..."}.
 """
@@ -19,11 +20,12 @@ import sys
 import traceback
 
 
-def configure(bpy, width=None, height=None, threads=None):
+def configure(bpy, width=None, height=None, threads=None, pixel_filter="scene"):
     """Sets the current scene up for shiftstack's frames (Cycles on the CPU, its denoiser
     off, one fixed seed per frame, the size, a 32-bit multilayer EXR with depth and the
-    denoising passes); returns the size, Blender's version, the camera's own shift and the
-    view layer's name."""
+    denoising passes; for pixel_filter "box" a one-pixel box filter in place of the
+    scene's); returns the size, Blender's version, the camera's own shift and the view
+    layer's name."""
     sc = bpy.context.scene
     if sc.camera is None:
         raise ValueError("the scene has no camera")
@@ -31,6 +33,13 @@ def configure(bpy, width=None, height=None, threads=None):
     sc.cycles.device = "CPU"
     sc.cycles.use_denoising = False
     sc.cycles.use_animated_seed = False
+    if pixel_filter == "box":
+        # Cycles places samples by the filter (importance sampling): a one-pixel box makes
+        # each pixel integrate exactly its own footprint, as Mitsuba's box does.
+        sc.cycles.pixel_filter_type = "BOX"
+        sc.cycles.filter_width = 1.0
+    elif pixel_filter != "scene":
+        raise ValueError(f"unknown pixel filter {pixel_filter!r}")
     if threads:
         sc.render.threads_mode = "FIXED"
         sc.render.threads = int(threads)
@@ -53,7 +62,8 @@ def configure(bpy, width=None, height=None, threads=None):
     cam = sc.camera.data
     return {"width": sc.render.resolution_x, "height": sc.render.resolution_y,
             "version": bpy.app.version_string, "base_shift": [cam.shift_x, cam.shift_y],
-            "view_layer": layer.name}
+            "view_layer": layer.name,
+            "pixel_filter": f"{sc.cycles.pixel_filter_type} {sc.cycles.filter_width:g} px"}
 
 
 def render_to(bpy, shift, spp, seed, base, out):
@@ -72,7 +82,8 @@ def render_to(bpy, shift, spp, seed, base, out):
 
 def _open(bpy, msg):
     bpy.ops.wm.open_mainfile(filepath=msg["blend"])
-    return configure(bpy, msg.get("width"), msg.get("height"), msg.get("threads"))
+    return configure(bpy, msg.get("width"), msg.get("height"), msg.get("threads"),
+                     msg.get("pixel_filter", "scene"))
 
 
 def _render(bpy, msg, base):

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 
 from ...errors import RenderError
-from ..base import Frame, FrameOffset, render_seed
+from ..base import Frame, FrameOffset, check_pixel_filter, render_seed
 from .pixel_shift import pixel_shift_sensor
-from .scenes import BUILTIN_SCENES, builtin_scene
+from .scenes import BUILTIN_SCENES, box_filtered_dict, builtin_scene, load_box_filtered_xml
 from .variant import activate, choose_variant
 
 __all__ = ["MitsubaRenderer", "MAX_LANES"]
@@ -38,6 +38,9 @@ class MitsubaRenderer:
     width alone keeps the scene's aspect ratio; width and height override it (also for
     scenes that fix their film size).
 
+    pixel_filter: "scene" keeps the films' reconstruction filters, "box" replaces them with
+    a box (`base.PIXEL_FILTERS`).
+
     threads: Mitsuba's worker threads for this process (None: all cores). With more than
     one, the order in which threads add samples into the film varies from run to run, so
     renders agree only to float rounding (a few values in a hundred differ in the last
@@ -49,7 +52,9 @@ class MitsubaRenderer:
 
     def __init__(self, scene: str | os.PathLike[str] | dict[str, Any] | Any, *,
                  width: int | None = None, height: int | None = None,
-                 variant: str = "auto", threads: int | None = None) -> None:
+                 variant: str = "auto", threads: int | None = None,
+                 pixel_filter: str = "scene") -> None:
+        self.pixel_filter = check_pixel_filter(pixel_filter)
         # A render thread count is a CPU setting and asks for reproducible renders: `auto`
         # then stays on the CPU (the GPU's order of adding samples into the film is not fixed).
         self.mi, self.choice = activate(choose_variant(variant, gpu=threads is None))
@@ -64,11 +69,11 @@ class MitsubaRenderer:
         if callable(scene):
             scene = scene(mi)
         self.scene_info = self._describe(scene)
+        box = pixel_filter == "box"
         try:
-            if isinstance(scene, dict):
-                self.scene = mi.load_dict(scene)
-            elif str(scene) in BUILTIN_SCENES:
-                self.scene = mi.load_dict(builtin_scene(str(scene), mi))
+            if isinstance(scene, dict) or str(scene) in BUILTIN_SCENES:
+                d = scene if isinstance(scene, dict) else builtin_scene(str(scene), mi)
+                self.scene = mi.load_dict(box_filtered_dict(d) if box else d)
             else:
                 path = Path(scene)
                 if not path.is_file():
@@ -76,7 +81,8 @@ class MitsubaRenderer:
                         f"{scene}: no such scene file, and not a built-in scene "
                         f"({', '.join(BUILTIN_SCENES)})"
                     )
-                self.scene = mi.load_file(str(path))
+                self.scene = (load_box_filtered_xml(mi, path) if box
+                              else mi.load_file(str(path)))
         except RenderError:
             raise
         except Exception as e:
@@ -95,6 +101,7 @@ class MitsubaRenderer:
         self.width, self.height = self._set_size(width, height)
         self.integrator = self.scene.integrator()
         self.scene_info["integrator"] = self.integrator.class_name()
+        self.scene_info["pixel_filter"] = self.sensor.film().rfilter().class_name()
         self.aov = mi.load_dict({"type": "aov", "aovs": _AOVS, "img": self.integrator})
         self._pixel_sensor: Any = None
 

@@ -8,10 +8,15 @@
 
 from __future__ import annotations
 
+import copy
+import xml.etree.ElementTree as ET
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-__all__ = ["BUILTIN_SCENES", "builtin_scene"]
+__all__ = ["BUILTIN_SCENES", "builtin_scene", "box_filtered_dict", "load_box_filtered_xml"]
+
+_BOX = {"type": "box"}
 
 
 def _cornell(mi: Any) -> dict[str, Any]:
@@ -86,3 +91,35 @@ BUILTIN_SCENES: dict[str, Callable[[Any], dict[str, Any]]] = {
 
 def builtin_scene(name: str, mi: Any) -> dict[str, Any]:
     return BUILTIN_SCENES[name](mi)
+
+
+def box_filtered_dict(scene: dict[str, Any]) -> dict[str, Any]:
+    """A copy of a scene dict whose sensors' films have a box reconstruction filter."""
+    out = copy.copy(scene)
+    for key, value in scene.items():
+        if isinstance(value, dict) and isinstance(value.get("film"), dict):
+            out[key] = {**value, "film": {**value["film"], "rfilter": dict(_BOX)}}
+    return out
+
+
+def load_box_filtered_xml(mi: Any, path: Path) -> Any:
+    """Loads a Mitsuba XML scene with a box reconstruction filter in every film. The file's
+    folder is put first on Mitsuba's file resolver while it loads, as `mi.load_file` does,
+    so that its meshes and textures are found; the resolver is restored afterwards."""
+    try:
+        root = ET.parse(path).getroot()
+    except ET.ParseError as e:
+        raise ValueError(f"not valid XML ({e})") from None
+    for film in root.iter("film"):
+        for old in film.findall("rfilter"):
+            film.remove(old)
+        ET.SubElement(film, "rfilter", {"type": "box"})
+    resolver = mi.file_resolver()
+    saved = [resolver[i] for i in range(len(resolver))]
+    resolver.prepend(str(path.resolve().parent))
+    try:
+        return mi.load_string(ET.tostring(root, encoding="unicode"))
+    finally:
+        resolver.clear()
+        for folder in saved:
+            resolver.append(folder)
