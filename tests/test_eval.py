@@ -113,16 +113,19 @@ def test_report_has_crops_at_1_and_4_and_adaptive_against_oidn(study):
     oidn = [r for r in res["rows"] if r["method"] == "oidn" and "flip" in r]
     if not oidn:
         pytest.skip("pyoidn is not installed: no OIDN rows")
-    section = md.split("## Adaptive against OIDN")[1].split("\n## ")[0]
+    section = md.split("## Adaptive against OIDN and NFOR")[1].split("\n## ")[0]
     table = [line for line in section.splitlines() if line.startswith("| cornell") or
              line.startswith("| grille")]
     assert len(table) == len(oidn)
     for r in oidn:
         a = next(q for q in res["rows"] if (q["scene"], q["frames"], q["spp"], q["method"]) ==
                  (r["scene"], r["frames"], r["spp"], "adaptive"))
+        f = next(q for q in res["rows"] if (q["scene"], q["frames"], q["spp"], q["method"]) ==
+                 (r["scene"], r["frames"], r["spp"], "nfor"))
         row = next(line for line in table if line.startswith(f"| {r['scene']} | {r['frames']} | "
                                                              f"{r['spp']} |"))
-        assert row.endswith("| adaptive |" if a["flip"] < r["flip"] else "| oidn |")
+        scores = {"adaptive": a["flip"], "OIDN": r["flip"], "NFOR": f["flip"]}
+        assert row.endswith(f"| {min(scores, key=scores.get)} |")
 
 
 @pytest.mark.render
@@ -130,7 +133,7 @@ def test_rerun_reuses_the_cache(study, tmp_path):
     from shiftstack.evaluation.runner import run_eval
 
     out, res = study
-    cache = out / "cache" / "cornell" / "w96"
+    cache = out / "cache" / "cornell" / "w96-box"
     before = {p: p.stat().st_mtime_ns for p in cache.rglob("*.exr")}
     assert len(before) > 8
     cfg = EvalConfig(name="test", width=96, budgets=[16], frames=[4], reference_spp=1024,

@@ -73,7 +73,7 @@ def test_a_study_with_halves_measures_its_references(halves_study):
     from shiftstack.io.exr import read_rgb
 
     out, res = halves_study
-    cache = out / "cache" / "cornell" / "w16"
+    cache = out / "cache" / "cornell" / "w16-box"
     h1, h2 = (read_rgb(cache / f"reference_K2_hammersley_4spp_half{i}.exr") for i in (1, 2))
     assert not np.array_equal(h1, h2)  # independent seeds
     (ref,) = res["references"]
@@ -142,7 +142,7 @@ def test_a_study_with_sobol_offsets(tmp_path):
                      methods=["average", "shift"], crop=8, folder_scenes=False,
                      offsets="sobol")
     res = run_eval(["cornell"], tmp_path, cfg, progress=False, log=lambda m: None)
-    cache = tmp_path / "cache" / "cornell" / "w16"
+    cache = tmp_path / "cache" / "cornell" / "w16-box"
     assert (cache / "reference_K2_sobol_8spp.exr").is_file()
     stack = shiftstack.load_stack(cache / "K2_N4_sobol")
     assert isinstance(stack.offsets, shiftstack.SobolOffsets)

@@ -10,6 +10,7 @@ import numpy.typing as npt
 
 WEIGHT_MIN: float
 MAX_RADIUS: int
+NFOR_MAX_FEATURES: int
 BAND_ROWS: int
 COLOR_MAX: float
 
@@ -30,6 +31,16 @@ def tonemap(
     image: npt.NDArray[np.float32], operator: str = "srgb", exposure: float = 1.0
 ) -> npt.NDArray[np.float32]: ...
 def average(color: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.float32], int]: ...
+def nfor(
+    color_a: npt.NDArray[np.float32],
+    color_b: npt.NDArray[np.float32],
+    color_var: npt.NDArray[np.float32],
+    feature_a: npt.NDArray[np.float32],
+    feature_b: npt.NDArray[np.float32],
+    feature_var: npt.NDArray[np.float32],
+    *,
+    threads: int = 0,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
 def denoise(
     color: npt.NDArray[np.float32],
     albedo: npt.NDArray[np.float32],

@@ -24,6 +24,8 @@ sys.path.insert(0, str(ROOT / "python"))
 
 from shiftstack.core import metrics  # noqa: E402
 from shiftstack.core.images import tonemap  # noqa: E402
+from shiftstack.evaluation.config import EvalConfig  # noqa: E402
+from shiftstack.evaluation.runner import cache_folder  # noqa: E402
 from shiftstack.io.exr import read_channels  # noqa: E402
 from shiftstack.io.stackdir import load_stack  # noqa: E402
 
@@ -86,6 +88,8 @@ def main() -> int:
     ap.add_argument("--budget", type=int, default=64)
     ap.add_argument("--frames", type=int, nargs="+", default=[16, 4])
     ap.add_argument("--width", type=int, default=256)
+    ap.add_argument("--pixel-filter", choices=("box", "scene"), default="box",
+                    help="the study's pixel filter (its cache folder; default: %(default)s)")
     ap.add_argument("--only", nargs="+", metavar="TEXT",
                     help="run only the variants whose name contains one of these; the rows "
                          "of the others are kept from an earlier DIR/ablation.json")
@@ -102,7 +106,8 @@ def main() -> int:
     rows = []
     for scene in sorted(p.name for p in cache.iterdir() if p.is_dir()):
         for k in args.frames:
-            d = cache / scene / f"w{args.width}"
+            d = cache / scene / cache_folder(EvalConfig(width=args.width,
+                                                        pixel_filter=args.pixel_filter))
             stack_dir = d / f"K{k}_N{args.budget}_hammersley"
             refs = sorted(d.glob(f"reference_K{k}_hammersley_*spp.exr"))
             if not (stack_dir / "stack.json").is_file() or not refs:

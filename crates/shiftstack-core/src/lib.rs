@@ -7,6 +7,7 @@
 
 mod error;
 mod kernels;
+mod nfor;
 pub mod offsets;
 mod params;
 mod pipeline;
@@ -18,6 +19,7 @@ pub use error::{Error, Result};
 pub use kernels::adaptive::AdaptiveParams;
 pub use kernels::features::{depth_max, depth_scale, COLOR_MAX};
 pub use kernels::WEIGHT_MIN;
+pub use nfor::{nfor, Nfor, NforInput, MAX_FEATURES};
 pub use offsets::Offsets;
 pub use params::{ColorSpace, FilterParams, Mode, MAX_RADIUS};
 pub use pipeline::bands::BAND_ROWS;

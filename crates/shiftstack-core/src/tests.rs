@@ -5,10 +5,10 @@ use crate::pipeline::{bands, reconstruct, tiles};
 use crate::*;
 
 /// A tiny deterministic generator, so tests need no extra crate.
-struct Rng(u64);
+pub(crate) struct Rng(pub(crate) u64);
 
 impl Rng {
-    fn next(&mut self) -> f32 {
+    pub(crate) fn next(&mut self) -> f32 {
         self.0 ^= self.0 << 13;
         self.0 ^= self.0 >> 7;
         self.0 ^= self.0 << 17;

@@ -365,6 +365,64 @@ fn kernels() -> (Vec<&'static str>, &'static str) {
     (names, core::Isa::best().name())
 }
 
+type Image3<'py> = Bound<'py, numpy::PyArray3<f32>>;
+
+/// nfor(color_a, color_b, color_var, feature_a, feature_b, feature_var, *, threads=0)
+/// -> (float32 (H, W, 3) colour, float32 (H, W, 3) selection): NFOR (Bitterli et al.
+/// 2016) of two half buffers, and per pixel and channel the bandwidth its error estimates
+/// chose (0: k = 0.5, 1: k = 1) before smoothing. Colour arrays are C-contiguous float32
+/// (H, W, 3), feature arrays (H, W, F); the variances are of the full buffer's mean.
+#[pyfunction]
+#[pyo3(signature = (color_a, color_b, color_var, feature_a, feature_b, feature_var, *, threads = 0))]
+#[allow(clippy::too_many_arguments)]
+fn nfor<'py>(
+    py: Python<'py>,
+    color_a: PyReadonlyArray3<'py, f32>,
+    color_b: PyReadonlyArray3<'py, f32>,
+    color_var: PyReadonlyArray3<'py, f32>,
+    feature_a: PyReadonlyArray3<'py, f32>,
+    feature_b: PyReadonlyArray3<'py, f32>,
+    feature_var: PyReadonlyArray3<'py, f32>,
+    threads: usize,
+) -> PyResult<(Image3<'py>, Image3<'py>)> {
+    let shape = color_a.shape();
+    let (h, w) = (shape[0], shape[1]);
+    let features = feature_a.shape()[2];
+    for (name, a) in [("color_b", &color_b), ("color_var", &color_var)] {
+        if a.shape() != shape {
+            return Err(PyValueError::new_err(format!(
+                "{name} has shape {:?}, color_a {:?}",
+                a.shape(),
+                shape
+            )));
+        }
+    }
+    for (name, a) in [("feature_a", &feature_a), ("feature_b", &feature_b), ("feature_var", &feature_var)] {
+        if a.shape()[..2] != shape[..2] || a.shape()[2] != features {
+            return Err(PyValueError::new_err(format!(
+                "{name} has shape {:?}, expected ({h}, {w}, {features})",
+                a.shape()
+            )));
+        }
+    }
+    let input = core::NforInput {
+        width: w,
+        height: h,
+        color_a: slice("color_a", &color_a)?,
+        color_b: slice("color_b", &color_b)?,
+        color_var: slice("color_var", &color_var)?,
+        features,
+        feature_a: slice("feature_a", &feature_a)?,
+        feature_b: slice("feature_b", &feature_b)?,
+        feature_var: slice("feature_var", &feature_var)?,
+    };
+    let out = py.detach(|| core::nfor(&input, &core::Exec::with_threads(threads))).map_err(value_error)?;
+    Ok((
+        PyArray1::from_vec(py, out.color).reshape([h, w, 3])?,
+        PyArray1::from_vec(py, out.selection).reshape([h, w, 3])?,
+    ))
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Progress>()?;
@@ -374,6 +432,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(tonemap, m)?)?;
     m.add_function(wrap_pyfunction!(average, m)?)?;
     m.add_function(wrap_pyfunction!(denoise, m)?)?;
+    m.add_function(wrap_pyfunction!(nfor, m)?)?;
     m.add_function(wrap_pyfunction!(kernels, m)?)?;
     m.add_function(wrap_pyfunction!(clock_hz, m)?)?;
     m.add_function(wrap_pyfunction!(depth_max, m)?)?;
@@ -385,5 +444,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("COLOR_MAX", core::COLOR_MAX)?;
     m.add("WEIGHT_MIN", core::WEIGHT_MIN)?;
     m.add("MAX_RADIUS", core::MAX_RADIUS)?;
+    m.add("NFOR_MAX_FEATURES", core::MAX_FEATURES)?;
     Ok(())
 }

@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from ..render.base import PIXEL_FILTERS
 from ..render.mitsuba.variant import cuda_devices
 
 __all__ = ["EvalConfig", "PRESETS", "SCENES_ENV", "load_config", "default_scenes",
@@ -22,7 +23,7 @@ DEFAULT_SCENE_FOLDER = "scenes"
 
 #: Every method the harness knows, in report order.
 ALL_METHODS = ("average", "adaptive", "shift", "shift-hdr", "noshift", "bilateral-1", "oidn",
-               "oidn-color", "nlmeans", "surface-blur")
+               "oidn-color", "nfor", "nlmeans", "surface-blur")
 
 
 @dataclass
@@ -49,6 +50,10 @@ class EvalConfig:
     #: The shifted stacks' offsets and their references': "hammersley" (a camera shift per
     #: frame) or "sobol" (per pixel; docs/offsets.md).
     offsets: str = "hammersley"
+    #: Every render's pixel filter: "box" (each sample in its own pixel: uncorrelated pixel
+    #: noise, as OIDN expects) or "scene" (the scenes' own; Mitsuba's tent and Gaussian
+    #: splat samples into neighbouring pixels, docs/evaluation.md "Fairness to OIDN").
+    pixel_filter: str = "box"
 
     def validate(self) -> None:
         for n in self.budgets:
@@ -63,6 +68,9 @@ class EvalConfig:
             raise ValueError(f"width must be at least 8, got {self.width}")
         if self.offsets not in ("hammersley", "sobol"):
             raise ValueError(f"offsets must be hammersley or sobol, got {self.offsets!r}")
+        if self.pixel_filter not in PIXEL_FILTERS:
+            raise ValueError(f"pixel_filter must be one of {', '.join(PIXEL_FILTERS)}, got "
+                             f"{self.pixel_filter!r}")
         if self.reference_halves and self.reference_spp % 2:
             raise ValueError(f"reference_spp = {self.reference_spp} cannot be split into two "
                              "equal halves (reference_halves)")

@@ -18,6 +18,7 @@ import numpy as np
 
 from ..core.denoise import denoise
 from ..core.images import tonemap
+from ..core.nfor import nfor
 from ..core.stack import Stack
 
 __all__ = ["Inputs", "Output", "Skipped", "METHODS", "run_method", "surface_blur",
@@ -166,6 +167,18 @@ def _oidn(with_aux: bool) -> Callable[[Inputs], Output | Skipped]:
     return method
 
 
+def _nfor(inp: Inputs) -> Output | Skipped:
+    s = inp.shifted
+    if s.frames < 2 or s.frames % 2:
+        return Skipped(f"NFOR makes two halves of the frames; K = {s.frames} is not even")
+
+    def run():
+        out = nfor(s)
+        return tonemap(out), out
+    return _timed(run, _spp(s), note="Bitterli et al. 2016; halves of the even and odd "
+                                     "frames, normal + albedo + depth")
+
+
 #: Non-local means parameters (Buades et al., scikit-image's fast mode): patch 5x5,
 #: search 13x13, h = 0.8 sigma, sigma estimated per image (wavelet MAD).
 NLMEANS = {"patch_size": 5, "patch_distance": 6, "h_factor": 0.8}
@@ -230,6 +243,7 @@ METHODS: dict[str, Callable[[Inputs], Output | Skipped]] = {
     "bilateral-1": _bilateral_1,
     "oidn": _oidn(True),
     "oidn-color": _oidn(False),
+    "nfor": _nfor,
     "nlmeans": _nlmeans,
     "surface-blur": _surface_blur,
 }

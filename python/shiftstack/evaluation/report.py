@@ -77,27 +77,40 @@ def _crops(out: Path, panel: dict[str, Any]) -> dict[str, dict[int, str]]:
     return crops
 
 
+#: The peers of mode adaptive in its table: OIDN (high, HDR, albedo + normal) and NFOR.
+PEERS = (("oidn", "OIDN"), ("nfor", "NFOR"))
+
+
 def _against_oidn_md(results: dict[str, Any]) -> list[str]:
-    """Mode adaptive against OIDN (high, HDR, albedo + normal) per scene, K and budget."""
+    """Mode adaptive against OIDN and NFOR per scene, K and budget: FLIP and relMSE of
+    each, and which has the lowest FLIP."""
     by = {(r["scene"], r["frames"], r["spp"], r["method"]): r for r in results["rows"]
           if "flip" in r}
     keys = sorted({(r["scene"], r["frames"], r["spp"]) for r in results["rows"]})
     lines = []
     for scene, k, n in keys:
-        a, o = by.get((scene, k, n, "adaptive")), by.get((scene, k, n, "oidn"))
-        if a is None or o is None:
+        a = by.get((scene, k, n, "adaptive"))
+        peers = [(label, by.get((scene, k, n, m))) for m, label in PEERS]
+        if a is None or all(p is None for _, p in peers):
             continue
-        wins = "adaptive" if a["flip"] < o["flip"] else "oidn" if o["flip"] < a["flip"] else "tie"
+        cells = [a] + [p for _, p in peers]
+        flips = [_fmt(c["flip"], "flip") if c else "-" for c in cells]
+        relmses = [_fmt(c["relmse"], "relmse") if c else "-" for c in cells]
+        scored = [("adaptive", a["flip"])] + [(label, p["flip"]) for label, p in peers if p]
+        best = min(v for _, v in scored)
+        lowest = " and ".join(name for name, v in scored if v == best)
         mark = " (reference too noisy)" if a.get("reference_too_noisy") else ""
-        lines.append(f"| {scene}{mark} | {k} | {n} | {_fmt(a['flip'], 'flip')} | "
-                     f"{_fmt(o['flip'], 'flip')} | {_fmt(a['relmse'], 'relmse')} | "
-                     f"{_fmt(o['relmse'], 'relmse')} | {wins} |")
+        lines.append(f"| {scene}{mark} | {k} | {n} | " + " | ".join(flips) + " | "
+                     + " | ".join(relmses) + f" | {lowest} |")
     if not lines:
         return []
-    return ["## Adaptive against OIDN", "",
-            "| scene | K | N | adaptive FLIP | OIDN FLIP | adaptive relMSE | OIDN relMSE | lower FLIP |",
-            "|---|---|---|---|---|---|---|---|", *lines, "",
-            "NFOR is not among the methods yet.", ""]
+    head = " | ".join(["adaptive"] + [label for _, label in PEERS])
+    return ["## Adaptive against OIDN and NFOR", "",
+            "FLIP (" + head + "), relMSE (" + head + "), and the lowest FLIP.", "",
+            "| scene | K | N | " + " | ".join(f"{x} FLIP" for x in ["adaptive"] + [lb for _, lb in PEERS])
+            + " | " + " | ".join(f"{x} relMSE" for x in ["adaptive"] + [lb for _, lb in PEERS])
+            + " | lowest FLIP |",
+            "|" + "---|" * (4 + 2 * (1 + len(PEERS))), *lines, ""]
 
 
 def _convergence_plots(out: Path, results: dict[str, Any]) -> dict[str, str]:
@@ -280,7 +293,7 @@ def write_report(out: Path, results: dict[str, Any]) -> None:
     body = [f"<h1>shiftstack evaluation ({html.escape(cfg['name'])})</h1>",
             f"<p>{html.escape(md[2])}</p>", f"<p>Total time {results['seconds']:.0f} s.</p>"]
     if vs_oidn:
-        body.append("<h2>Adaptive against OIDN</h2><pre>"
+        body.append("<h2>Adaptive against OIDN and NFOR</h2><pre>"
                     + html.escape("\n".join(vs_oidn[2:])) + "</pre>")
     if refs_md:
         body.append("<h2>References and time</h2><pre>"

@@ -145,6 +145,12 @@ def reference_too_noisy(flip_halves: float, best_flip: float) -> bool:
     return math.isfinite(best_flip) and flip_halves > NOISY_REFERENCE_SHARE * best_flip
 
 
+def cache_folder(cfg: EvalConfig) -> str:
+    """A scene's cache folder for the config's size and pixel filter (its stacks and
+    references are named by K, N, spp and offsets inside it)."""
+    return f"w{cfg.width}" + ("" if cfg.pixel_filter == "scene" else f"-{cfg.pixel_filter}")
+
+
 def _reference(scene: str, cache: Path, cfg: EvalConfig, k: int, progress: bool,
                log: Any) -> tuple[Reference, dict[str, Any]]:
     """Renders (or finds in the cache) the reference of K = k: one image, or two halves
@@ -159,7 +165,8 @@ def _reference(scene: str, cache: Path, cfg: EvalConfig, k: int, progress: bool,
         log(f"[{scene_id(scene)}] reference{'' if halves == 1 else f' half {h + 1}'}: "
             f"{spp} spp over K = {k} {cfg.offsets} offsets")
         render_reference(scene, path, frames=k, spp=spp, offsets=cfg.offsets, width=cfg.width,
-                         seed=cfg.seed + 1000 * (h + 1), variant=cfg.variant, progress=progress)
+                         seed=cfg.seed + 1000 * (h + 1), variant=cfg.variant, progress=progress,
+                         pixel_filter=cfg.pixel_filter)
         t = reference_timing(path)
         timing[f"half{h + 1}" if halves == 2 else "reference"] = (
             json.loads(t.read_text()).get("seconds") if t.is_file() else None)
@@ -182,7 +189,7 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
     references: list[dict[str, Any]] = []
     for scene in scenes:
         sid = scene_id(scene)
-        cache = out / "cache" / sid / f"w{cfg.width}"
+        cache = out / "cache" / sid / cache_folder(cfg)
         for k in cfg.frames:
             t = time.perf_counter()
             ref, ref_timing = _reference(scene, cache, cfg, k, progress, log)
@@ -201,7 +208,7 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
                     d = cache / f"K{k}_N{n}_{offsets}"
                     render_stack(scene, d, frames=k, spp=n // k, offsets=offsets, width=cfg.width,
                                  seed=cfg.seed, variant=cfg.variant, progress=progress,
-                                 log=lambda m: None)
+                                 log=lambda m: None, pixel_filter=cfg.pixel_filter)
                     dirs[offsets] = d
                 inp = Inputs(load_stack(dirs[cfg.offsets]), load_stack(dirs["none"]), cfg.radius)
                 render_s = {o: _render_seconds(d) for o, d in dirs.items()}

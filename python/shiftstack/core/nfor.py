@@ -1,0 +1,69 @@
+"""NFOR (Bitterli et al. 2016) on a stack: the classical comparison method of the evaluation.
+
+NFOR denoises one image from two independent half buffers of its samples, with the
+variance of the colour and of each feature. A stack gives both at no cost: half A is the
+mean of the even frames, half B of the odd ones, and the variance of the mean is the
+frames' sample variance over K. The Rust core runs the filter (docs/evaluation.md, "NFOR").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import _core
+from .stack import Stack
+
+__all__ = ["NforHalves", "nfor", "nfor_halves"]
+
+
+@dataclass
+class NforHalves:
+    """NFOR's input: (H, W, 3) colour halves and variance, (H, W, 7) feature halves
+    (normal, albedo, depth) and variance, float32."""
+
+    color_a: np.ndarray
+    color_b: np.ndarray
+    color_var: np.ndarray
+    feature_a: np.ndarray
+    feature_b: np.ndarray
+    feature_var: np.ndarray
+
+
+def _features(stack: Stack) -> np.ndarray:
+    """(K, H, W, 7): normal, albedo and depth; a miss (depth 0 or not finite) lies at twice
+    the farthest hit, so that it differs from every surface; non-finite values count as 0."""
+    depth = np.asarray(stack.depth, np.float64)
+    hit = np.isfinite(depth) & (depth > 0)
+    far = 2.0 * float(depth[hit].max()) if hit.any() else 1.0
+    depth = np.where(hit, depth, far)[..., None]
+    feats = np.concatenate([stack.normal, stack.albedo, depth], axis=-1)
+    return np.nan_to_num(feats, nan=0.0, posinf=0.0, neginf=0.0)
+
+
+def _halves(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    v = np.asarray(values, np.float64)
+    k = v.shape[0]
+    var = v.var(axis=0, ddof=1) / k
+    return (v[0::2].mean(axis=0).astype(np.float32), v[1::2].mean(axis=0).astype(np.float32),
+            var.astype(np.float32))
+
+
+def nfor_halves(stack: Stack) -> NforHalves:
+    """The two halves of `stack` (an even number of frames, at least 2)."""
+    if stack.frames < 2 or stack.frames % 2:
+        raise ValueError(f"NFOR needs an even number of frames, at least 2, to make two "
+                         f"halves; the stack has {stack.frames}")
+    color = np.nan_to_num(stack.color, nan=0.0, posinf=0.0, neginf=0.0)
+    ca, cb, cv = _halves(color)
+    fa, fb, fv = _halves(_features(stack))
+    return NforHalves(ca, cb, cv, fa, fb, fv)
+
+
+def nfor(stack: Stack, *, threads: int = 0) -> np.ndarray:
+    """The NFOR-denoised HDR image, (H, W, 3) float32."""
+    h = nfor_halves(stack)
+    color, _ = _core.nfor(h.color_a, h.color_b, h.color_var, h.feature_a, h.feature_b,
+                          h.feature_var, threads=threads)
+    return color
