@@ -13,7 +13,7 @@ WHEEL_TARGET ?= target/wheel
 DEMO_SCENE ?= grille
 export VIRTUAL_ENV := $(abspath $(VENV))
 
-.PHONY: all venv build demo test test-rust test-python lint wheel blender-extension bench bench-ooc bench-rust llvm browser cycles clean help
+.PHONY: all venv build demo test test-rust test-python lint wheel blender-extension bench bench-ooc bench-rust llvm browser cycles gpu-drivers clean help
 
 all: demo
 
@@ -51,8 +51,12 @@ demo: build
 	@echo "wrote $(OUT)/noisy.png (plain average), $(OUT)/denoised.png and .exr (mode adaptive)," \
 		"$(OUT)/denoised-shift.png and .exr (the paper's filter)"
 
-test-rust:
+# The GPU tests run on Mesa's lavapipe (a Vulkan driver on the CPU) where it is installed,
+# and must then find it (SHIFTSTACK_GPU_TESTS=require); elsewhere they say why they skip.
+test-rust: gpu-drivers
 	cargo test -p shiftstack-core --release --quiet
+	$(if $(wildcard /usr/share/vulkan/icd.d/lvp_icd*.json),SHIFTSTACK_GPU_TESTS=require WGPU_BACKEND=vulkan) \
+		cargo test -p shiftstack-gpu --release --quiet
 
 test-python: build browser cycles
 	$(PY) -m pytest -q
@@ -110,6 +114,15 @@ $(BPY_VENV)/.deps:
 		python3.11 -m venv $(BPY_VENV) && $(BPY_VENV)/bin/python -m pip install --quiet bpy==5.0.1 \
 		&& touch $@ || echo "note: bpy could not be installed: the Cycles tests will be skipped"; \
 	else echo "note: no python3.11 for bpy: the Cycles tests will be skipped"; fi
+
+# Mesa's Vulkan drivers (lavapipe) and the Vulkan loader, for the GPU tests on machines
+# without a graphics card; skipped (the tests then say why) where apt-get cannot run.
+gpu-drivers:
+	@if [ -n "$$(ls /usr/share/vulkan/icd.d/lvp_icd*.json 2>/dev/null)" ] && ldconfig -p | grep -q libvulkan.so.1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		echo "installing Debian's mesa-vulkan-drivers and libvulkan1 for the GPU tests"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null; \
+	else echo "note: no lavapipe and no apt-get as root: the GPU tests will be skipped"; fi
 
 # Debian's Chromium and its driver, for the viewer's browser test; skipped (the test then
 # says why) where they are missing and apt-get cannot run.

@@ -31,5 +31,16 @@ pub use util::clock::measured_clock_hz;
 pub use util::exec::{Exec, Progress};
 pub use util::simd::{Isa, KernelPath};
 
+/// Mode adaptive in its three steps (prepare the planes, the window sums, choose), and the
+/// planes' layout: what a kernel on another device (`shiftstack-gpu`) needs to compute the
+/// window sums itself. [`denoise`] runs all three on the CPU.
+pub mod adaptive {
+    pub use crate::kernels::adaptive::{
+        adaptive_finish as finish, adaptive_prepare as prepare, adaptive_sums as sums, AdaptiveOut,
+        AdaptivePlanes, CANDIDATES, COLOUR_VAR_EPS, DIST_MAX, PLANES, PLANE_E, PLANE_FEAT, PLANE_FV,
+        PLANE_INV, PLANE_VE, SUM_PLANES,
+    };
+}
+
 #[cfg(test)]
 mod tests;

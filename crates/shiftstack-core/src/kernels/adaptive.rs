@@ -598,6 +598,67 @@ fn band_sums_isa(
 /// Rows of a band: a thread-pool task.
 const ADAPTIVE_BAND: usize = 16;
 
+/// The prepared planes of mode adaptive for a strip (per pixel means, variances,
+/// demodulation and feature normalisers), and the rows whose window sums the choice needs:
+/// what a kernel on another device reads. Layout: `data()[((y - first_row) * PLANES + plane)
+/// * stride + pad + x]` for image row y and column x (padding replicates the row's edges).
+pub struct AdaptivePlanes {
+    pr: Prepared,
+    out: Range<usize>,
+    region: Range<usize>,
+    image_height: usize,
+    frames: usize,
+    nonfinite: usize,
+    nonfinite_aux: usize,
+}
+
+/// Planes per row of [`AdaptivePlanes`].
+pub const PLANES: usize = NPL;
+/// Window sums per pixel: for candidates 0..3, the weighted sum of e (RGB) and of the
+/// weights; row-major by region row, then sum, then column.
+pub const SUM_PLANES: usize = SUMS;
+/// First plane of the demodulated colour (3), its variance (3), and of the features,
+/// their variances and normalisers, for a kernel written elsewhere.
+pub const PLANE_E: usize = E;
+pub const PLANE_VE: usize = VE;
+pub const PLANE_FEAT: usize = FEAT;
+pub const PLANE_FV: usize = FV;
+pub const PLANE_INV: usize = INV;
+/// Colour distances below this variance sum use it instead; distances are clamped here
+/// before exp.
+pub const COLOUR_VAR_EPS: f32 = VAR_EPS;
+pub const DIST_MAX: f32 = MAX_DIST;
+
+impl AdaptivePlanes {
+    pub fn data(&self) -> &[f32] {
+        &self.pr.data
+    }
+    pub fn stride(&self) -> usize {
+        self.pr.stride()
+    }
+    pub fn pad(&self) -> usize {
+        self.pr.pad
+    }
+    pub fn first_row(&self) -> usize {
+        self.pr.first_row
+    }
+    pub fn width(&self) -> usize {
+        self.pr.width
+    }
+    pub fn image_height(&self) -> usize {
+        self.image_height
+    }
+    /// Image rows whose window sums [`adaptive_finish`] needs (the output rows and the
+    /// choice's window around them); empty with fewer than two frames.
+    pub fn region(&self) -> Range<usize> {
+        if self.frames < 2 {
+            self.out.start..self.out.start
+        } else {
+            self.region.clone()
+        }
+    }
+}
+
 /// Mode `adaptive` on image rows `out` of a stack (strip); the strip must hold `out` and
 /// [`AdaptiveParams::halo`] rows either side (clipped to the image).
 pub fn adaptive_rows(
@@ -609,14 +670,75 @@ pub fn adaptive_rows(
     out: Range<usize>,
     exec: &Exec,
 ) -> Result<AdaptiveOut> {
+    let planes = adaptive_prepare(stack, p, z_max, depth_scale, out, exec)?;
+    let sums = adaptive_sums(&planes, p, exec)?;
+    adaptive_finish(&planes, p, tonemap, &sums, exec)
+}
+
+/// The planes of rows `out` of a strip (the first step of [`adaptive_rows`]).
+pub fn adaptive_prepare(
+    stack: &StackView,
+    p: &AdaptiveParams,
+    z_max: f32,
+    depth_scale: f32,
+    out: Range<usize>,
+    exec: &Exec,
+) -> Result<AdaptivePlanes> {
     p.validate()?;
     check_strip(stack, &out, p.halo(), depth_scale, "mode adaptive on")?;
-    let (h, w) = (stack.image_height, stack.width);
+    let h = stack.image_height;
     let (pr, nonfinite, nonfinite_aux) = prepare(stack, p, z_max, depth_scale, &out, exec)?;
+    let region = out.start.saturating_sub(p.select_radius)..(out.end + p.select_radius).min(h);
+    Ok(AdaptivePlanes { pr, out, region, image_height: h, frames: stack.frames, nonfinite, nonfinite_aux })
+}
+
+/// The window sums of the planes' region on the CPU (the second step; a GPU kernel
+/// computes the same).
+pub fn adaptive_sums(planes: &AdaptivePlanes, p: &AdaptiveParams, exec: &Exec) -> Result<Vec<f32>> {
+    let region = planes.region();
+    let (w, h) = (planes.width(), planes.image_height);
+    let mut sums = vec![0.0_f32; region.len() * SUMS * w];
+    if region.is_empty() {
+        return Ok(sums);
+    }
+    let isa = match exec.kernel_path() {
+        crate::util::simd::KernelPath::Fast(isa) => isa,
+        crate::util::simd::KernelPath::Reference => Isa::Baseline,
+    };
+    let bands: Vec<Range<usize>> =
+        region.clone().step_by(ADAPTIVE_BAND).map(|y| y..(y + ADAPTIVE_BAND).min(region.end)).collect();
+    let tasks: Vec<&mut [f32]> = sums.chunks_mut(ADAPTIVE_BAND * SUMS * w).collect();
+    exec.start(region.len());
+    exec.for_each_task(tasks, BandScratch::new, |sc, b, chunk| {
+        band_sums_isa(isa, &planes.pr, p, h, bands[b].clone(), sc, chunk);
+        bands[b].clone().for_each(|_| exec.step());
+    })?;
+    Ok(sums)
+}
+
+/// The per-pixel choice and the result from the window sums (the last step): `sums` as
+/// [`adaptive_sums`] makes them, for the planes' region.
+pub fn adaptive_finish(
+    planes: &AdaptivePlanes,
+    p: &AdaptiveParams,
+    tonemap: &Tonemap,
+    sums: &[f32],
+    exec: &Exec,
+) -> Result<AdaptiveOut> {
+    let (pr, out, w) = (&planes.pr, planes.out.clone(), planes.width());
+    let region = planes.region();
+    if sums.len() != region.len() * SUMS * w {
+        return Err(crate::error::Error::BufferSize {
+            buffer: "sums",
+            actual: sums.len(),
+            expected: region.len() * SUMS * w,
+            shape: format!("{} x {SUMS} x {w}", region.len()),
+        });
+    }
     let pixels = out.len() * w;
     let mut hdr = vec![0.0_f32; pixels * 3];
     let mut choice = vec![CANDIDATES as u8 - 1; pixels];
-    if stack.frames < 2 {
+    if planes.frames < 2 {
         // No spread to measure the noise by: the average is the answer.
         for (i, y) in out.clone().enumerate() {
             for ch in 0..3 {
@@ -627,25 +749,11 @@ pub fn adaptive_rows(
             }
         }
     } else {
-        let region = out.start.saturating_sub(p.select_radius)..(out.end + p.select_radius).min(h);
-        let mut sums = vec![0.0_f32; region.len() * SUMS * w];
-        let isa = match exec.kernel_path() {
-            crate::util::simd::KernelPath::Fast(isa) => isa,
-            crate::util::simd::KernelPath::Reference => Isa::Baseline,
-        };
-        let bands: Vec<Range<usize>> =
-            region.clone().step_by(ADAPTIVE_BAND).map(|y| y..(y + ADAPTIVE_BAND).min(region.end)).collect();
-        let tasks: Vec<&mut [f32]> = sums.chunks_mut(ADAPTIVE_BAND * SUMS * w).collect();
-        exec.start(region.len());
-        exec.for_each_task(tasks, BandScratch::new, |sc, b, chunk| {
-            band_sums_isa(isa, &pr, p, h, bands[b].clone(), sc, chunk);
-            bands[b].clone().for_each(|_| exec.step());
-        })?;
-        select(&pr, p, &region, &out, &sums, &mut hdr, &mut choice, exec)?;
+        select(pr, p, &region, &out, sums, &mut hdr, &mut choice, exec)?;
     }
     let mut ldr = vec![0.0_f32; hdr.len()];
     tonemap.map_slice(&hdr, &mut ldr);
-    Ok(AdaptiveOut { hdr, ldr, choice, nonfinite, nonfinite_aux })
+    Ok(AdaptiveOut { hdr, ldr, choice, nonfinite: planes.nonfinite, nonfinite_aux: planes.nonfinite_aux })
 }
 
 /// Candidates and their smoothed relative SURE over `region`; the least of them per pixel

@@ -1,0 +1,127 @@
+//! Finding an adapter and opening a device on it.
+
+use crate::{GpuError, Result};
+
+/// What kind of adapter a device runs on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AdapterKind {
+    /// A graphics card (discrete, integrated or virtual).
+    Hardware,
+    /// A driver that runs on the CPU (Mesa's lavapipe, SwiftShader, WARP).
+    Software,
+}
+
+/// The adapter a [`Gpu`] runs on.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GpuInfo {
+    pub name: String,
+    pub backend: String,
+    pub driver: String,
+    pub kind: AdapterKind,
+}
+
+impl GpuInfo {
+    fn of(info: &wgpu::AdapterInfo) -> Self {
+        let kind = if info.device_type == wgpu::DeviceType::Cpu {
+            AdapterKind::Software
+        } else {
+            AdapterKind::Hardware
+        };
+        Self {
+            name: info.name.clone(),
+            backend: format!("{:?}", info.backend).to_lowercase(),
+            driver: format!("{} {}", info.driver, info.driver_info).trim().to_string(),
+            kind,
+        }
+    }
+}
+
+fn instance() -> wgpu::Instance {
+    // WGPU_BACKEND (vulkan, metal, dx12, gl) narrows the backends, as wgpu documents.
+    wgpu::Instance::new(&wgpu::InstanceDescriptor::from_env_or_default())
+}
+
+/// Every adapter wgpu sees, best first (hardware before software).
+pub fn adapters() -> Vec<GpuInfo> {
+    let mut found: Vec<(u8, GpuInfo)> =
+        instance().enumerate_adapters(wgpu::Backends::all()).iter().map(|a| rank(&a.get_info())).collect();
+    found.sort_by_key(|(r, _)| *r);
+    found.into_iter().map(|(_, i)| i).collect()
+}
+
+fn rank(info: &wgpu::AdapterInfo) -> (u8, GpuInfo) {
+    let r = match info.device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    };
+    (r, GpuInfo::of(info))
+}
+
+/// A device and queue on one adapter, with the kernels compiled.
+pub struct Gpu {
+    pub(crate) device: wgpu::Device,
+    pub(crate) queue: wgpu::Queue,
+    pub(crate) limits: wgpu::Limits,
+    pub(crate) sums: wgpu::ComputePipeline,
+    info: GpuInfo,
+}
+
+impl Gpu {
+    /// Opens the best adapter: a graphics card, or with `allow_software` a driver that
+    /// runs on the CPU where no card is found (what the tests use).
+    pub fn new(allow_software: bool) -> Result<Self> {
+        let inst = instance();
+        let mut all: Vec<(u8, wgpu::Adapter)> = inst
+            .enumerate_adapters(wgpu::Backends::all())
+            .into_iter()
+            .map(|a| (rank(&a.get_info()).0, a))
+            .collect();
+        all.sort_by_key(|(r, _)| *r);
+        let seen: Vec<String> = all.iter().map(|(_, a)| a.get_info().name).collect();
+        let adapter = all
+            .into_iter()
+            .map(|(_, a)| a)
+            .find(|a| allow_software || a.get_info().device_type != wgpu::DeviceType::Cpu)
+            .ok_or_else(|| {
+                GpuError::NoAdapter(if seen.is_empty() {
+                    "wgpu finds none (no Vulkan, Metal or DirectX 12 driver)".to_string()
+                } else {
+                    format!("only software adapters ({}), which were not allowed", seen.join(", "))
+                })
+            })?;
+        let info = GpuInfo::of(&adapter.get_info());
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("shiftstack"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits.clone(),
+            ..Default::default()
+        }))
+        .map_err(|e| GpuError::Device(format!("{}: {e}", info.name)))?;
+        // Validation errors come back here, not through wgpu's default handler (a panic).
+        device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("adaptive_sums"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("shaders/adaptive_sums.wgsl").into()),
+        });
+        let sums = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some("adaptive_sums"),
+            layout: None,
+            module: &module,
+            entry_point: Some("main"),
+            compilation_options: Default::default(),
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(device.pop_error_scope()) {
+            return Err(GpuError::Device(format!("{}: the kernels do not compile: {e}", info.name)));
+        }
+        Ok(Self { device, queue, limits, sums, info })
+    }
+
+    pub fn info(&self) -> &GpuInfo {
+        &self.info
+    }
+}

@@ -1,0 +1,33 @@
+//! shiftstack-gpu: the filters' heavy loops as wgpu compute shaders (WGSL), run on a
+//! graphics card through Vulkan, Metal or DirectX 12, or on the CPU through a software
+//! Vulkan driver (Mesa's lavapipe) for testing. The CPU core (`shiftstack-core`) stays the
+//! reference: every kernel here is compared with it (docs/gpu.md).
+//!
+//! Mode adaptive: the core prepares the planes and makes the per-pixel choice; the card
+//! computes the window sums in between, which is where the time goes (225 offsets, three
+//! candidates, a 3x3 patch per offset).
+
+mod device;
+mod sums;
+
+pub use device::{adapters, AdapterKind, Gpu, GpuInfo};
+pub use sums::denoise_adaptive;
+
+/// Why the GPU path was refused or failed.
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    /// No adapter of the kinds asked for (a real GPU, or a software one where allowed).
+    #[error("no GPU adapter: {0}")]
+    NoAdapter(String),
+    /// The adapter would not give a device, or the device was lost.
+    #[error("GPU device error: {0}")]
+    Device(String),
+    /// A buffer is larger than the device allows (denoise in strips).
+    #[error("{what} needs {bytes} bytes on the GPU, more than its limit of {limit}")]
+    TooLarge { what: &'static str, bytes: u64, limit: u64 },
+    /// What the CPU core refused (shapes, parameters).
+    #[error(transparent)]
+    Core(#[from] shiftstack_core::Error),
+}
+
+pub type Result<T> = std::result::Result<T, GpuError>;

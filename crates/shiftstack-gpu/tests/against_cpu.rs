@@ -1,0 +1,161 @@
+//! The GPU's mode adaptive against the CPU core's, on synthetic stacks with edges, misses,
+//! a firefly and non-finite samples, at K = 1, 4 and 16 and sizes that cut the window at
+//! every border. Tolerance: window sums within 1e-4 of their size (relative), the same
+//! per-pixel candidate on at least 99% of pixels, and the result within 1e-4 (relative,
+//! floor 1e-6) wherever the candidate is the same.
+//!
+//! The tests need an adapter: a graphics card, or Mesa's lavapipe (`make gpu-drivers`).
+//! Where wgpu finds none they say so and pass, unless SHIFTSTACK_GPU_TESTS=require (as
+//! `make test` sets it once it has installed lavapipe), where they fail.
+
+use shiftstack_core::adaptive;
+use shiftstack_core::{denoise, Exec, FilterParams, Mode, StackView};
+use shiftstack_gpu::{denoise_adaptive, Gpu};
+
+struct Owned {
+    k: usize,
+    h: usize,
+    w: usize,
+    color: Vec<f32>,
+    albedo: Vec<f32>,
+    normal: Vec<f32>,
+    depth: Vec<f32>,
+    offsets: Vec<[f32; 2]>,
+}
+
+impl Owned {
+    fn view(&self) -> StackView<'_> {
+        StackView::new(
+            self.k,
+            self.h,
+            self.w,
+            &self.color,
+            &self.albedo,
+            &self.normal,
+            &self.depth,
+            &self.offsets,
+        )
+        .unwrap()
+    }
+}
+
+fn rng(state: &mut u64) -> f32 {
+    *state ^= *state << 13;
+    *state ^= *state >> 7;
+    *state ^= *state << 17;
+    (*state >> 40) as f32 / (1u64 << 24) as f32
+}
+
+fn stack(k: usize, h: usize, w: usize, seed: u64) -> Owned {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let n = k * h * w;
+    let (mut color, mut albedo, mut normal, mut depth) =
+        (vec![0.0; n * 3], vec![0.0; n * 3], vec![0.0; n * 3], vec![0.0; n]);
+    for f in 0..k {
+        for y in 0..h {
+            for x in 0..w {
+                let i = (f * h + y) * w + x;
+                let left = x < w / 2;
+                let base = if left { 0.7 } else { 0.15 };
+                for ch in 0..3 {
+                    color[i * 3 + ch] = base * (0.6 + 0.8 * rng(&mut s)) * (1.0 - 0.2 * ch as f32);
+                    albedo[i * 3 + ch] = if left { 0.7 } else { 0.2 } + 0.001 * rng(&mut s);
+                }
+                let crease = y > 2 * h / 3;
+                normal[i * 3..i * 3 + 3].copy_from_slice(&if crease {
+                    [0.0, 0.6, 0.8]
+                } else {
+                    [0.0, 0.0, 1.0]
+                });
+                depth[i] = if y < h / 2 { 3.0 } else { 3.2 } + 0.001 * rng(&mut s);
+            }
+        }
+    }
+    if h > 2 && w > 2 {
+        color[((k / 2) * h + h / 2) * w * 3 + (w / 3) * 3] = 80.0; // firefly
+        depth[w - 1] = f32::INFINITY; // a miss
+        depth[w + w - 1] = 0.0;
+        color[3 * (w + 1)] = f32::NAN; // a non-finite sample
+        albedo[3 * 2] = f32::INFINITY;
+    }
+    let offsets = (0..k).map(|i| [(i as f32 + 0.5) / k as f32 - 0.5, 0.25 - 0.5 * (i % 2) as f32]).collect();
+    Owned { k, h, w, color, albedo, normal, depth, offsets }
+}
+
+fn gpu() -> Option<Gpu> {
+    match Gpu::new(true) {
+        Ok(g) => {
+            eprintln!("GPU tests on {} ({}, {:?})", g.info().name, g.info().backend, g.info().kind);
+            Some(g)
+        }
+        Err(e) => {
+            if std::env::var("SHIFTSTACK_GPU_TESTS").as_deref() == Ok("require") {
+                panic!("SHIFTSTACK_GPU_TESTS=require, but: {e}");
+            }
+            eprintln!("skipped: {e}");
+            None
+        }
+    }
+}
+
+const SIZES: [(usize, usize, usize); 5] = [(1, 9, 11), (4, 13, 9), (4, 24, 40), (16, 17, 23), (2, 1, 30)];
+
+#[test]
+fn window_sums_equal_the_cpu() {
+    let Some(g) = gpu() else { return };
+    let params = FilterParams::default();
+    let p = &params.adaptive;
+    for (k, h, w) in SIZES {
+        let st = stack(k, h, w, (k * 1000 + h) as u64);
+        let view = st.view();
+        let scale = shiftstack_core::depth_scale(&st.depth);
+        let planes = adaptive::prepare(&view, p, params.z_max, scale, 0..h, &Exec::SERIAL).unwrap();
+        let cpu = adaptive::sums(&planes, p, &Exec::SERIAL).unwrap();
+        let gpu = g.adaptive_sums(&planes, p).unwrap();
+        assert_eq!(cpu.len(), gpu.len(), "K = {k}, {w} x {h}");
+        for (i, (a, b)) in cpu.iter().zip(&gpu).enumerate() {
+            let tol = 1e-4 * a.abs().max(1e-6);
+            assert!((a - b).abs() <= tol, "K = {k}, {w} x {h}, sum {i}: CPU {a}, GPU {b}");
+        }
+    }
+}
+
+#[test]
+fn the_result_equals_the_cpu() {
+    let Some(g) = gpu() else { return };
+    let params = FilterParams::default();
+    for (k, h, w) in SIZES {
+        let st = stack(k, h, w, (k * 7 + w) as u64);
+        let view = st.view();
+        let cpu = denoise(&view, Mode::Adaptive, &params, &Exec::SERIAL).unwrap();
+        let out = denoise_adaptive(&g, &view, &params, &Exec::SERIAL).unwrap();
+        let choice = cpu.choice.unwrap();
+        let same = choice.iter().zip(&out.choice).filter(|(a, b)| a == b).count();
+        assert!(same * 100 >= 99 * choice.len(), "K = {k}, {w} x {h}: {same} of {} the same", choice.len());
+        for (px, (a, b)) in choice.iter().zip(&out.choice).enumerate() {
+            if a != b {
+                continue;
+            }
+            for ch in 0..3 {
+                let (x, y) = (cpu.hdr[px * 3 + ch], out.hdr[px * 3 + ch]);
+                assert!(
+                    (x - y).abs() <= 1e-4 * x.abs().max(1e-2),
+                    "K = {k}, {w} x {h}, pixel {px}: {x} vs {y}"
+                );
+            }
+        }
+        assert_eq!((cpu.nonfinite, cpu.nonfinite_aux), (out.nonfinite, out.nonfinite_aux));
+    }
+}
+
+#[test]
+fn software_adapters_are_refused_unless_allowed() {
+    let hardware = shiftstack_gpu::adapters().iter().any(|a| a.kind == shiftstack_gpu::AdapterKind::Hardware);
+    match Gpu::new(false) {
+        Ok(g) => assert_eq!(g.info().kind, shiftstack_gpu::AdapterKind::Hardware),
+        Err(e) => {
+            assert!(!hardware, "a hardware adapter is listed but refused: {e}");
+            assert!(e.to_string().starts_with("no GPU adapter"), "{e}");
+        }
+    }
+}
