@@ -58,8 +58,8 @@ test-rust: gpu-drivers
 	$(if $(wildcard /usr/share/vulkan/icd.d/lvp_icd*.json),SHIFTSTACK_GPU_TESTS=require WGPU_BACKEND=vulkan) \
 		cargo test -p shiftstack-gpu --release --quiet
 
-test-python: build browser cycles
-	$(PY) -m pytest -q
+test-python: build browser cycles gpu-drivers
+	$(if $(wildcard /usr/share/vulkan/icd.d/lvp_icd*.json),SHIFTSTACK_GPU_TESTS=require) $(PY) -m pytest -q
 
 test: lint test-rust test-python
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 __all__ = ["ShiftstackError", "StackFormatError", "RenderError", "DependencyError",
-           "missing_extra"]
+           "DeviceError", "missing_extra"]
 
 
 class ShiftstackError(Exception):
@@ -16,6 +16,10 @@ class StackFormatError(ShiftstackError, ValueError):
 
 class RenderError(ShiftstackError):
     """The renderer could not load a scene or render a frame."""
+
+
+class DeviceError(ShiftstackError):
+    """The device asked for (`device="gpu"`) cannot be had, or failed while denoising."""
 
 
 class DependencyError(ShiftstackError, ImportError):

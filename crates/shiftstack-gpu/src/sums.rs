@@ -137,10 +137,23 @@ pub fn denoise_adaptive(
     params: &FilterParams,
     exec: &Exec,
 ) -> Result<AdaptiveOut> {
-    params.validate()?;
     let scale = shiftstack_core::depth_scale(stack.depth);
+    denoise_adaptive_rows(gpu, stack, params, scale, stack.rows(), exec)
+}
+
+/// Image rows `out` of a strip, as `shiftstack_core::denoise_rows` in mode adaptive
+/// (`depth_scale`: the whole stack's), the window sums on `gpu`.
+pub fn denoise_adaptive_rows(
+    gpu: &Gpu,
+    stack: &StackView,
+    params: &FilterParams,
+    depth_scale: f32,
+    out: std::ops::Range<usize>,
+    exec: &Exec,
+) -> Result<AdaptiveOut> {
+    params.validate()?;
     let p = &params.adaptive;
-    let planes = adaptive::prepare(stack, p, params.z_max, scale, stack.rows(), exec)?;
+    let planes = adaptive::prepare(stack, p, params.z_max, depth_scale, out, exec)?;
     let sums = gpu.adaptive_sums(&planes, p)?;
     Ok(adaptive::finish(&planes, p, &params.tonemap, &sums, exec)?)
 }

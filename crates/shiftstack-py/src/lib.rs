@@ -12,7 +12,8 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use shiftstack_core as core;
-use std::sync::Arc;
+use shiftstack_gpu as gpu;
+use std::sync::{Arc, Mutex, OnceLock};
 
 /// Progress() -> a counter of filtered rows that another thread can read while
 /// `denoise(..., progress=p)` runs with the GIL released.
@@ -182,7 +183,7 @@ fn average<'py>(
 #[pyfunction]
 #[pyo3(signature = (color, albedo, normal, depth, offsets, *, mode, radius, sigma, k_tex, k_col,
     z_max, n_max, k_s, tonemap, exposure, color_space, search_radius, threads = 0,
-    progress = None, kernel = "auto", strip = None, keep_frames = true, sobol = None))]
+    progress = None, kernel = "auto", strip = None, keep_frames = true, sobol = None, gpu = None))]
 #[allow(clippy::too_many_arguments)]
 fn denoise<'py>(
     py: Python<'py>,
@@ -209,7 +210,17 @@ fn denoise<'py>(
     strip: Option<(usize, usize, usize, usize, f32)>,
     keep_frames: bool,
     sobol: Option<(u32, Vec<u32>)>,
+    gpu: Option<bool>,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let card = match gpu {
+        Some(allow_software) => Some(open_gpu(py, allow_software)?),
+        None => None,
+    };
+    if card.is_some() && mode != "adaptive" {
+        return Err(PyValueError::new_err(format!(
+            "mode {mode} runs on the CPU only; the GPU runs mode adaptive"
+        )));
+    }
     let path = core::KernelPath::parse(kernel).ok_or_else(|| {
         PyValueError::new_err(format!(
             "unknown kernel {kernel:?}; expected \"auto\", \"reference\", \"baseline\", \"avx2\" or \"avx512\""
@@ -245,18 +256,42 @@ fn denoise<'py>(
                 Some((seed, points)) => stack.with_sobol(*seed, points)?,
                 None => stack,
             };
-            match strip {
-                None => core::denoise_with(&stack, mode, &params, &exec, frames),
+            let (stack, scale, rows) = match strip {
+                None => {
+                    let rows = stack.rows();
+                    (stack, None, rows)
+                }
                 Some((first, image_h, y0, y1, scale)) => {
                     if y0 >= y1 {
-                        return Err(core::Error::Dimension(format!("empty output rows {y0}..{y1}")));
+                        return Err(core::Error::Dimension(format!("empty output rows {y0}..{y1}")).into());
                     }
-                    let stack = stack.strip_of(first, image_h)?;
-                    core::denoise_rows(&stack, mode, &params, scale, y0..y1, &exec, frames)
+                    (stack.strip_of(first, image_h)?, Some(scale), y0..y1)
+                }
+            };
+            match (&card, scale) {
+                (None, None) => Ok(core::denoise_with(&stack, mode, &params, &exec, frames)?),
+                (None, Some(scale)) => {
+                    Ok(core::denoise_rows(&stack, mode, &params, scale, rows, &exec, frames)?)
+                }
+                (Some(g), scale) => {
+                    let scale = scale.unwrap_or_else(|| core::depth_scale(stack.depth));
+                    let a = gpu::denoise_adaptive_rows(g, &stack, &params, scale, rows, &exec)?;
+                    Ok(core::Denoised {
+                        frames: None,
+                        hdr: a.hdr,
+                        ldr: a.ldr,
+                        nonfinite: a.nonfinite,
+                        nonfinite_aux: a.nonfinite_aux,
+                        depth_scale: scale,
+                        choice: Some(a.choice),
+                    })
                 }
             }
         })
-        .map_err(value_error)?;
+        .map_err(|e: gpu::GpuError| match e {
+            gpu::GpuError::Core(e) => value_error(e),
+            other => gpu_error(other),
+        })?;
     let rows = strip.map_or(d.h, |s| s.3 - s.2);
     let out = PyDict::new(py);
     let frames = match result.frames {
@@ -275,6 +310,7 @@ fn denoise<'py>(
     };
     out.set_item("choice", choice)?;
     out.set_item("kernel", exec.kernel_path().name())?;
+    out.set_item("device", card.as_ref().map_or_else(|| "cpu".to_string(), |g| describe(g.info())))?;
     Ok(out)
 }
 
@@ -365,6 +401,54 @@ fn kernels() -> (Vec<&'static str>, &'static str) {
     (names, core::Isa::best().name())
 }
 
+/// A GPU failure (no adapter, a lost device, a buffer over the card's limit):
+/// `shiftstack.errors.DeviceError` on the Python side, which the CLI reports with exit 2.
+fn gpu_error(e: gpu::GpuError) -> PyErr {
+    pyo3::exceptions::PyRuntimeError::new_err(format!("GPU: {e}"))
+}
+
+fn describe(i: &gpu::GpuInfo) -> String {
+    let kind = match i.kind {
+        gpu::AdapterKind::Hardware => "",
+        gpu::AdapterKind::Software => ", software",
+    };
+    format!("gpu: {} ({}{kind})", i.name, i.backend)
+}
+
+/// The process's device on the best adapter (hardware only, or software allowed), opened
+/// once: compiling the kernels takes a while.
+fn open_gpu(py: Python<'_>, allow_software: bool) -> PyResult<Arc<gpu::Gpu>> {
+    type Slot = Option<Result<Arc<gpu::Gpu>, String>>;
+    static GPUS: OnceLock<Mutex<[Slot; 2]>> = OnceLock::new();
+    let slots = GPUS.get_or_init(|| Mutex::new([None, None]));
+    let mut slots = slots.lock().unwrap_or_else(|e| e.into_inner());
+    let slot = &mut slots[usize::from(allow_software)];
+    if slot.is_none() {
+        *slot = Some(py.detach(|| gpu::Gpu::new(allow_software)).map(Arc::new).map_err(|e| e.to_string()));
+    }
+    match slot.as_ref() {
+        Some(Ok(g)) => Ok(Arc::clone(g)),
+        Some(Err(e)) => Err(pyo3::exceptions::PyRuntimeError::new_err(format!("GPU: {e}"))),
+        None => unreachable!("the slot was just filled"),
+    }
+}
+
+/// gpu_device(allow_software) -> str: opens (once per process) the device `denoise(...,
+/// gpu=allow_software)` runs on and describes it; RuntimeError where there is none.
+#[pyfunction]
+fn gpu_device(py: Python<'_>, allow_software: bool) -> PyResult<String> {
+    Ok(describe(open_gpu(py, allow_software)?.info()))
+}
+
+/// gpu_adapters() -> list of (name, backend, kind): every adapter wgpu sees, best first.
+#[pyfunction]
+fn gpu_adapters(py: Python<'_>) -> Vec<(String, String, String)> {
+    py.detach(gpu::adapters)
+        .into_iter()
+        .map(|a| (a.name, a.backend, format!("{:?}", a.kind).to_lowercase()))
+        .collect()
+}
+
 type Image3<'py> = Bound<'py, numpy::PyArray3<f32>>;
 
 /// nfor(color_a, color_b, color_var, feature_a, feature_b, feature_var, *, threads=0)
@@ -433,6 +517,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(average, m)?)?;
     m.add_function(wrap_pyfunction!(denoise, m)?)?;
     m.add_function(wrap_pyfunction!(nfor, m)?)?;
+    m.add_function(wrap_pyfunction!(gpu_device, m)?)?;
+    m.add_function(wrap_pyfunction!(gpu_adapters, m)?)?;
     m.add_function(wrap_pyfunction!(kernels, m)?)?;
     m.add_function(wrap_pyfunction!(clock_hz, m)?)?;
     m.add_function(wrap_pyfunction!(depth_max, m)?)?;

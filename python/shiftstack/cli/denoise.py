@@ -7,6 +7,7 @@ import contextlib
 from pathlib import Path
 from typing import Any
 
+from ..core.device import DEVICE_ENV, DEVICES
 from ..distributed import ClusterStrips, connect
 from ..io.stackdir import stack_dir
 from ..outofcore import denoise_stack_dir
@@ -46,6 +47,10 @@ def add_parser(sub: Any) -> None:
                         "reference.exr of the stack where present, 'none' skips "
                         "(default: %(default)s)")
     add_filter_args(d)
+    d.add_argument("--device", choices=DEVICES, default=None,
+                   help="auto: a graphics card where one is found (mode adaptive), else the "
+                        f"CPU; gpu: any adapter, or exit 2; cpu (default: ${DEVICE_ENV}, "
+                        "else auto)")
 
 
 def run(a: argparse.Namespace) -> int:
@@ -62,6 +67,8 @@ def run(a: argparse.Namespace) -> int:
         if a.ref == "auto" and not reference.is_file():
             reference = None
     params = filter_params(a)
+    if a.cluster and a.device == "gpu":
+        raise UsageError("--device gpu: with --cluster the strips run on the workers' CPUs")
     with contextlib.ExitStack() as stack:
         runner = None
         if a.cluster:
@@ -69,11 +76,12 @@ def run(a: argparse.Namespace) -> int:
         res = denoise_stack_dir(a.stack, out=a.out, png=a.png, noisy_png=a.noisy_png,
                                 frames_out=a.frames_out, reference=reference,
                                 tile_rows=a.tile_rows, threads=a.threads,
-                                progress=not a.no_progress, runner=runner, **params)
+                                progress=not a.no_progress, runner=runner,
+                                device=None if a.cluster else a.device, **params)
     window = (f"search radius {a.search_radius}" if a.mode == "adaptive" else f"r={a.radius}")
     msg = (f"{a.out}: {res.width}x{res.height}, K={res.frames}, mode {a.mode}, {window}: "
            f"{res.seconds:.2f} s in {res.strips} strip{'s' if res.strips > 1 else ''} of "
-           f"{res.tile_rows} rows")
+           f"{res.tile_rows} rows on {res.device}")
     if res.nonfinite or res.nonfinite_aux:
         msg += (f"; replaced {res.nonfinite} non-finite colour samples and "
                 f"{res.nonfinite_aux} non-finite albedo/normal values")

@@ -12,6 +12,8 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import _core
+from ..errors import DeviceError
+from .device import notice, place
 from .params import DEFAULTS, check_kernel, nonneg_int, validate_params
 from .stack import Stack, core_offsets
 
@@ -41,6 +43,8 @@ class Result:
     #: Mode "adaptive": (H, W) uint8, per pixel the candidate taken (0, 1: colour scales
     #: 0.45 and 1.0; 2: features only; 3: the unfiltered average).
     choice: np.ndarray | None = None
+    #: Where it ran: "cpu", or "gpu: ADAPTER (BACKEND[, software])".
+    device: str = "cpu"
 
 
 def denoise(
@@ -62,6 +66,7 @@ def denoise(
     kernel: str = "auto",
     search_radius: int = DEFAULTS["search_radius"],
     keep_frames: bool = True,
+    device: str | None = None,
 ) -> Result:
     """Filters `stack`; the defaults are the command line's (`DEFAULTS`).
 
@@ -77,7 +82,10 @@ def denoise(
     runs), "reference" (the plain loop), or an instruction set ("baseline", "avx2",
     "avx512"; see `kernels()`). `keep_frames`: return the K filtered frames of mode shift
     in `frames` (K images the output's size); False leaves `frames` None and never holds
-    them (the images are the same bits). Raises ValueError on bad input.
+    them (the images are the same bits). `device`: "auto" (a graphics card where one is
+    found and the mode runs there, else the CPU), "cpu" or "gpu" (any adapter, a software
+    one included; DeviceError where there is none); None reads $SHIFTSTACK_DEVICE, else
+    auto (docs/gpu.md). Raises ValueError on bad input.
     """
     if not isinstance(stack, Stack):
         raise ValueError(f"stack must be a shiftstack.Stack, got {type(stack).__name__}")
@@ -89,15 +97,27 @@ def denoise(
     kernel = check_kernel(kernel)
     if not isinstance(keep_frames, bool):
         raise ValueError(f"keep_frames must be True or False, got {keep_frames!r}")
+    where = place(device, params["mode"])
     t0 = time.perf_counter()
     offsets, sobol = core_offsets(stack.offsets)
     args = (stack.color, stack.albedo, stack.normal, stack.depth, offsets)
-    if progress:
-        out = _with_progress_bar(args, threads=threads, kernel=kernel, keep_frames=keep_frames,
-                                 sobol=sobol, **params)
-    else:
-        out = _core.denoise(*args, threads=threads, kernel=kernel, keep_frames=keep_frames,
-                            sobol=sobol, **params)
+    kw: dict[str, Any] = dict(threads=threads, kernel=kernel, keep_frames=keep_frames,
+                              sobol=sobol, **params)
+
+    def run(gpu: bool | None) -> dict[str, Any]:
+        if progress:
+            return _with_progress_bar(args, gpu=gpu, **kw)
+        return _core.denoise(*args, gpu=gpu, **kw)
+
+    try:
+        out = run(where.gpu)
+    except RuntimeError as e:
+        if where.gpu is None:
+            raise
+        if not where.fallback:
+            raise DeviceError(str(e)) from None
+        notice(f"{e}; denoising on the CPU")
+        out = run(None)
     return Result(
         ldr=out["ldr"],
         hdr=out["hdr"],
@@ -109,6 +129,7 @@ def denoise(
         seconds=time.perf_counter() - t0,
         kernel=str(out["kernel"]),
         choice=out.get("choice"),
+        device=str(out.get("device", "cpu")),
     )
 
 

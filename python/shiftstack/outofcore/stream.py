@@ -27,6 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import _core
+from ..core.device import place
 from ..core.images import tonemap
 from ..core.metrics import StripErrors
 from ..core.params import check_kernel, nonneg_int, validate_params
@@ -71,6 +72,8 @@ class StripResult:
     kernel: str
     params: dict[str, Any] = field(default_factory=dict)
     metrics: dict[str, dict[str, float]] | None = None
+    #: Where the strips ran ("cpu", or "gpu: ADAPTER (BACKEND[, software])").
+    device: str = "cpu"
 
 
 class _Outputs:
@@ -121,6 +124,7 @@ def denoise_stack_dir(
     progress: bool = False,
     kernel: str = "auto",
     runner: StripRunner | None = None,
+    device: str | None = None,
     **params: Any,
 ) -> StripResult:
     """Denoises the stack directory `stack` strip by strip, never holding the whole stack.
@@ -133,8 +137,10 @@ def denoise_stack_dir(
     `params`: the filter's, as for `denoise`. Outputs appear only when everything
     succeeded; a failure leaves earlier files intact.
 
-    `runner`: who filters the strips, `LocalStrips(threads, kernel)` by default (a
-    cluster's `shiftstack.distributed.ClusterStrips` gives bitwise the same result).
+    `runner`: who filters the strips, `LocalStrips(threads, kernel, device)` by default (a
+    cluster's `shiftstack.distributed.ClusterStrips` gives bitwise the same result, on the
+    workers' CPUs). `device`: as for `denoise`; on a GPU each strip is uploaded, its window
+    sums computed there and read back, so the card holds one strip at a time.
     """
     p = validate_params(**params)
     threads = nonneg_int("threads", threads)
@@ -151,8 +157,11 @@ def denoise_stack_dir(
            if reference is not None else None)
     paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
              "frames_out": frames_out}
-    return _run(files, plan, ref, p, progress, t0, paths,
-                runner if runner is not None else LocalStrips(threads, kernel))
+    if runner is None:
+        runner = LocalStrips(threads, kernel, place(device, p["mode"]).gpu)
+    elif device not in (None, "auto", "cpu"):
+        raise ValueError(f"device {device!r}: a cluster's strips run on its workers' CPUs")
+    return _run(files, plan, ref, p, progress, t0, paths, runner)
 
 
 class StripRunner(Protocol):
@@ -167,8 +176,9 @@ class LocalStrips:
     """Strips filtered in this process on `threads` threads (0: all cores), while a reader
     thread decodes the next strip."""
 
-    def __init__(self, threads: int = 0, kernel: str = "auto") -> None:
+    def __init__(self, threads: int = 0, kernel: str = "auto", gpu: bool | None = None) -> None:
         self.threads, self.kernel = nonneg_int("threads", threads), check_kernel(kernel)
+        self.gpu = gpu
 
     def __call__(self, files: StackFiles, strips: list[Strip], params: dict[str, Any],
                  average: bool, keep_frames: bool) -> Iterator[dict[str, Any]]:
@@ -179,7 +189,7 @@ class LocalStrips:
                 if i + 1 < len(strips):
                     pending = pool.submit(files.read, *strips[i + 1].rows)
                 yield filter_strip(color, albedo, normal, depth, files.offsets, strip, params,
-                                   average, self.threads, self.kernel, keep_frames)
+                                   average, self.threads, self.kernel, keep_frames, self.gpu)
                 del color, albedo, normal, depth
 
 
@@ -192,6 +202,7 @@ def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str,
     errors = {"average": StripErrors(), "denoised": StripErrors()} if ref is not None else None
     nonfinite = nonfinite_aux = 0
     used_kernel = ""
+    used_device = "cpu"
     bar = _bar(progress, h)
     want_average = bool(paths["noisy_png"] or paths["noisy_out"] or errors is not None)
     keep_frames = bool(paths["frames_out"] and shift)
@@ -221,6 +232,7 @@ def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str,
             nonfinite += int(res["nonfinite"])
             nonfinite_aux += int(res["nonfinite_aux"])
             used_kernel = str(res["kernel"])
+            used_device = str(res.get("device", "cpu"))
             hdr = res["hdr"]
             if hdr_out is not None:
                 hdr_out.write(rgb(hdr))
@@ -252,7 +264,7 @@ def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str,
     return StripResult(width=w, height=h, frames=k, nonfinite=nonfinite,
                        nonfinite_aux=nonfinite_aux, depth_scale=float(scale),
                        tile_rows=strip_rows, strips=len(plan), seconds=time.perf_counter() - t0,
-                       kernel=used_kernel, params=p, metrics=metrics)
+                       kernel=used_kernel, params=p, metrics=metrics, device=used_device)
 
 
 def _bar(progress: bool, rows: int) -> Any:

@@ -86,17 +86,20 @@ class StackFiles:
 def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, depth: np.ndarray,
                  offsets: Offsets, strip: Strip,
                  params: dict[str, Any], average: bool, threads: int = 0,
-                 kernel: str = "auto", keep_frames: bool = True) -> dict[str, Any]:
+                 kernel: str = "auto", keep_frames: bool = True,
+                 gpu: bool | None = None) -> dict[str, Any]:
     """The filter of one strip (and the plain average of its output rows): the unit of work
     of out-of-core denoising, here or on a cluster's worker. `keep_frames`: return the
-    strip's filtered frames (mode shift); without them the strip never holds them."""
+    strip's filtered frames (mode shift); without them the strip never holds them. `gpu`:
+    the core's device argument (`core.device.Placement.gpu`; None: the CPU)."""
     # Arrays that crossed the network may arrive unaligned in their message buffer, which
     # the core refuses: copy those (and only those) into aligned, contiguous memory.
     color, albedo, normal, depth = (np.require(a, np.float32, ["C", "A"])
                                     for a in (color, albedo, normal, depth))
     shared, sobol = core_offsets(offsets)
     res = _core.denoise(color, albedo, normal, depth, shared, threads=threads, kernel=kernel,
-                        strip=strip.core_args(), keep_frames=keep_frames, sobol=sobol, **params)
+                        strip=strip.core_args(), keep_frames=keep_frames, sobol=sobol,
+                        gpu=gpu, **params)
     if average:
         i0, o0, o1 = strip.in_start, strip.out_start, strip.out_end
         res["average"] = _core.average(np.ascontiguousarray(color[:, o0 - i0:o1 - i0]))[0]

@@ -1,0 +1,118 @@
+"""The GPU path (`device="gpu"`): mode adaptive's window sums on a wgpu adapter, against the
+CPU core; where the device comes from (auto, cpu, gpu, $SHIFTSTACK_DEVICE) and what a
+missing one does.
+
+The comparisons need an adapter: Mesa's lavapipe on machines without a graphics card
+(`make gpu-drivers`). Without one they skip, unless SHIFTSTACK_GPU_TESTS=require (as
+`make test` sets once it has installed lavapipe)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import shiftstack
+from shiftstack.core.device import DEVICE_ENV, adapters, place
+from shiftstack.errors import DeviceError
+from shiftstack.io.exr import read_channels
+
+from conftest import synthetic_stack
+
+
+def _have_adapter() -> bool:
+    found = bool(adapters())
+    if not found and os.environ.get("SHIFTSTACK_GPU_TESTS") == "require":
+        pytest.fail("SHIFTSTACK_GPU_TESTS=require, but wgpu finds no adapter")
+    return found
+
+
+needs_adapter = pytest.mark.skipif(not _have_adapter(), reason="no wgpu adapter (install Mesa's "
+                                   "lavapipe: make gpu-drivers)")
+
+
+def _close(cpu, gpu):
+    """The same candidate on 99% of pixels, the result within 1e-4 where it is the same."""
+    same = cpu.choice == gpu.choice
+    assert same.mean() >= 0.99
+    np.testing.assert_allclose(gpu.hdr[same], cpu.hdr[same], rtol=1e-4, atol=1e-6)
+
+
+@needs_adapter
+@pytest.mark.parametrize("k,h,w", [(1, 9, 11), (4, 20, 31), (16, 17, 23)])
+def test_the_gpu_equals_the_cpu(k, h, w):
+    s = synthetic_stack(k=k, h=h, w=w, seed=k)
+    cpu = shiftstack.denoise(s, device="cpu")
+    gpu = shiftstack.denoise(s, device="gpu")
+    assert cpu.device == "cpu" and gpu.device.startswith("gpu: ")
+    _close(cpu, gpu)
+    assert (gpu.nonfinite, gpu.nonfinite_aux) == (cpu.nonfinite, cpu.nonfinite_aux)
+
+
+@needs_adapter
+def test_out_of_core_on_the_gpu_equals_the_cpu(tmp_path):
+    s = synthetic_stack(k=4, h=70, w=19, seed=5)
+    shiftstack.save_stack(s, tmp_path / "stack")
+    outs = {}
+    for device in ("cpu", "gpu"):
+        out = tmp_path / f"{device}.exr"
+        r = subprocess.run([sys.executable, "-m", "shiftstack", "denoise", tmp_path / "stack",
+                            "--out", out, "--device", device, "--tile-rows", "32",
+                            "--no-progress"], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        assert f"on {device}" in r.stdout and "3 strips" in r.stdout, r.stdout
+        ch = read_channels(out)
+        outs[device] = np.stack([ch["R"], ch["G"], ch["B"]], -1)
+    cpu = shiftstack.denoise(s, device="cpu")
+    np.testing.assert_array_equal(outs["cpu"], cpu.hdr)
+    gpu = shiftstack.denoise(s, device="gpu")
+    np.testing.assert_allclose(outs["gpu"], gpu.hdr, rtol=1e-6, atol=1e-7)
+    _close(cpu, gpu)
+
+
+def test_auto_never_takes_a_software_adapter(monkeypatch):
+    monkeypatch.delenv(DEVICE_ENV, raising=False)
+    hardware = any(kind == "hardware" for _, _, kind in adapters())
+    r = shiftstack.denoise(synthetic_stack(k=4))
+    assert r.device.startswith("gpu: ") == hardware
+    assert "software" not in r.device
+    # Modes that run on the CPU only stay there under auto.
+    assert shiftstack.denoise(synthetic_stack(k=4), mode="shift").device == "cpu"
+
+
+def test_the_environment_sets_the_default(monkeypatch):
+    monkeypatch.setenv(DEVICE_ENV, "cpu")
+    assert shiftstack.denoise(synthetic_stack(k=2)).device == "cpu"
+    monkeypatch.setenv(DEVICE_ENV, "quantum")
+    with pytest.raises(ValueError, match=r"\$SHIFTSTACK_DEVICE must be one of auto, cpu, gpu"):
+        shiftstack.denoise(synthetic_stack(k=2))
+    with pytest.raises(ValueError, match="device must be one of"):
+        shiftstack.denoise(synthetic_stack(k=2), device="tpu")
+
+
+def test_a_mode_the_gpu_does_not_run_is_refused_there():
+    with pytest.raises(DeviceError, match="mode shift runs on the CPU only"):
+        place("gpu", "shift")
+
+
+def test_no_adapter_is_exit_2_and_writes_nothing(tmp_path):
+    s = synthetic_stack(k=4)
+    shiftstack.save_stack(s, tmp_path / "stack")
+    out = tmp_path / "den.exr"
+    out.write_bytes(b"earlier")
+    # No Metal on Linux (nor Vulkan on macOS): wgpu then finds no adapter at all.
+    env = dict(os.environ, WGPU_BACKEND="metal" if sys.platform != "darwin" else "vulkan")
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "denoise", tmp_path / "stack",
+                        "--out", out, "--device", "gpu", "--no-progress"], env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr
+    assert "--device gpu" in r.stderr and "no GPU adapter" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert out.read_bytes() == b"earlier"
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "denoise", tmp_path / "stack",
+                        "--out", out, "--device", "auto", "--no-progress"], env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "on cpu" in r.stdout and r.stderr.strip() == "", r.stderr
