@@ -116,3 +116,47 @@ def test_no_adapter_is_exit_2_and_writes_nothing(tmp_path):
                         "--out", out, "--device", "auto", "--no-progress"], env=env,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "on cpu" in r.stdout and r.stderr.strip() == "", r.stderr
+
+
+def test_oidn_through_its_buffers_equals_its_one_call():
+    pyoidn = pytest.importorskip("pyoidn")
+    from shiftstack.bench.gpu import oidn_timed
+
+    s = synthetic_stack(k=4, h=24, w=31)
+    color = np.ascontiguousarray(s.average())
+    albedo = np.ascontiguousarray(s.albedo.mean(0, dtype=np.float32))
+    normal = np.ascontiguousarray(s.normal.mean(0, dtype=np.float32))
+    timed = oidn_timed(color, albedo, normal, pyoidn.OIDN_DEVICE_TYPE_CPU, repeats=1)
+    want = pyoidn.denoise(color, albedo=albedo, normal=normal, hdr=True, quality="high")
+    np.testing.assert_allclose(timed["output"], want, rtol=1e-5, atol=1e-6)
+    assert all(timed[k] >= 0 for k in ("upload", "execute", "readback"))
+
+
+@needs_adapter
+def test_the_gpu_bench_times_every_row(tmp_path):
+    out = tmp_path / "gpu.json"
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "bench", "--device", "gpu",
+                        "--gpu-sizes", "40x24,48x32", "--gpu-frames", "2,4", "--quick",
+                        "--with-cpu", "--json", out], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    res = json.loads(out.read_text())
+    assert res["device"].startswith("gpu: ")
+    assert [(row["width"], row["frames"]) for row in res["rows"]] == [(40, 2), (40, 4), (48, 2),
+                                                                       (48, 4)]
+    for row in res["rows"]:
+        assert set(row["steps"]) == {"prepare", "upload", "kernel", "readback", "finish"}
+        assert row["seconds"] > 0 and row["cpu_seconds"] > 0
+        assert sum(row["steps"].values()) <= row["seconds"] * 1.05
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--gpu-sizes", "1920"], "expected WxH"),
+    (["--gpu-frames", "4,x"], "expected integers"),
+])
+def test_bad_gpu_bench_arguments_exit_2(args, message):
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "bench", "--device", "gpu", *args],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and message in r.stderr, r.stderr

@@ -11,7 +11,7 @@ mod device;
 mod sums;
 
 pub use device::{adapters, AdapterKind, Gpu, GpuInfo};
-pub use sums::{denoise_adaptive, denoise_adaptive_rows};
+pub use sums::{denoise_adaptive, denoise_adaptive_rows, Steps, Timing};
 
 /// Why the GPU path was refused or failed.
 #[derive(Debug, thiserror::Error)]

@@ -2,6 +2,7 @@
 
 use shiftstack_core::adaptive::{self, AdaptiveOut, AdaptivePlanes, COLOUR_VAR_EPS, DIST_MAX, SUM_PLANES};
 use shiftstack_core::{AdaptiveParams, Exec, FilterParams, StackView, WEIGHT_MIN};
+use std::time::Instant;
 use wgpu::util::DeviceExt;
 
 use crate::{Gpu, GpuError, Result};
@@ -30,6 +31,15 @@ struct Params {
 
 const WORKGROUP: u32 = 64;
 
+/// Seconds of one run of the window sums on the card: the planes' upload, the kernel, the
+/// sums' read-back (each waited for, so they add up to the whole).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timing {
+    pub upload: f64,
+    pub kernel: f64,
+    pub readback: f64,
+}
+
 impl Gpu {
     fn check_size(&self, what: &'static str, bytes: u64) -> Result<()> {
         let limit = u64::from(self.limits.max_storage_buffer_binding_size).min(self.limits.max_buffer_size);
@@ -42,11 +52,21 @@ impl Gpu {
     /// The window sums of `planes`' region, as `shiftstack_core::adaptive::sums` computes
     /// them on the CPU.
     pub fn adaptive_sums(&self, planes: &AdaptivePlanes, p: &AdaptiveParams) -> Result<Vec<f32>> {
+        self.adaptive_sums_timed(planes, p).map(|(sums, _)| sums)
+    }
+
+    /// [`Gpu::adaptive_sums`] and the seconds of its three parts, each waited for.
+    pub fn adaptive_sums_timed(
+        &self,
+        planes: &AdaptivePlanes,
+        p: &AdaptiveParams,
+    ) -> Result<(Vec<f32>, Timing)> {
         let region = planes.region();
         let w = planes.width();
         let n = region.len() * SUM_PLANES * w;
+        let mut timing = Timing::default();
         if n == 0 {
-            return Ok(Vec::new());
+            return Ok((Vec::new(), timing));
         }
         let out_bytes = (n * 4) as u64;
         let in_bytes = (planes.data().len() * 4) as u64;
@@ -71,11 +91,17 @@ impl Gpu {
             var_eps: COLOUR_VAR_EPS,
         };
         let dev = &self.device;
-        let input = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        let t = Instant::now();
+        let input = dev.create_buffer(&wgpu::BufferDescriptor {
             label: Some("planes"),
-            contents: bytemuck::cast_slice(planes.data()),
-            usage: wgpu::BufferUsages::STORAGE,
+            size: in_bytes,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
         });
+        self.queue.write_buffer(&input, 0, bytemuck::cast_slice(planes.data()));
+        self.queue.submit([]);
+        self.wait()?;
+        timing.upload = t.elapsed().as_secs_f64();
         let uniform = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("params"),
             contents: bytemuck::bytes_of(&prm),
@@ -102,6 +128,7 @@ impl Gpu {
                 wgpu::BindGroupEntry { binding: 2, resource: uniform.as_entire_binding() },
             ],
         });
+        let t = Instant::now();
         let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("adaptive") });
         {
             let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
@@ -112,6 +139,12 @@ impl Gpu {
             pass.set_bind_group(0, &bind, &[]);
             pass.dispatch_workgroups((w as u32).div_ceil(WORKGROUP), region.len() as u32, 1);
         }
+        self.queue.submit([enc.finish()]);
+        self.wait()?;
+        timing.kernel = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let mut enc =
+            dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("read back") });
         enc.copy_buffer_to_buffer(&output, 0, &readback, 0, out_bytes);
         self.queue.submit([enc.finish()]);
         let slice = readback.slice(..);
@@ -119,13 +152,22 @@ impl Gpu {
         slice.map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
-        dev.poll(wgpu::PollType::wait_indefinitely()).map_err(|e| GpuError::Device(e.to_string()))?;
+        self.wait()?;
         rx.recv()
             .map_err(|e| GpuError::Device(e.to_string()))?
             .map_err(|e| GpuError::Device(format!("reading the sums back: {e}")))?;
         let sums = bytemuck::cast_slice::<u8, f32>(&slice.get_mapped_range()).to_vec();
         readback.unmap();
-        Ok(sums)
+        timing.readback = t.elapsed().as_secs_f64();
+        Ok((sums, timing))
+    }
+
+    /// Waits for everything submitted; a lost device is an error.
+    fn wait(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map(|_| ())
+            .map_err(|e| GpuError::Device(e.to_string()))
     }
 }
 
@@ -138,11 +180,12 @@ pub fn denoise_adaptive(
     exec: &Exec,
 ) -> Result<AdaptiveOut> {
     let scale = shiftstack_core::depth_scale(stack.depth);
-    denoise_adaptive_rows(gpu, stack, params, scale, stack.rows(), exec)
+    denoise_adaptive_rows(gpu, stack, params, scale, stack.rows(), exec).map(|(out, _)| out)
 }
 
 /// Image rows `out` of a strip, as `shiftstack_core::denoise_rows` in mode adaptive
-/// (`depth_scale`: the whole stack's), the window sums on `gpu`.
+/// (`depth_scale`: the whole stack's), the window sums on `gpu`; and the seconds of each
+/// step (the CPU's preparation and choice, and the card's parts).
 pub fn denoise_adaptive_rows(
     gpu: &Gpu,
     stack: &StackView,
@@ -150,10 +193,24 @@ pub fn denoise_adaptive_rows(
     depth_scale: f32,
     out: std::ops::Range<usize>,
     exec: &Exec,
-) -> Result<AdaptiveOut> {
+) -> Result<(AdaptiveOut, Steps)> {
     params.validate()?;
     let p = &params.adaptive;
+    let t = Instant::now();
     let planes = adaptive::prepare(stack, p, params.z_max, depth_scale, out, exec)?;
-    let sums = gpu.adaptive_sums(&planes, p)?;
-    Ok(adaptive::finish(&planes, p, &params.tonemap, &sums, exec)?)
+    let prepare = t.elapsed().as_secs_f64();
+    let (sums, card) = gpu.adaptive_sums_timed(&planes, p)?;
+    let t = Instant::now();
+    let result = adaptive::finish(&planes, p, &params.tonemap, &sums, exec)?;
+    Ok((result, Steps { prepare, card, finish: t.elapsed().as_secs_f64() }))
+}
+
+/// Seconds of the steps of [`denoise_adaptive_rows`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Steps {
+    /// The CPU's preparation of the planes.
+    pub prepare: f64,
+    pub card: Timing,
+    /// The CPU's per-pixel choice and tone mapping.
+    pub finish: f64,
 }

@@ -249,6 +249,7 @@ fn denoise<'py>(
     );
     let exec = core::Exec { threads, progress: progress.map(|p| p.0.clone()), kernel: Some(path) };
     let frames = if keep_frames { core::Frames::Keep } else { core::Frames::Drop };
+    let gpu_steps: Mutex<Option<gpu::Steps>> = Mutex::new(None);
     let result = py
         .detach(|| {
             let stack = core::StackView::new(d.k, d.h, d.w, c, a, n, z, &offs)?;
@@ -275,7 +276,8 @@ fn denoise<'py>(
                 }
                 (Some(g), scale) => {
                     let scale = scale.unwrap_or_else(|| core::depth_scale(stack.depth));
-                    let a = gpu::denoise_adaptive_rows(g, &stack, &params, scale, rows, &exec)?;
+                    let (a, steps) = gpu::denoise_adaptive_rows(g, &stack, &params, scale, rows, &exec)?;
+                    *gpu_steps.lock().unwrap_or_else(|e| e.into_inner()) = Some(steps);
                     Ok(core::Denoised {
                         frames: None,
                         hdr: a.hdr,
@@ -311,6 +313,15 @@ fn denoise<'py>(
     out.set_item("choice", choice)?;
     out.set_item("kernel", exec.kernel_path().name())?;
     out.set_item("device", card.as_ref().map_or_else(|| "cpu".to_string(), |g| describe(g.info())))?;
+    if let Some(st) = gpu_steps.into_inner().unwrap_or_else(|e| e.into_inner()) {
+        let t = PyDict::new(py);
+        t.set_item("prepare", st.prepare)?;
+        t.set_item("upload", st.card.upload)?;
+        t.set_item("kernel", st.card.kernel)?;
+        t.set_item("readback", st.card.readback)?;
+        t.set_item("finish", st.finish)?;
+        out.set_item("gpu_seconds", t)?;
+    }
     Ok(out)
 }
 
