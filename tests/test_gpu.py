@@ -160,3 +160,20 @@ def test_bad_gpu_bench_arguments_exit_2(args, message):
     r = subprocess.run([sys.executable, "-m", "shiftstack", "bench", "--device", "gpu", *args],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and message in r.stderr, r.stderr
+
+
+@needs_adapter
+def test_watch_and_eval_take_the_device(tmp_path):
+    from shiftstack.evaluation.config import EvalConfig
+    from shiftstack.evaluation.methods import Inputs, run_method
+
+    s = synthetic_stack(k=4, h=20, w=24, seed=9)
+    shiftstack.save_stack(s, tmp_path / "stack")
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "watch", tmp_path / "stack",
+                        "--once", "--device", "gpu"], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    out = run_method("adaptive", Inputs(s, s, 2, device="gpu"))
+    assert out.note.endswith("(vulkan, software)") or "on gpu: " in out.note
+    with pytest.raises(ValueError, match="device must be one of"):
+        EvalConfig(device="tpu").validate()

@@ -8,11 +8,12 @@ import os
 from pathlib import Path
 from typing import Any
 
+from ..core.device import DEVICE_ENV, DEVICES
 from ..core.params import COLOR_SPACES, DEFAULTS, FILTER_PARAMS, MODES, TONEMAPS
 from ..distributed import TRANSFERS
 
 __all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_USAGE", "UsageError", "positive_int", "nonneg_int",
-           "positive_float", "add_filter_args", "add_cluster_args", "filter_params",
+           "positive_float", "add_filter_args", "add_device_arg", "add_cluster_args", "filter_params",
            "check_writable"]
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USAGE = 0, 1, 2
@@ -78,6 +79,14 @@ def add_filter_args(p: argparse.ArgumentParser) -> None:
                    help="values the colour distance is measured on (default: %(default)s)")
     g.add_argument("--threads", type=nonneg_int, default=0,
                    help="worker threads, 0 = all cores (default: %(default)s)")
+    add_device_arg(g)
+
+
+def add_device_arg(g: Any) -> None:
+    g.add_argument("--device", choices=DEVICES, default=None,
+                   help="auto: a graphics card where one is found (mode adaptive), else the "
+                        f"CPU; gpu: any adapter, or exit 2; cpu (default: ${DEVICE_ENV}, "
+                        "else auto)")
 
 
 def add_cluster_args(p: argparse.ArgumentParser, what: str, default: str | None = None) -> None:
@@ -92,8 +101,8 @@ def add_cluster_args(p: argparse.ArgumentParser, what: str, default: str | None 
 
 
 def filter_params(a: argparse.Namespace) -> dict[str, Any]:
-    """The filter parameters of `_add_filter_args`, as keyword arguments."""
-    return {k: getattr(a, k) for k in FILTER_PARAMS}
+    """The filter parameters of `add_filter_args`, and the device, as keyword arguments."""
+    return {**{k: getattr(a, k) for k in FILTER_PARAMS}, "device": a.device}
 
 
 def check_writable(path: str | None) -> None:

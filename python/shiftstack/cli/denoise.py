@@ -7,7 +7,6 @@ import contextlib
 from pathlib import Path
 from typing import Any
 
-from ..core.device import DEVICE_ENV, DEVICES
 from ..distributed import ClusterStrips, connect
 from ..io.stackdir import stack_dir
 from ..outofcore import denoise_stack_dir
@@ -47,10 +46,6 @@ def add_parser(sub: Any) -> None:
                         "reference.exr of the stack where present, 'none' skips "
                         "(default: %(default)s)")
     add_filter_args(d)
-    d.add_argument("--device", choices=DEVICES, default=None,
-                   help="auto: a graphics card where one is found (mode adaptive), else the "
-                        f"CPU; gpu: any adapter, or exit 2; cpu (default: ${DEVICE_ENV}, "
-                        "else auto)")
 
 
 def run(a: argparse.Namespace) -> int:
@@ -76,8 +71,7 @@ def run(a: argparse.Namespace) -> int:
         res = denoise_stack_dir(a.stack, out=a.out, png=a.png, noisy_png=a.noisy_png,
                                 frames_out=a.frames_out, reference=reference,
                                 tile_rows=a.tile_rows, threads=a.threads,
-                                progress=not a.no_progress, runner=runner,
-                                device=None if a.cluster else a.device, **params)
+                                progress=not a.no_progress, runner=runner, **params)
     window = (f"search radius {a.search_radius}" if a.mode == "adaptive" else f"r={a.radius}")
     msg = (f"{a.out}: {res.width}x{res.height}, K={res.frames}, mode {a.mode}, {window}: "
            f"{res.seconds:.2f} s in {res.strips} strip{'s' if res.strips > 1 else ''} of "

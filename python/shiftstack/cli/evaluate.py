@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from typing import Any
 
 from ..evaluation.config import SCENES_ENV, default_scenes, load_config
 from ..evaluation.runner import run_eval
-from .common import EXIT_OK
+from .common import EXIT_OK, add_device_arg
 
 
 def add_parser(sub: Any) -> None:
@@ -26,10 +27,14 @@ def add_parser(sub: Any) -> None:
     e.add_argument("--config", default="quick", help="quick, full, production, or a JSON "
                                                      "file (default: %(default)s)")
     e.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_device_arg(e)
 
 
 def run(a: argparse.Namespace) -> int:
     cfg = load_config(a.config)
+    if a.device is not None:
+        cfg = dataclasses.replace(cfg, device=a.device)
+        cfg.validate()
     if a.scenes and not a.scene_folders:
         scenes = list(a.scenes)
     else:

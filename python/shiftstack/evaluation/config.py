@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from ..core.device import DEVICES
 from ..render.base import PIXEL_FILTERS
 from ..render.mitsuba.variant import cuda_devices
 
@@ -54,6 +55,9 @@ class EvalConfig:
     #: noise, as OIDN expects) or "scene" (the scenes' own; Mitsuba's tent and Gaussian
     #: splat samples into neighbouring pixels, docs/evaluation.md "Fairness to OIDN").
     pixel_filter: str = "box"
+    #: Where mode adaptive runs: "auto", "cpu" or "gpu" (docs/gpu.md); the other methods
+    #: run on the CPU.
+    device: str = "auto"
 
     def validate(self) -> None:
         for n in self.budgets:
@@ -68,6 +72,8 @@ class EvalConfig:
             raise ValueError(f"width must be at least 8, got {self.width}")
         if self.offsets not in ("hammersley", "sobol"):
             raise ValueError(f"offsets must be hammersley or sobol, got {self.offsets!r}")
+        if self.device not in DEVICES:
+            raise ValueError(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
         if self.pixel_filter not in PIXEL_FILTERS:
             raise ValueError(f"pixel_filter must be one of {', '.join(PIXEL_FILTERS)}, got "
                              f"{self.pixel_filter!r}")

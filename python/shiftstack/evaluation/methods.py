@@ -30,6 +30,8 @@ class Inputs:
     shifted: Stack  # K frames of N/K spp, the config's offsets (Hammersley by default)
     unshifted: Stack  # K frames of N/K spp, no offsets
     radius: int
+    #: Where mode adaptive runs (`denoise`'s device; the paper's modes run on the CPU).
+    device: str | None = None
     _average: np.ndarray | None = field(default=None, repr=False)
     _shift: Any = field(default=None, repr=False)
 
@@ -117,12 +119,16 @@ def _noshift(inp: Inputs) -> Output:
 
 
 def _adaptive(inp: Inputs) -> Output:
+    ran = {}
+
     def run():
-        r = denoise(inp.shifted, mode="adaptive")
+        r = denoise(inp.shifted, mode="adaptive", device=inp.device)
+        ran["device"] = r.device
         return r.ldr, r.hdr
-    return _timed(run, _spp(inp.shifted),
-                  note="beyond the paper: noise-aware NL-means on the albedo-demodulated "
-                       "average, filter chosen per pixel by SURE")
+    out = _timed(run, _spp(inp.shifted))
+    out.note = ("beyond the paper: noise-aware NL-means on the albedo-demodulated average, "
+                f"filter chosen per pixel by SURE; on {ran['device']}")
+    return out
 
 
 def _bilateral_1(inp: Inputs) -> Output:

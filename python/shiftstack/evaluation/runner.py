@@ -210,7 +210,8 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
                                  seed=cfg.seed, variant=cfg.variant, progress=progress,
                                  log=lambda m: None, pixel_filter=cfg.pixel_filter)
                     dirs[offsets] = d
-                inp = Inputs(load_stack(dirs[cfg.offsets]), load_stack(dirs["none"]), cfg.radius)
+                inp = Inputs(load_stack(dirs[cfg.offsets]), load_stack(dirs["none"]), cfg.radius,
+                             device=cfg.device)
                 render_s = {o: _render_seconds(d) for o, d in dirs.items()}
                 panel: dict[str, Any] = {
                     "scene": sid, "frames": k, "spp": n, "dir": f"images/{sid}/K{k}/N{n}",
