@@ -55,7 +55,7 @@ demo: build
 # and must then find it (SHIFTSTACK_GPU_TESTS=require); elsewhere they say why they skip.
 test-rust: gpu-drivers
 	cargo test -p shiftstack-core --release --quiet
-	$(if $(wildcard /usr/share/vulkan/icd.d/lvp_icd*.json),SHIFTSTACK_GPU_TESTS=require WGPU_BACKEND=vulkan) \
+	$(if $(wildcard /usr/share/vulkan/icd.d/lvp_icd*.json),SHIFTSTACK_GPU_TESTS=require WGPU_BACKEND=vulkan) XDG_RUNTIME_DIR=$${XDG_RUNTIME_DIR:-/tmp} \
 		cargo test -p shiftstack-gpu --release --quiet
 
 test-python: build browser cycles gpu-drivers

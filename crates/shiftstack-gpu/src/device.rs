@@ -1,5 +1,7 @@
 //! Finding an adapter and opening a device on it.
 
+use std::sync::{Arc, Mutex};
+
 use crate::{GpuError, Result};
 
 /// What kind of adapter a device runs on.
@@ -67,6 +69,8 @@ pub struct Gpu {
     pub(crate) limits: wgpu::Limits,
     pub(crate) sums: wgpu::ComputePipeline,
     info: GpuInfo,
+    /// Why the device was lost, or an error no scope caught (wgpu would panic otherwise).
+    trouble: Arc<Mutex<Option<String>>>,
 }
 
 impl Gpu {
@@ -118,10 +122,54 @@ impl Gpu {
         if let Some(e) = pollster::block_on(device.pop_error_scope()) {
             return Err(GpuError::Device(format!("{}: the kernels do not compile: {e}", info.name)));
         }
-        Ok(Self { device, queue, limits, sums, info })
+        let trouble = Arc::new(Mutex::new(None));
+        let (lost, uncaught) = (Arc::clone(&trouble), Arc::clone(&trouble));
+        device.set_device_lost_callback(move |reason, msg| {
+            *lost.lock().unwrap_or_else(|e| e.into_inner()) =
+                Some(format!("device lost ({reason:?}): {msg}"));
+        });
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            uncaught.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert_with(|| e.to_string());
+        }));
+        Ok(Self { device, queue, limits, sums, info, trouble })
     }
 
     pub fn info(&self) -> &GpuInfo {
         &self.info
+    }
+
+    /// Keeps every buffer at or below `bytes` (a share of a card other work uses too):
+    /// a strip that needs more is refused with [`GpuError::TooLarge`]. A cap only lowers
+    /// the limits the device was opened with.
+    pub fn cap_buffers(&mut self, bytes: u64) {
+        self.limits.max_buffer_size = self.limits.max_buffer_size.min(bytes);
+        let binding = u64::from(self.limits.max_storage_buffer_binding_size).min(bytes);
+        self.limits.max_storage_buffer_binding_size = binding as u32;
+    }
+
+    /// Runs `work` with out-of-memory and validation errors caught, and fails where the
+    /// device was lost meanwhile.
+    pub(crate) fn guarded<T>(&self, work: impl FnOnce() -> Result<T>) -> Result<T> {
+        self.check()?;
+        self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let out = work();
+        let oom = pollster::block_on(self.device.pop_error_scope());
+        let invalid = pollster::block_on(self.device.pop_error_scope());
+        if let Some(e) = oom {
+            return Err(GpuError::OutOfMemory(format!("{}: {e}", self.info.name)));
+        }
+        if let Some(e) = invalid {
+            return Err(GpuError::Device(format!("{}: {e}", self.info.name)));
+        }
+        self.check()?;
+        out
+    }
+
+    fn check(&self) -> Result<()> {
+        match self.trouble.lock().unwrap_or_else(|e| e.into_inner()).as_ref() {
+            Some(why) => Err(GpuError::Device(format!("{}: {why}", self.info.name))),
+            None => Ok(()),
+        }
     }
 }

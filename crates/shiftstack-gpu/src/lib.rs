@@ -23,8 +23,11 @@ pub enum GpuError {
     #[error("GPU device error: {0}")]
     Device(String),
     /// A buffer is larger than the device allows (denoise in strips).
-    #[error("{what} needs {bytes} bytes on the GPU, more than its limit of {limit}")]
+    #[error("{what} needs {bytes} bytes on the GPU, more than its limit of {limit} (fewer rows per strip: --tile-rows)")]
     TooLarge { what: &'static str, bytes: u64, limit: u64 },
+    /// The card ran out of memory.
+    #[error("out of memory on the GPU: {0} (fewer rows per strip: --tile-rows)")]
+    OutOfMemory(String),
     /// What the CPU core refused (shapes, parameters).
     #[error(transparent)]
     Core(#[from] shiftstack_core::Error),

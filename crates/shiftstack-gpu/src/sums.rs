@@ -61,6 +61,10 @@ impl Gpu {
         planes: &AdaptivePlanes,
         p: &AdaptiveParams,
     ) -> Result<(Vec<f32>, Timing)> {
+        self.guarded(|| self.sums_on_card(planes, p))
+    }
+
+    fn sums_on_card(&self, planes: &AdaptivePlanes, p: &AdaptiveParams) -> Result<(Vec<f32>, Timing)> {
         let region = planes.region();
         let w = planes.width();
         let n = region.len() * SUM_PLANES * w;

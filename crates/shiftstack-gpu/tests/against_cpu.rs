@@ -159,3 +159,19 @@ fn software_adapters_are_refused_unless_allowed() {
         }
     }
 }
+
+#[test]
+fn a_strip_over_the_cards_limit_is_refused_with_its_size() {
+    let Some(mut g) = gpu() else { return };
+    let st = stack(4, 13, 9, 3);
+    let params = FilterParams::default();
+    g.cap_buffers(1 << 20);
+    assert!(denoise_adaptive(&g, &st.view(), &params, &Exec::SERIAL).is_ok());
+    g.cap_buffers(4096);
+    let Err(e) = denoise_adaptive(&g, &st.view(), &params, &Exec::SERIAL) else {
+        panic!("a 4 KB cap let the strip through");
+    };
+    let msg = e.to_string();
+    assert!(matches!(e, shiftstack_gpu::GpuError::TooLarge { limit: 4096, .. }), "{msg}");
+    assert!(msg.contains("the prepared planes") && msg.contains("--tile-rows"), "{msg}");
+}
