@@ -69,7 +69,7 @@ def test_out_of_core_on_the_gpu_equals_the_cpu(tmp_path):
     cpu = shiftstack.denoise(s, device="cpu")
     np.testing.assert_array_equal(outs["cpu"], cpu.hdr)
     gpu = shiftstack.denoise(s, device="gpu")
-    np.testing.assert_allclose(outs["gpu"], gpu.hdr, rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(outs["gpu"], gpu.hdr)  # strips give the same bits
     _close(cpu, gpu)
 
 
