@@ -79,8 +79,7 @@ def test_auto_never_takes_a_software_adapter(monkeypatch):
     r = shiftstack.denoise(synthetic_stack(k=4))
     assert r.device.startswith("gpu: ") == hardware
     assert "software" not in r.device
-    # Modes that run on the CPU only stay there under auto.
-    assert shiftstack.denoise(synthetic_stack(k=4), mode="shift").device == "cpu"
+    assert "software" not in shiftstack.denoise(synthetic_stack(k=4), mode="shift").device
 
 
 def test_the_environment_sets_the_default(monkeypatch):
@@ -93,9 +92,27 @@ def test_the_environment_sets_the_default(monkeypatch):
         shiftstack.denoise(synthetic_stack(k=2), device="tpu")
 
 
-def test_a_mode_the_gpu_does_not_run_is_refused_there():
-    with pytest.raises(DeviceError, match="mode shift runs on the CPU only"):
-        place("gpu", "shift")
+def test_what_the_gpu_does_not_run_is_refused_there():
+    with pytest.raises(DeviceError, match="per-pixel .Sobol. offsets runs on the CPU only"):
+        place("gpu", "shift", per_pixel=True)
+    assert place("auto", "shift", per_pixel=True).gpu is None
+
+
+@needs_adapter
+@pytest.mark.parametrize("mode,k", [("shift", 4), ("shift", 16), ("noshift", 4)])
+def test_the_papers_modes_on_the_gpu_equal_the_cpu(mode, k):
+    s = synthetic_stack(k=k, h=17, w=21, seed=k)
+    cpu = shiftstack.denoise(s, mode=mode, radius=2, device="cpu")
+    gpu = shiftstack.denoise(s, mode=mode, radius=2, device="gpu")
+    assert gpu.device.startswith("gpu: ")
+    for a, b in ((cpu.hdr, gpu.hdr), (cpu.ldr, gpu.ldr)):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6)
+    if mode == "shift":
+        np.testing.assert_allclose(gpu.frames, cpu.frames, rtol=1e-4, atol=1e-6)
+    sobol = synthetic_stack(k=4, h=9, w=11, offsets="sobol")
+    with pytest.raises(DeviceError, match="per-pixel"):
+        shiftstack.denoise(sobol, mode="shift", device="gpu")
+    assert shiftstack.denoise(sobol, mode="shift").device == "cpu"
 
 
 def test_no_adapter_is_exit_2_and_writes_nothing(tmp_path):

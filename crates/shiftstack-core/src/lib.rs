@@ -42,5 +42,52 @@ pub mod adaptive {
     };
 }
 
+/// The paper's modes' features for a strip and the spatial exponents of its window: what a
+/// kernel on another device (`shiftstack-gpu`) needs to compute the filtered frames F_k of
+/// docs/method.md section 2 itself (the formula of the plain reference kernel).
+pub mod paper {
+    use crate::error::Result;
+    pub use crate::kernels::features::{Planes, AR, CR, GR, NX, PEN, PLANES, Z};
+    use crate::params::{FilterParams, Mode};
+    use crate::stack::{check_strip, input_rows, StackView};
+
+    /// Exponents above this give weights below [`crate::WEIGHT_MIN`].
+    pub const EXPONENT_MAX: f32 = crate::kernels::reference::EXPONENT_MAX;
+
+    /// The features of the strip's input rows for output rows `out`: K frames (mode shift)
+    /// or their average with its penalty (mode noshift); non-finite values of `out` counted.
+    pub fn planes(
+        stack: &StackView,
+        mode: Mode,
+        params: &FilterParams,
+        depth_scale: f32,
+        out: std::ops::Range<usize>,
+    ) -> Result<Planes> {
+        params.validate()?;
+        check_strip(stack, &out, params.radius, depth_scale, "the paper's filter on")?;
+        let input = input_rows(&out, params.radius, stack.image_height);
+        let mut pl = Planes::default();
+        match mode {
+            Mode::NoShift => crate::kernels::features::fill_average_isa(
+                crate::util::simd::Isa::Baseline,
+                &mut pl,
+                stack,
+                params,
+                depth_scale,
+                input,
+                out,
+            ),
+            _ => crate::kernels::features::fill_frames(&mut pl, stack, params, depth_scale, input, out),
+        }
+        Ok(pl)
+    }
+
+    /// The spatial exponents `[k][dy + r][dx + r][j]` of frames with shared offsets (mode
+    /// noshift: one frame at offset 0).
+    pub fn spatial_table(offsets: &[[f32; 2]], params: &FilterParams) -> Vec<f32> {
+        crate::kernels::reference::spatial_table(offsets, params)
+    }
+}
+
 #[cfg(test)]
 mod tests;

@@ -68,6 +68,7 @@ pub struct Gpu {
     pub(crate) queue: wgpu::Queue,
     pub(crate) limits: wgpu::Limits,
     pub(crate) sums: wgpu::ComputePipeline,
+    pub(crate) paper: wgpu::ComputePipeline,
     info: GpuInfo,
     /// Why the device was lost, or an error no scope caught (wgpu would panic otherwise).
     trouble: Arc<Mutex<Option<String>>>,
@@ -107,18 +108,22 @@ impl Gpu {
         .map_err(|e| GpuError::Device(format!("{}: {e}", info.name)))?;
         // Validation errors come back here, not through wgpu's default handler (a panic).
         device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("adaptive_sums"),
-            source: wgpu::ShaderSource::Wgsl(include_str!("shaders/adaptive_sums.wgsl").into()),
-        });
-        let sums = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-            label: Some("adaptive_sums"),
-            layout: None,
-            module: &module,
-            entry_point: Some("main"),
-            compilation_options: Default::default(),
-            cache: None,
-        });
+        let pipeline = |name: &str, source: &str| {
+            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(name),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
+            device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(name),
+                layout: None,
+                module: &module,
+                entry_point: Some("main"),
+                compilation_options: Default::default(),
+                cache: None,
+            })
+        };
+        let sums = pipeline("adaptive_sums", include_str!("shaders/adaptive_sums.wgsl"));
+        let paper = pipeline("paper", include_str!("shaders/paper.wgsl"));
         if let Some(e) = pollster::block_on(device.pop_error_scope()) {
             return Err(GpuError::Device(format!("{}: the kernels do not compile: {e}", info.name)));
         }
@@ -131,7 +136,7 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
             uncaught.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert_with(|| e.to_string());
         }));
-        Ok(Self { device, queue, limits, sums, info, trouble })
+        Ok(Self { device, queue, limits, sums, paper, info, trouble })
     }
 
     pub fn info(&self) -> &GpuInfo {

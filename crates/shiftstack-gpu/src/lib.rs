@@ -8,9 +8,12 @@
 //! candidates, a 3x3 patch per offset).
 
 mod device;
+mod paper;
+mod run;
 mod sums;
 
 pub use device::{adapters, AdapterKind, Gpu, GpuInfo};
+pub use paper::{denoise_paper_rows, PaperOut};
 pub use sums::{denoise_adaptive, denoise_adaptive_rows, Steps, Timing};
 
 /// Why the GPU path was refused or failed.
@@ -28,6 +31,9 @@ pub enum GpuError {
     /// The card ran out of memory.
     #[error("out of memory on the GPU: {0} (fewer rows per strip: --tile-rows)")]
     OutOfMemory(String),
+    /// What runs on the CPU only.
+    #[error("{0}")]
+    Unsupported(String),
     /// What the CPU core refused (shapes, parameters).
     #[error(transparent)]
     Core(#[from] shiftstack_core::Error),

@@ -3,9 +3,8 @@
 use shiftstack_core::adaptive::{self, AdaptiveOut, AdaptivePlanes, COLOUR_VAR_EPS, DIST_MAX, SUM_PLANES};
 use shiftstack_core::{AdaptiveParams, Exec, FilterParams, StackView, WEIGHT_MIN};
 use std::time::Instant;
-use wgpu::util::DeviceExt;
 
-use crate::{Gpu, GpuError, Result};
+use crate::{Gpu, Result};
 
 /// The shader's `Params` (WGSL layout: sixteen 4-byte scalars).
 #[repr(C)]
@@ -41,14 +40,6 @@ pub struct Timing {
 }
 
 impl Gpu {
-    fn check_size(&self, what: &'static str, bytes: u64) -> Result<()> {
-        let limit = u64::from(self.limits.max_storage_buffer_binding_size).min(self.limits.max_buffer_size);
-        if bytes > limit {
-            return Err(GpuError::TooLarge { what, bytes, limit });
-        }
-        Ok(())
-    }
-
     /// The window sums of `planes`' region, as `shiftstack_core::adaptive::sums` computes
     /// them on the CPU.
     pub fn adaptive_sums(&self, planes: &AdaptivePlanes, p: &AdaptiveParams) -> Result<Vec<f32>> {
@@ -68,14 +59,9 @@ impl Gpu {
         let region = planes.region();
         let w = planes.width();
         let n = region.len() * SUM_PLANES * w;
-        let mut timing = Timing::default();
         if n == 0 {
-            return Ok((Vec::new(), timing));
+            return Ok((Vec::new(), Timing::default()));
         }
-        let out_bytes = (n * 4) as u64;
-        let in_bytes = (planes.data().len() * 4) as u64;
-        self.check_size("the prepared planes", in_bytes)?;
-        self.check_size("the window sums", out_bytes)?;
         let prm = Params {
             width: w as u32,
             image_height: planes.image_height() as u32,
@@ -94,87 +80,15 @@ impl Gpu {
             dist_max: DIST_MAX,
             var_eps: COLOUR_VAR_EPS,
         };
-        let dev = &self.device;
-        let t = Instant::now();
-        let input = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("planes"),
-            size: in_bytes,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        self.queue.write_buffer(&input, 0, bytemuck::cast_slice(planes.data()));
-        self.queue.submit([]);
-        self.wait()?;
-        timing.upload = t.elapsed().as_secs_f64();
-        let uniform = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("params"),
-            contents: bytemuck::bytes_of(&prm),
-            usage: wgpu::BufferUsages::UNIFORM,
-        });
-        let output = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("sums"),
-            size: out_bytes,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-            mapped_at_creation: false,
-        });
-        let readback = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("sums readback"),
-            size: out_bytes,
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("adaptive_sums"),
-            layout: &self.sums.get_bind_group_layout(0),
-            entries: &[
-                wgpu::BindGroupEntry { binding: 0, resource: input.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 1, resource: output.as_entire_binding() },
-                wgpu::BindGroupEntry { binding: 2, resource: uniform.as_entire_binding() },
-            ],
-        });
-        let t = Instant::now();
-        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("adaptive") });
-        {
-            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                label: Some("adaptive_sums"),
-                timestamp_writes: None,
-            });
-            pass.set_pipeline(&self.sums);
-            pass.set_bind_group(0, &bind, &[]);
-            pass.dispatch_workgroups((w as u32).div_ceil(WORKGROUP), region.len() as u32, 1);
-        }
-        self.queue.submit([enc.finish()]);
-        self.wait()?;
-        timing.kernel = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let mut enc =
-            dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("read back") });
-        enc.copy_buffer_to_buffer(&output, 0, &readback, 0, out_bytes);
-        self.queue.submit([enc.finish()]);
-        let slice = readback.slice(..);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        self.wait()?;
-        rx.recv()
-            .map_err(|e| GpuError::Device(e.to_string()))?
-            .map_err(|e| GpuError::Device(format!("reading the sums back: {e}")))?;
-        let sums = bytemuck::cast_slice::<u8, f32>(&slice.get_mapped_range()).to_vec();
-        readback.unmap();
-        timing.readback = t.elapsed().as_secs_f64();
-        Ok((sums, timing))
-    }
-
-    /// Waits for everything submitted; a lost device is an error.
-    fn wait(&self) -> Result<()> {
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map(|_| ())
-            .map_err(|e| GpuError::Device(e.to_string()))
+        self.run_kernel(
+            &self.sums,
+            &[("the prepared planes", planes.data())],
+            bytemuck::bytes_of(&prm),
+            n,
+            [(w as u32).div_ceil(WORKGROUP), region.len() as u32, 1],
+        )
     }
 }
-
 /// Mode adaptive of a whole stack with the window sums on `gpu`: the same result as
 /// `shiftstack_core::denoise` in mode adaptive, to float rounding.
 pub fn denoise_adaptive(

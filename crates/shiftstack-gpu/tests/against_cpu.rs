@@ -175,3 +175,56 @@ fn a_strip_over_the_cards_limit_is_refused_with_its_size() {
     assert!(matches!(e, shiftstack_gpu::GpuError::TooLarge { limit: 4096, .. }), "{msg}");
     assert!(msg.contains("the prepared planes") && msg.contains("--tile-rows"), "{msg}");
 }
+
+#[test]
+fn the_papers_modes_equal_the_cpu() {
+    let Some(g) = gpu() else { return };
+    for (mode, k, r) in
+        [(Mode::Shift, 1, 2), (Mode::Shift, 4, 3), (Mode::Shift, 16, 1), (Mode::NoShift, 4, 3)]
+    {
+        for (h, w) in [(13, 9), (24, 17)] {
+            let st = stack(k, h, w, (k + r + h) as u64);
+            let view = st.view();
+            let params = FilterParams { radius: r, ..FilterParams::default() };
+            let cpu = denoise(&view, mode, &params, &Exec::SERIAL).unwrap();
+            let scale = shiftstack_core::depth_scale(&st.depth);
+            let out =
+                shiftstack_gpu::denoise_paper_rows(&g, &view, mode, &params, scale, 0..h, true).unwrap();
+            let what = format!("{mode:?} K = {k}, r = {r}, {w} x {h}");
+            for (name, a, b) in [("hdr", &cpu.hdr, &out.hdr), ("ldr", &cpu.ldr, &out.ldr)] {
+                for (i, (x, y)) in a.iter().zip(b.iter()).enumerate() {
+                    assert!(
+                        (x - y).abs() <= 1e-4 * x.abs().max(1e-2),
+                        "{what}: {name}[{i}] CPU {x}, GPU {y}"
+                    );
+                }
+            }
+            if mode == Mode::Shift {
+                let (a, b) = (cpu.frames.unwrap(), out.frames.unwrap());
+                assert_eq!(a.len(), b.len());
+                for (x, y) in a.iter().zip(&b) {
+                    assert!((x - y).abs() <= 1e-4 * x.abs().max(1e-2), "{what}: frames {x} vs {y}");
+                }
+            }
+            assert_eq!((cpu.nonfinite, cpu.nonfinite_aux), (out.nonfinite, out.nonfinite_aux), "{what}");
+        }
+    }
+}
+
+#[test]
+fn per_pixel_offsets_stay_on_the_cpu() {
+    let Some(g) = gpu() else { return };
+    let st = stack(4, 9, 11, 1);
+    let points: Vec<u32> = (0..4).collect();
+    let view = st.view().with_sobol(7, &points).unwrap();
+    let e = shiftstack_gpu::denoise_paper_rows(
+        &g,
+        &view,
+        Mode::Shift,
+        &FilterParams::default(),
+        3.2,
+        0..9,
+        false,
+    );
+    assert!(matches!(e, Err(shiftstack_gpu::GpuError::Unsupported(_))));
+}

@@ -216,11 +216,6 @@ fn denoise<'py>(
         Some(allow_software) => Some(open_gpu(py, allow_software)?),
         None => None,
     };
-    if card.is_some() && mode != "adaptive" {
-        return Err(PyValueError::new_err(format!(
-            "mode {mode} runs on the CPU only; the GPU runs mode adaptive"
-        )));
-    }
     let path = core::KernelPath::parse(kernel).ok_or_else(|| {
         PyValueError::new_err(format!(
             "unknown kernel {kernel:?}; expected \"auto\", \"reference\", \"baseline\", \"avx2\" or \"avx512\""
@@ -273,6 +268,22 @@ fn denoise<'py>(
                 (None, None) => Ok(core::denoise_with(&stack, mode, &params, &exec, frames)?),
                 (None, Some(scale)) => {
                     Ok(core::denoise_rows(&stack, mode, &params, scale, rows, &exec, frames)?)
+                }
+                (Some(g), scale) if mode != core::Mode::Adaptive => {
+                    let scale = scale.unwrap_or_else(|| core::depth_scale(stack.depth));
+                    let keep = frames == core::Frames::Keep;
+                    let r = gpu::denoise_paper_rows(g, &stack, mode, &params, scale, rows, keep)?;
+                    *gpu_steps.lock().unwrap_or_else(|e| e.into_inner()) =
+                        Some(gpu::Steps { card: r.card, ..Default::default() });
+                    Ok(core::Denoised {
+                        frames: r.frames,
+                        hdr: r.hdr,
+                        ldr: r.ldr,
+                        nonfinite: r.nonfinite,
+                        nonfinite_aux: r.nonfinite_aux,
+                        depth_scale: scale,
+                        choice: None,
+                    })
                 }
                 (Some(g), scale) => {
                     let scale = scale.unwrap_or_else(|| core::depth_scale(stack.depth));

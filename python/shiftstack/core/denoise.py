@@ -97,7 +97,7 @@ def denoise(
     kernel = check_kernel(kernel)
     if not isinstance(keep_frames, bool):
         raise ValueError(f"keep_frames must be True or False, got {keep_frames!r}")
-    where = place(device, params["mode"])
+    where = place(device, params["mode"], stack.offset_kind == "sobol")
     t0 = time.perf_counter()
     offsets, sobol = core_offsets(stack.offsets)
     args = (stack.color, stack.albedo, stack.normal, stack.depth, offsets)

@@ -1,9 +1,10 @@
 """Which device a denoise runs on: the CPU, or a GPU through wgpu (docs/gpu.md).
 
 `auto` (the default, or $SHIFTSTACK_DEVICE) takes a graphics card where one is found and
-the mode runs there, else the CPU; it never takes a software adapter (lavapipe) by itself.
+the work runs there, else the CPU; it never takes a software adapter (lavapipe) by itself.
 `gpu` takes the best adapter, software ones included, and fails where there is none or
-the mode does not run there. `cpu` is the core's CPU kernels.
+the work does not run there (mode shift with per-pixel offsets). `cpu` is the core's CPU
+kernels.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ DEVICES = ("auto", "cpu", "gpu")
 #: The environment variable that sets the default device.
 DEVICE_ENV = "SHIFTSTACK_DEVICE"
 #: The modes that run on a GPU.
-GPU_MODES = ("adaptive",)
+GPU_MODES = ("adaptive", "shift", "noshift")
 
 
 @dataclass(frozen=True)
@@ -70,21 +71,30 @@ def notice(msg: str) -> None:
     print(f"shiftstack: {msg}", file=sys.stderr)
 
 
-def place(device: str | None, mode: str) -> Placement:
-    """Resolves `device` (None: $SHIFTSTACK_DEVICE, else auto) for a denoise in `mode`."""
+def _cpu_only(mode: str, per_pixel: bool) -> str | None:
+    if mode not in GPU_MODES:
+        return f"mode {mode} runs on the CPU only"
+    if per_pixel and mode == "shift":
+        return "mode shift with per-pixel (Sobol) offsets runs on the CPU only"
+    return None
+
+
+def place(device: str | None, mode: str, per_pixel: bool = False) -> Placement:
+    """Resolves `device` (None: $SHIFTSTACK_DEVICE, else auto) for a denoise in `mode` of a
+    stack with per-pixel offsets or not."""
     name = _requested(device)
     if name == "cpu":
         return Placement(None)
+    why = _cpu_only(mode, per_pixel)
     if name == "gpu":
-        if mode not in GPU_MODES:
-            raise DeviceError(f"--device gpu: mode {mode} runs on the CPU only; the GPU runs "
-                              f"mode {', '.join(GPU_MODES)}")
+        if why is not None:
+            raise DeviceError(f"--device gpu: {why}")
         try:
             _open(True)
         except RuntimeError as e:
             raise DeviceError(f"--device gpu: {e}") from None
         return Placement(True)
-    if mode not in GPU_MODES:
+    if why is not None:
         return Placement(None)
     try:
         _open(False)

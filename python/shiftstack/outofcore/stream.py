@@ -31,6 +31,7 @@ from ..core.device import place
 from ..core.images import tonemap
 from ..core.metrics import StripErrors
 from ..core.params import check_kernel, nonneg_int, validate_params
+from ..core.stack import SobolOffsets
 from ..io.atomic import remove_stale_temporaries
 from ..io.exr import RowReader, RowWriter
 from ..io.png import PngRowWriter
@@ -158,7 +159,8 @@ def denoise_stack_dir(
     paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
              "frames_out": frames_out}
     if runner is None:
-        runner = LocalStrips(threads, kernel, place(device, p["mode"]).gpu)
+        per_pixel = isinstance(files.offsets, SobolOffsets)
+        runner = LocalStrips(threads, kernel, place(device, p["mode"], per_pixel).gpu)
     elif device not in (None, "auto", "cpu"):
         raise ValueError(f"device {device!r}: a cluster's strips run on its workers' CPUs")
     return _run(files, plan, ref, p, progress, t0, paths, runner)

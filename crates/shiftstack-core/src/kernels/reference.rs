@@ -29,7 +29,7 @@ use crate::params::FilterParams;
 
 /// `-ln(WEIGHT_MIN)`: an exponent above it gives a weight below `WEIGHT_MIN`, whatever the
 /// depth and normal factors (both at most 1).
-const EXPONENT_MAX: f32 = 69.077_55;
+pub(crate) const EXPONENT_MAX: f32 = 69.077_55;
 
 #[inline(always)]
 fn dist2(a: [f32; 3], b: [f32; 3]) -> f32 {
@@ -47,6 +47,26 @@ pub(crate) fn spatial_exponent(params: &FilterParams, dx: i64, dy: i64, oj: [f32
     let ex = dx as f64 + f64::from(oj[0]) - f64::from(ok[0]);
     let ey = dy as f64 + f64::from(oj[1]) - f64::from(ok[1]);
     ((ex * ex + ey * ey) / (2.0 * sigma * sigma)) as f32
+}
+
+/// The spatial exponents of every (k, dy, dx, j) for frames with shared offsets, indexed
+/// `[k][dy + r][dx + r][j]`: what [`Kernel`] weighs with (and a kernel on another device).
+pub(crate) fn spatial_table(offsets: &[[f32; 2]], params: &FilterParams) -> Vec<f32> {
+    let frames = offsets.len();
+    let r = params.radius as i64;
+    let d = 2 * params.radius + 1;
+    let mut spatial = vec![0.0_f32; frames * d * d * frames];
+    for (k, ok) in offsets.iter().enumerate() {
+        for dy in -r..=r {
+            for dx in -r..=r {
+                for (j, oj) in offsets.iter().enumerate() {
+                    let at = ((k * d + (dy + r) as usize) * d + (dx + r) as usize) * frames + j;
+                    spatial[at] = spatial_exponent(params, dx, dy, *oj, *ok);
+                }
+            }
+        }
+    }
+    spatial
 }
 
 /// A kernel bound to one stack's offsets and one parameter set.
@@ -83,20 +103,9 @@ impl<'a> Kernel<'a> {
             Offsets::Frames(o) => (None, o),
             sobol => (Some(sobol), &[][..]),
         };
-        let r = params.radius as i64;
         let d = 2 * params.radius + 1;
         let row_stride = d * frames;
-        let mut spatial = vec![0.0_f32; frames * d * row_stride];
-        for (k, ok) in offsets.iter().enumerate() {
-            for dy in -r..=r {
-                let row = &mut spatial[(k * d + (dy + r) as usize) * row_stride..][..d * frames];
-                for dx in -r..=r {
-                    for (j, oj) in offsets.iter().enumerate() {
-                        row[(dx + r) as usize * frames + j] = spatial_exponent(params, dx, dy, *oj, *ok);
-                    }
-                }
-            }
-        }
+        let spatial = if offsets.is_empty() { Vec::new() } else { spatial_table(offsets, params) };
         Self {
             frames,
             radius: params.radius,

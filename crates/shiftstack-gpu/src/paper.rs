@@ -1,0 +1,138 @@
+//! The paper's modes (shift and noshift) on the GPU: the core prepares the strip's
+//! features, the card filters every frame, the CPU averages them (docs/method.md section 3).
+
+use std::ops::Range;
+
+use shiftstack_core::paper::{self, Planes, EXPONENT_MAX, PLANES};
+use shiftstack_core::{FilterParams, Mode, Offsets, StackView, WEIGHT_MIN};
+
+use crate::{Gpu, GpuError, Result, Timing};
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    width: u32,
+    image_height: u32,
+    first_row: u32,
+    rows: u32,
+    frames: u32,
+    out_start: u32,
+    out_rows: u32,
+    radius: u32,
+    plane_len: u32,
+    penalty: u32,
+    inv_2ktex2: f32,
+    inv_2kcol2: f32,
+    z_max: f32,
+    n_max: f32,
+    exponent_max: f32,
+    weight_min: f32,
+}
+
+/// What the paper's modes give on the GPU for rows `out`: the filtered frames where asked
+/// for (mode shift), the HDR and LDR means, the sanitising counts and the card's times.
+pub struct PaperOut {
+    pub frames: Option<Vec<f32>>,
+    pub hdr: Vec<f32>,
+    pub ldr: Vec<f32>,
+    pub nonfinite: usize,
+    pub nonfinite_aux: usize,
+    pub card: Timing,
+}
+
+impl Gpu {
+    /// The filtered frames F_k (frames x rows of `out` x W x 3) of `planes`.
+    pub fn paper_frames(
+        &self,
+        planes: &Planes,
+        spatial: &[f32],
+        params: &FilterParams,
+        height: usize,
+        out: &Range<usize>,
+    ) -> Result<(Vec<f32>, Timing)> {
+        let (w, k) = (planes.width, planes.frames);
+        let plane_len = planes.rows * w * k;
+        let mut data = Vec::with_capacity(PLANES * plane_len);
+        for p in 0..PLANES {
+            if p == paper::PEN && !planes.has_penalty() {
+                data.extend(std::iter::repeat_n(0.0, plane_len));
+            } else {
+                data.extend_from_slice(&planes.plane(p)[..plane_len]);
+            }
+        }
+        let prm = Params {
+            width: w as u32,
+            image_height: height as u32,
+            first_row: planes.first_row as u32,
+            rows: planes.rows as u32,
+            frames: k as u32,
+            out_start: out.start as u32,
+            out_rows: out.len() as u32,
+            radius: params.radius as u32,
+            plane_len: plane_len as u32,
+            penalty: u32::from(planes.has_penalty()),
+            inv_2ktex2: 1.0 / (2.0 * params.k_tex * params.k_tex),
+            inv_2kcol2: 1.0 / (2.0 * params.k_col * params.k_col),
+            z_max: params.z_max,
+            n_max: params.n_max,
+            exponent_max: EXPONENT_MAX,
+            weight_min: WEIGHT_MIN,
+        };
+        self.guarded(|| {
+            self.run_kernel(
+                &self.paper,
+                &[("the prepared features", &data), ("the spatial table", spatial)],
+                bytemuck::bytes_of(&prm),
+                k * out.len() * w * 3,
+                [(w as u32).div_ceil(64), out.len() as u32, k as u32],
+            )
+        })
+    }
+}
+
+/// Image rows `out` of a strip in mode shift or noshift, the filter on `gpu`: as
+/// `shiftstack_core::denoise_rows` to float rounding. Per-pixel (Sobol) offsets run on the
+/// CPU only.
+pub fn denoise_paper_rows(
+    gpu: &Gpu,
+    stack: &StackView,
+    mode: Mode,
+    params: &FilterParams,
+    depth_scale: f32,
+    out: Range<usize>,
+    keep_frames: bool,
+) -> Result<PaperOut> {
+    let offsets = match (mode, stack.offsets) {
+        (Mode::NoShift, _) => vec![[0.0, 0.0]],
+        (_, Offsets::Frames(o)) => o.to_vec(),
+        _ => {
+            return Err(GpuError::Unsupported(
+                "per-pixel (Sobol) offsets in mode shift run on the CPU only".into(),
+            ))
+        }
+    };
+    let planes = paper::planes(stack, mode, params, depth_scale, out.clone())?;
+    let spatial = paper::spatial_table(&offsets, params);
+    let (frames, card) = gpu.paper_frames(&planes, &spatial, params, stack.image_height, &out)?;
+    let k = planes.frames;
+    let n = out.len() * stack.width * 3;
+    let mut hdr = vec![0.0_f64; n];
+    let mut ldr = vec![0.0_f64; n];
+    let mut mapped = vec![0.0_f32; n];
+    for f in frames.chunks_exact(n) {
+        params.tonemap.map_slice(f, &mut mapped);
+        for i in 0..n {
+            hdr[i] += f64::from(f[i]);
+            ldr[i] += f64::from(mapped[i]);
+        }
+    }
+    let inv = 1.0 / k as f64;
+    Ok(PaperOut {
+        frames: (keep_frames && mode == Mode::Shift).then_some(frames),
+        hdr: hdr.into_iter().map(|v| (v * inv) as f32).collect(),
+        ldr: ldr.into_iter().map(|v| (v * inv) as f32).collect(),
+        nonfinite: planes.nonfinite,
+        nonfinite_aux: planes.nonfinite_aux,
+        card,
+    })
+}
