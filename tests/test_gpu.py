@@ -161,9 +161,11 @@ def test_the_gpu_bench_times_every_row(tmp_path):
 
     res = json.loads(out.read_text())
     assert res["device"].startswith("gpu: ")
-    assert [(row["width"], row["frames"]) for row in res["rows"]] == [(40, 2), (40, 4), (48, 2),
-                                                                       (48, 4)]
+    modes = ("adaptive", "shift", "noshift")
+    assert [(row["width"], row["frames"], row["mode"]) for row in res["rows"]] == [
+        (w, k, m) for w in (40, 48) for k in (2, 4) for m in modes]
     for row in res["rows"]:
+        assert "error" not in row, row
         assert set(row["steps"]) == {"prepare", "upload", "kernel", "readback", "finish"}
         assert row["seconds"] > 0 and row["cpu_seconds"] > 0
         assert sum(row["steps"].values()) <= row["seconds"] * 1.05

@@ -1,6 +1,6 @@
-"""`shiftstack bench --device gpu`: mode adaptive with its window sums on the GPU, next to
-Open Image Denoise on the same image and (where its CUDA device is there) the same card,
-in one run. Each row gives the whole denoise's time, megapixels per second, its steps apart
+"""`shiftstack bench --device gpu`: every mode on the GPU (adaptive; shift and noshift with
+r = 3), next to Open Image Denoise on the same image and (where its CUDA device is there)
+the same card, in one run. Each row gives the whole denoise's time, megapixels per second, its steps apart
 (the CPU's preparation and choice, the planes' upload, the kernel, the read-back) and the
 ratio to OIDN's execute (quality high, HDR, albedo + normal; its upload and read-back
 apart too). Best of `repeats` after a warm-up run; the stacks are `bench.filter`'s.
@@ -37,6 +37,9 @@ class GpuBenchConfig:
     oidn: bool = True
     #: Also time the CPU core on the same stack (slow at 4K on few cores).
     cpu: bool = False
+    modes: tuple[str, ...] = ("adaptive", "shift", "noshift")
+    #: Window radius of modes shift and noshift.
+    radius: int = 3
 
 
 @dataclass
@@ -103,19 +106,20 @@ def _oidn_device() -> tuple[int | None, str]:
     return pyoidn.OIDN_DEVICE_TYPE_CPU, "cpu (no CUDA device)"
 
 
-def _denoise(stack: Stack, gpu: bool | None) -> dict[str, Any]:
+def _denoise(stack: Stack, gpu: bool | None, mode: str, radius: int) -> dict[str, Any]:
     offsets, sobol = core_offsets(stack.offsets)
     return _core.denoise(stack.color, stack.albedo, stack.normal, stack.depth, offsets,
                          gpu=gpu, sobol=sobol, keep_frames=False,
-                         **validate_params(mode="adaptive"))
+                         **validate_params(mode=mode, radius=radius))
 
 
-def _best_run(stack: Stack, gpu: bool | None, repeats: int) -> tuple[float, dict[str, float]]:
-    _denoise(stack, gpu)  # warm-up: the device, the pipeline, the pages
+def _best_run(stack: Stack, gpu: bool | None, repeats: int, mode: str = "adaptive",
+              radius: int = 3) -> tuple[float, dict[str, float]]:
+    _denoise(stack, gpu, mode, radius)  # warm-up: the device, the pipeline, the pages
     best, parts = np.inf, {}
     for _ in range(repeats):
         t = time.perf_counter()
-        out = _denoise(stack, gpu)
+        out = _denoise(stack, gpu, mode, radius)
         dt = time.perf_counter() - t
         if dt < best:
             best, parts = dt, dict(out.get("gpu_seconds") or {})
@@ -136,29 +140,45 @@ def run_gpu_bench(cfg: GpuBenchConfig, device: str = "gpu", log: Any = print) ->
     for w, h in cfg.sizes:
         for k in cfg.frames:
             stack = synthetic_stack(k, h, w, seed=k)
-            seconds, parts = _best_run(stack, where.gpu, cfg.repeats)
-            row: dict[str, Any] = {"width": w, "height": h, "frames": k, "seconds": seconds,
-                                   "mpix_per_s": w * h / seconds / 1e6, "steps": parts}
-            if cfg.cpu:
-                row["cpu_seconds"] = _best_run(stack, None, cfg.repeats)[0]
+            oidn = None
             if oidn_type is not None:
                 color = np.ascontiguousarray(stack.average())
                 albedo = np.ascontiguousarray(stack.albedo.mean(0, dtype=np.float32))
                 normal = np.ascontiguousarray(stack.normal.mean(0, dtype=np.float32))
                 o = oidn_timed(color, albedo, normal, oidn_type, cfg.repeats)
-                row["oidn"] = {k2: o[k2] for k2 in ("upload", "execute", "readback")}
-                row["oidn_ratio"] = seconds / o["execute"]
-            res.rows.append(row)
-            steps = ", ".join(f"{n} {v:.3f}" for n, v in parts.items())
-            ratio = (f", {row['oidn_ratio']:.2f}x OIDN's execute ({row['oidn']['execute']:.3f} s)"
-                     if "oidn" in row else "")
-            if "cpu_seconds" in row:
-                ratio += f", CPU {row['cpu_seconds']:.3f} s"
-            log(f"  {w}x{h} K={k:<2d}: {seconds:7.3f} s, {row['mpix_per_s']:7.2f} MP/s "
-                f"({steps}){ratio}")
+                oidn = {k2: o[k2] for k2 in ("upload", "execute", "readback")}
+            for mode in cfg.modes:
+                res.rows.append(_row(stack, where.gpu, mode, cfg, oidn, log))
             del stack
     res.seconds = time.perf_counter() - t0
     return res
+
+
+def _row(stack: Stack, gpu: bool, mode: str, cfg: GpuBenchConfig,
+         oidn: dict[str, float] | None, log: Any) -> dict[str, Any]:
+    k, h, w = stack.frames, stack.height, stack.width
+    row: dict[str, Any] = {"mode": mode, "width": w, "height": h, "frames": k,
+                           "radius": None if mode == "adaptive" else cfg.radius}
+    what = f"  {mode:8s} {w}x{h} K={k:<2d}"
+    try:
+        seconds, parts = _best_run(stack, gpu, cfg.repeats, mode, cfg.radius)
+    except RuntimeError as e:  # over the card's limits in one piece: out of core runs it
+        row["error"] = str(e)
+        log(f"{what}: {e}")
+        return row
+    row.update(seconds=seconds, mpix_per_s=w * h / seconds / 1e6, steps=parts)
+    if cfg.cpu:
+        row["cpu_seconds"] = _best_run(stack, None, cfg.repeats, mode, cfg.radius)[0]
+    if oidn is not None:
+        row["oidn"] = oidn
+        row["oidn_ratio"] = seconds / oidn["execute"]
+    steps = ", ".join(f"{n} {v:.3f}" for n, v in parts.items())
+    extra = (f", {row['oidn_ratio']:.2f}x OIDN's execute ({oidn['execute']:.3f} s)"
+             if oidn is not None else "")
+    if "cpu_seconds" in row:
+        extra += f", CPU {row['cpu_seconds']:.3f} s"
+    log(f"{what}: {seconds:7.3f} s, {row['mpix_per_s']:7.2f} MP/s ({steps}){extra}")
+    return row
 
 
 def main_gpu_bench(cfg: GpuBenchConfig, device: str, json_path: str | None) -> int:

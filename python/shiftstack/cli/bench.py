@@ -24,7 +24,7 @@ def add_parser(sub: Any) -> None:
     b.add_argument("--full", action="store_true", help="also the 4096x4096 size-scaling point")
     b.add_argument("--json", default=None, help="also write the results to this JSON file")
     b.add_argument("--no-oidn", action="store_true", help="do not time OIDN")
-    g = b.add_argument_group("GPU (--device gpu: mode adaptive on the card, next to OIDN on "
+    g = b.add_argument_group("GPU (--device gpu: every mode on the card, next to OIDN on "
                              "its CUDA device where it has one)")
     g.add_argument("--device", choices=DEVICES, default="cpu",
                    help="cpu: the CPU bench; gpu (or auto with a card): the GPU bench "
