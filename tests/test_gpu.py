@@ -193,6 +193,6 @@ def test_watch_and_eval_take_the_device(tmp_path):
                        timeout=300)
     assert r.returncode == 0, r.stderr
     out = run_method("adaptive", Inputs(s, s, 2, device="gpu"))
-    assert out.note.endswith("(vulkan, software)") or "on gpu: " in out.note
+    assert "; on gpu: " in out.note, out.note
     with pytest.raises(ValueError, match="device must be one of"):
         EvalConfig(device="tpu").validate()

@@ -62,6 +62,31 @@ fn rank(info: &wgpu::AdapterInfo) -> (u8, GpuInfo) {
     (r, GpuInfo::of(info))
 }
 
+/// The core's plane layout of mode adaptive and of the paper's modes, as the shaders name it:
+/// they read the planes the core prepares, so their indices come from the core.
+const ADAPTIVE_LAYOUT: [(&str, usize); 7] = {
+    use shiftstack_core::adaptive as a;
+    [
+        ("PLANES", a::PLANES),
+        ("E", a::PLANE_E),
+        ("VE", a::PLANE_VE),
+        ("FEAT", a::PLANE_FEAT),
+        ("FV", a::PLANE_FV),
+        ("INV", a::PLANE_INV),
+        ("SUMS", a::SUM_PLANES),
+    ]
+};
+const PAPER_LAYOUT: [(&str, usize); 6] = {
+    use shiftstack_core::paper as p;
+    [("GR", p::GR), ("AR", p::AR), ("NX", p::NX), ("Z", p::Z), ("CR", p::CR), ("PEN", p::PEN)]
+};
+
+/// `source` with a WGSL constant for each (name, value) before it.
+fn with_layout(layout: &[(&str, usize)], source: &str) -> String {
+    let consts: String = layout.iter().map(|(n, v)| format!("const {n}: u32 = {v}u;\n")).collect();
+    consts + source
+}
+
 /// A device and queue on one adapter, with the kernels compiled.
 pub struct Gpu {
     pub(crate) device: wgpu::Device,
@@ -122,8 +147,11 @@ impl Gpu {
                 cache: None,
             })
         };
-        let sums = pipeline("adaptive_sums", include_str!("shaders/adaptive_sums.wgsl"));
-        let paper = pipeline("paper", include_str!("shaders/paper.wgsl"));
+        let sums = pipeline(
+            "adaptive_sums",
+            &with_layout(&ADAPTIVE_LAYOUT, include_str!("shaders/adaptive_sums.wgsl")),
+        );
+        let paper = pipeline("paper", &with_layout(&PAPER_LAYOUT, include_str!("shaders/paper.wgsl")));
         if let Some(e) = pollster::block_on(device.pop_error_scope()) {
             return Err(GpuError::Device(format!("{}: the kernels do not compile: {e}", info.name)));
         }

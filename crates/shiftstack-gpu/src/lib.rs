@@ -14,7 +14,8 @@ mod sums;
 
 pub use device::{adapters, AdapterKind, Gpu, GpuInfo};
 pub use paper::{denoise_paper_rows, PaperOut};
-pub use sums::{denoise_adaptive, denoise_adaptive_rows, Steps, Timing};
+pub use run::{Steps, Timing};
+pub use sums::{denoise_adaptive, denoise_adaptive_rows};
 
 /// Why the GPU path was refused or failed.
 #[derive(Debug, thiserror::Error)]

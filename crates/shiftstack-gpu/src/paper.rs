@@ -6,7 +6,9 @@ use std::ops::Range;
 use shiftstack_core::paper::{self, Planes, EXPONENT_MAX, PLANES};
 use shiftstack_core::{FilterParams, Mode, Offsets, StackView, WEIGHT_MIN};
 
-use crate::{Gpu, GpuError, Result, Timing};
+use std::time::Instant;
+
+use crate::{Gpu, GpuError, Result, Steps, Timing};
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -30,14 +32,14 @@ struct Params {
 }
 
 /// What the paper's modes give on the GPU for rows `out`: the filtered frames where asked
-/// for (mode shift), the HDR and LDR means, the sanitising counts and the card's times.
+/// for (mode shift), the HDR and LDR means, the sanitising counts and the steps' times.
 pub struct PaperOut {
     pub frames: Option<Vec<f32>>,
     pub hdr: Vec<f32>,
     pub ldr: Vec<f32>,
     pub nonfinite: usize,
     pub nonfinite_aux: usize,
-    pub card: Timing,
+    pub steps: Steps,
 }
 
 impl Gpu {
@@ -111,9 +113,12 @@ pub fn denoise_paper_rows(
             ))
         }
     };
+    let t = Instant::now();
     let planes = paper::planes(stack, mode, params, depth_scale, out.clone())?;
     let spatial = paper::spatial_table(&offsets, params);
+    let prepare = t.elapsed().as_secs_f64();
     let (frames, card) = gpu.paper_frames(&planes, &spatial, params, stack.image_height, &out)?;
+    let t = Instant::now();
     let k = planes.frames;
     let n = out.len() * stack.width * 3;
     let mut hdr = vec![0.0_f64; n];
@@ -127,12 +132,14 @@ pub fn denoise_paper_rows(
         }
     }
     let inv = 1.0 / k as f64;
+    let hdr = hdr.into_iter().map(|v| (v * inv) as f32).collect();
+    let ldr = ldr.into_iter().map(|v| (v * inv) as f32).collect();
     Ok(PaperOut {
         frames: (keep_frames && mode == Mode::Shift).then_some(frames),
-        hdr: hdr.into_iter().map(|v| (v * inv) as f32).collect(),
-        ldr: ldr.into_iter().map(|v| (v * inv) as f32).collect(),
+        hdr,
+        ldr,
         nonfinite: planes.nonfinite,
         nonfinite_aux: planes.nonfinite_aux,
-        card,
+        steps: Steps { prepare, card, finish: t.elapsed().as_secs_f64() },
     })
 }

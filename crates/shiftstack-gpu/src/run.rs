@@ -5,7 +5,25 @@ use std::time::Instant;
 
 use wgpu::util::DeviceExt;
 
-use crate::{Gpu, GpuError, Result, Timing};
+use crate::{Gpu, GpuError, Result};
+
+/// Seconds of one kernel run on the card: the inputs' upload, the kernel, the output's
+/// read-back (each waited for, so they add up to the whole).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timing {
+    pub upload: f64,
+    pub kernel: f64,
+    pub readback: f64,
+}
+
+/// Seconds of the steps of a denoise with the card: the CPU's preparation, the card's
+/// parts, and the CPU's finish (the choice of mode adaptive; the averaging of the paper's).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Steps {
+    pub prepare: f64,
+    pub card: Timing,
+    pub finish: f64,
+}
 
 impl Gpu {
     pub(crate) fn check_size(&self, what: &'static str, bytes: u64) -> Result<()> {

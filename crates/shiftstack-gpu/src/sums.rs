@@ -4,7 +4,7 @@ use shiftstack_core::adaptive::{self, AdaptiveOut, AdaptivePlanes, COLOUR_VAR_EP
 use shiftstack_core::{AdaptiveParams, Exec, FilterParams, StackView, WEIGHT_MIN};
 use std::time::Instant;
 
-use crate::{Gpu, Result};
+use crate::{Gpu, Result, Steps, Timing};
 
 /// The shader's `Params` (WGSL layout: sixteen 4-byte scalars).
 #[repr(C)]
@@ -29,15 +29,6 @@ struct Params {
 }
 
 const WORKGROUP: u32 = 64;
-
-/// Seconds of one run of the window sums on the card: the planes' upload, the kernel, the
-/// sums' read-back (each waited for, so they add up to the whole).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Timing {
-    pub upload: f64,
-    pub kernel: f64,
-    pub readback: f64,
-}
 
 impl Gpu {
     /// The window sums of `planes`' region, as `shiftstack_core::adaptive::sums` computes
@@ -121,14 +112,4 @@ pub fn denoise_adaptive_rows(
     let t = Instant::now();
     let result = adaptive::finish(&planes, p, &params.tonemap, &sums, exec)?;
     Ok((result, Steps { prepare, card, finish: t.elapsed().as_secs_f64() }))
-}
-
-/// Seconds of the steps of [`denoise_adaptive_rows`].
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Steps {
-    /// The CPU's preparation of the planes.
-    pub prepare: f64,
-    pub card: Timing,
-    /// The CPU's per-pixel choice and tone mapping.
-    pub finish: f64,
 }

@@ -244,8 +244,7 @@ fn denoise<'py>(
     );
     let exec = core::Exec { threads, progress: progress.map(|p| p.0.clone()), kernel: Some(path) };
     let frames = if keep_frames { core::Frames::Keep } else { core::Frames::Drop };
-    let gpu_steps: Mutex<Option<gpu::Steps>> = Mutex::new(None);
-    let result = py
+    let (result, gpu_steps) = py
         .detach(|| {
             let stack = core::StackView::new(d.k, d.h, d.w, c, a, n, z, &offs)?;
             let stack = match &sobol {
@@ -265,17 +264,15 @@ fn denoise<'py>(
                 }
             };
             match (&card, scale) {
-                (None, None) => Ok(core::denoise_with(&stack, mode, &params, &exec, frames)?),
+                (None, None) => Ok((core::denoise_with(&stack, mode, &params, &exec, frames)?, None)),
                 (None, Some(scale)) => {
-                    Ok(core::denoise_rows(&stack, mode, &params, scale, rows, &exec, frames)?)
+                    Ok((core::denoise_rows(&stack, mode, &params, scale, rows, &exec, frames)?, None))
                 }
                 (Some(g), scale) if mode != core::Mode::Adaptive => {
                     let scale = scale.unwrap_or_else(|| core::depth_scale(stack.depth));
                     let keep = frames == core::Frames::Keep;
                     let r = gpu::denoise_paper_rows(g, &stack, mode, &params, scale, rows, keep)?;
-                    *gpu_steps.lock().unwrap_or_else(|e| e.into_inner()) =
-                        Some(gpu::Steps { card: r.card, ..Default::default() });
-                    Ok(core::Denoised {
+                    let out = core::Denoised {
                         frames: r.frames,
                         hdr: r.hdr,
                         ldr: r.ldr,
@@ -283,13 +280,13 @@ fn denoise<'py>(
                         nonfinite_aux: r.nonfinite_aux,
                         depth_scale: scale,
                         choice: None,
-                    })
+                    };
+                    Ok((out, Some(r.steps)))
                 }
                 (Some(g), scale) => {
                     let scale = scale.unwrap_or_else(|| core::depth_scale(stack.depth));
                     let (a, steps) = gpu::denoise_adaptive_rows(g, &stack, &params, scale, rows, &exec)?;
-                    *gpu_steps.lock().unwrap_or_else(|e| e.into_inner()) = Some(steps);
-                    Ok(core::Denoised {
+                    let out = core::Denoised {
                         frames: None,
                         hdr: a.hdr,
                         ldr: a.ldr,
@@ -297,7 +294,8 @@ fn denoise<'py>(
                         nonfinite_aux: a.nonfinite_aux,
                         depth_scale: scale,
                         choice: Some(a.choice),
-                    })
+                    };
+                    Ok((out, Some(steps)))
                 }
             }
         })
@@ -324,7 +322,7 @@ fn denoise<'py>(
     out.set_item("choice", choice)?;
     out.set_item("kernel", exec.kernel_path().name())?;
     out.set_item("device", card.as_ref().map_or_else(|| "cpu".to_string(), |g| describe(g.info())))?;
-    if let Some(st) = gpu_steps.into_inner().unwrap_or_else(|e| e.into_inner()) {
+    if let Some(st) = gpu_steps {
         let t = PyDict::new(py);
         t.set_item("prepare", st.prepare)?;
         t.set_item("upload", st.card.upload)?;

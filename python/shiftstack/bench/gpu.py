@@ -136,7 +136,7 @@ def run_gpu_bench(cfg: GpuBenchConfig, device: str = "gpu", log: Any = print) ->
     oidn_type, oidn_name = _oidn_device() if cfg.oidn else (None, "skipped: --no-oidn")
     res = GpuBenchResult(device=info, oidn_device=oidn_name,
                          machine={"platform": platform.platform(), "adapters": adapters()})
-    log(f"mode adaptive on {info}; OIDN on {oidn_name}")
+    log(f"modes {', '.join(cfg.modes)} on {info}; OIDN on {oidn_name}")
     for w, h in cfg.sizes:
         for k in cfg.frames:
             stack = synthetic_stack(k, h, w, seed=k)

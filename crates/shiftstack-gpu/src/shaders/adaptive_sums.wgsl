@@ -22,13 +22,8 @@ struct Params {
     var_eps: f32,
 };
 
-const PLANES: u32 = 28u;
-const E: u32 = 0u;
-const VE: u32 = 3u;
-const FEAT: u32 = 15u;
-const FV: u32 = 22u;
-const INV: u32 = 25u;
-const SUMS: u32 = 12u;
+// PLANES, E, VE, FEAT, FV, INV (the planes' layout) and SUMS are the core's, prepended
+// by device.rs.
 
 @group(0) @binding(0) var<storage, read> planes: array<f32>;
 @group(0) @binding(1) var<storage, read_write> sums: array<f32>;
@@ -37,13 +32,6 @@ const SUMS: u32 = 12u;
 // Plane `pl` of image row y at padded column xp (0 is the first padding value).
 fn plane(pl: u32, y: u32, xp: u32) -> f32 {
     return planes[((y - prm.first_row) * PLANES + pl) * prm.stride + xp];
-}
-
-// Weights use the built-in exp. The CPU's polynomial (util::simd::exp_neg) rounds by
-// adding and subtracting 1.5 * 2^23, which shader compilers may fold away (lavapipe does:
-// weights then differ by up to a factor sqrt 2); both agree to float rounding otherwise.
-fn exp_neg(x: f32) -> f32 {
-    return exp(x);
 }
 
 // The colour term of pixel (xx, yy) against its neighbour at (dx, dy), rows clamped to
@@ -81,6 +69,9 @@ fn feature_distance(x: u32, y: u32, dx: i32, yq: u32) -> f32 {
     return ph;
 }
 
+// Weights use the built-in exp. The CPU's polynomial (util::simd::exp_neg) rounds by
+// adding and subtracting 1.5 * 2^23, which shader compilers may fold away (lavapipe does:
+// weights then differ by up to a factor sqrt 2).
 fn kept(w: f32) -> f32 {
     return select(0.0, w, w >= prm.weight_min);
 }
@@ -95,8 +86,8 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     let w = i32(prm.width);
     let h = i32(prm.image_height);
     let f = prm.patch_radius;
-    var acc: array<f32, 12>;
-    for (var i = 0; i < 12; i++) {
+    var acc: array<f32, SUMS>;
+    for (var i = 0u; i < SUMS; i++) {
         acc[i] = 0.0;
     }
     for (var dy = -prm.radius; dy <= prm.radius; dy++) {
@@ -125,9 +116,9 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
             dist *= prm.patch_norm;
             let phi = feature_distance(x, y, dx, yq);
             let wts = array<f32, 3>(
-                kept(exp_neg(-min(max(dist * prm.inv_k2_0, phi), prm.dist_max))),
-                kept(exp_neg(-min(max(dist * prm.inv_k2_1, phi), prm.dist_max))),
-                kept(exp_neg(-min(phi, prm.dist_max))),
+                kept(exp(-min(max(dist * prm.inv_k2_0, phi), prm.dist_max))),
+                kept(exp(-min(max(dist * prm.inv_k2_1, phi), prm.dist_max))),
+                kept(exp(-min(phi, prm.dist_max))),
             );
             let xq = u32(i32(prm.pad + x) + dx);
             let e = vec3<f32>(plane(E, yq, xq), plane(E + 1u, yq, xq), plane(E + 2u, yq, xq));

@@ -23,12 +23,7 @@ struct Params {
     weight_min: f32,
 };
 
-const GR: u32 = 0u;
-const AR: u32 = 3u;
-const NX: u32 = 6u;
-const Z: u32 = 9u;
-const CR: u32 = 10u;
-const PEN: u32 = 13u;
+// GR, AR, NX, Z, CR and PEN (the planes' order) are the core's, prepended by device.rs.
 
 @group(0) @binding(0) var<storage, read> planes: array<f32>;
 @group(0) @binding(1) var<storage, read> spatial: array<f32>;
