@@ -192,3 +192,15 @@ def test_cluster_denoise_in_mode_adaptive_equals_local_bitwise(tmp_path, client)
     assert res.strips == 3
     ch = read_channels(tmp_path / "o.exr")
     np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)
+
+
+@pytest.mark.parametrize("transfer", ["send", "shared"])
+def test_cluster_error_estimate_equals_local_bitwise(tmp_path, client, transfer):
+    s = synthetic_stack(k=6, h=70, w=13, seed=3)
+    shiftstack.save_stack(s, tmp_path / "s")
+    want = shiftstack.denoise(shiftstack.load_stack(tmp_path / "s"), error=True)
+    res = denoise_stack_dir(tmp_path / "s", out=tmp_path / "o.exr", error_out=tmp_path / "e.exr",
+                            tile_rows=32, runner=ClusterStrips(client, transfer))
+    ch = read_channels(tmp_path / "e.exr")
+    np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.error.relative)
+    assert res.error_relmse == pytest.approx(want.error.relmse, rel=1e-9)

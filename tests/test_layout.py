@@ -18,7 +18,7 @@ LAYERS = {
     "io": 2,
     "render": 3,
     "outofcore": 4,
-    "preview": 5, "viewer": 5, "distributed": 5, "evaluation": 5, "bench": 5,
+    "preview": 5, "until": 5, "viewer": 5, "distributed": 5, "evaluation": 5, "bench": 5,
     "cli": 6, "__main__": 6,
 }
 

@@ -7,7 +7,9 @@ file or the new one, never half of one):
 - `average.png`, `average.exr`: the plain mean of frames 1..k (tone-mapped / HDR);
 - `filtered.png`, `filtered.exr`: the filter over frames 1..k;
 - `progress.json`: frames done and planned, times, PSNR / relMSE / FLIP against
-  `reference.exr` where it exists, and the history of earlier updates.
+  `reference.exr` where it exists, and the history of earlier updates;
+- with `error=True`, `error.exr` and `error.png`: the filtered image's estimated error
+  (docs/error.md), and its mean, the estimated relMSE, in `progress.json`.
 
 The filter runs out of core (`outofcore.denoise_stack_dir`), so previews of big frames stay in
 bounded memory. FLIP needs whole images and is computed up to `FLIP_MAX_PIXELS`.
@@ -24,11 +26,14 @@ from typing import Any
 
 import numpy as np
 
+from .core.error import MIN_FRAMES, error_heat_map, upper_bound
+from .core.images import srgb_decode
 from .core.images import tonemap as tm
 from .core.metrics import flip
 from .errors import DependencyError, ShiftstackError, StackFormatError
 from .io.atomic import remove_stale_temporaries, write_text_atomic
-from .io.exr import RowReader, read_channels
+from .io.exr import RowReader, read_channels, read_rgb, write_rgb
+from .io.png import write_png
 from .io.stackdir import MANIFEST, read_manifest, stack_dir
 from .outofcore import denoise_stack_dir
 from .render import REFERENCE_FILE
@@ -39,6 +44,8 @@ __all__ = ["PREVIEW_DIR", "PROGRESS_FILE", "FLIP_MAX_PIXELS", "update_preview", 
 PREVIEW_DIR = "preview"
 PROGRESS_FILE = "progress.json"
 FORMAT = "shiftstack-preview"
+#: The error estimate's previews.
+ERROR_FILES = ("error.exr", "error.png", "error_map.exr")
 #: FLIP of larger previews is skipped (it needs whole images and takes seconds per MP).
 FLIP_MAX_PIXELS = 4 << 20
 
@@ -82,9 +89,11 @@ def _flip_pair(ref_path: Path, images: dict[str, Path], tonemap: str, exposure: 
 
 
 def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
-                   tile_rows: int | None = None, **params: Any) -> dict[str, Any]:
+                   tile_rows: int | None = None, error: bool = False,
+                   **params: Any) -> dict[str, Any]:
     """Filters the frames a stack has so far and rewrites its previews; returns the new
-    progress record (also written to `preview/progress.json`)."""
+    progress record (also written to `preview/progress.json`). `error`: also estimate the
+    filtered image's error (three times the work), once there are two frames or more."""
     d = stack_dir(path)
     state = stack_state(d)
     m = read_manifest(d)
@@ -94,6 +103,7 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
     ref = d / REFERENCE_FILE
     ref_ok = ref.is_file()
     files = {"average": pv / "average.exr", "filtered": pv / "filtered.exr"}
+    estimate = error and len(m.frames) >= MIN_FRAMES
     t0 = time.perf_counter()
     note = None
     if ref_ok:
@@ -105,8 +115,20 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
             note, ref_ok = f"reference not used: {e}", False
     res = denoise_stack_dir(d, out=files["filtered"], png=pv / "filtered.png",
                             noisy_png=pv / "average.png", noisy_out=files["average"],
+                            error_out=pv / "error.exr" if estimate else None,
                             reference=ref if ref_ok else None, threads=threads,
                             tile_rows=tile_rows, **params)
+    bound = None
+    if estimate:
+        rel = read_rgb(pv / "error.exr")
+        heat = error_heat_map(rel)
+        write_png(pv / "error.png", heat)
+        # the viewer shows linear EXRs through its own sRGB encoding
+        write_rgb(pv / "error_map.exr", srgb_decode(heat))
+        bound = upper_bound(rel)
+    else:  # an estimate of fewer frames would be mistaken for this one's
+        for name in ERROR_FILES:
+            (pv / name).unlink(missing_ok=True)
     metrics = None
     if res.metrics is not None:
         metrics = {"average": dict(res.metrics["average"]),
@@ -126,8 +148,11 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
     previous = read_progress(d) or {}
     history = [h for h in previous.get("history", []) if isinstance(h, dict)
                and h.get("frames") != len(m.frames)]
-    entry = {"frames": len(m.frames), "time": time.time(), "metrics": metrics}
+    entry = {"frames": len(m.frames), "time": time.time(), "metrics": metrics,
+             "estimated_relmse": res.error_relmse}
     history = sorted([*history, entry], key=lambda h: (h.get("frames", 0), h.get("time", 0)))
+    files_written = {"average": "average.png", "filtered": "filtered.png",
+                     "average_exr": "average.exr", "filtered_exr": "filtered.exr"}
     record = {
         "format": FORMAT,
         "version": 1,
@@ -141,14 +166,18 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
         "updated": time.time(),
         "reference": REFERENCE_FILE if ref_ok else None,
         "metrics": metrics,
+        "estimated_relmse": res.error_relmse,
+        "estimated_relmse_bound": bound,
         "params": res.params,
         "nonfinite": res.nonfinite,
-        "files": {"average": "average.png", "filtered": "filtered.png",
-                  "average_exr": "average.exr", "filtered_exr": "filtered.exr"},
+        "files": files_written,
         "history": history,
         # What the previews were made from, so that other processes can tell they are current.
         "state": repr(state),
     }
+    if estimate:
+        record["files"] = {**files_written, "error": "error.png", "error_exr": "error.exr",
+                           "error_map_exr": "error_map.exr"}
     if note:
         record["note"] = note
     write_text_atomic(pv / PROGRESS_FILE, json.dumps(record, indent=2) + "\n")
@@ -162,6 +191,8 @@ def _complete(d: Path) -> bool:
     except StackFormatError:
         return False
     planned = m.extra.get("frames_planned", len(m.frames))
+    if isinstance(m.extra.get("stopped"), dict):  # `render --until` met its target
+        return True
     prior = m.extra.get("render")
     render: dict[str, Any] = prior if isinstance(prior, dict) else {}
     wants_ref = bool(render.get("reference_spp"))
@@ -205,6 +236,8 @@ def _log_record(log: Any, rec: dict[str, Any]) -> None:
     m = rec["metrics"]
     score = (f", PSNR average {m['average']['psnr']:.2f} dB, filtered "
              f"{m['filtered']['psnr']:.2f} dB" if m else "")
+    est = rec.get("estimated_relmse")
+    score += f", estimated relMSE {est:.5f}" if est is not None else ""
     log(f"preview: {rec['frames_done']}/{rec['frames_planned']} frames{score}")
 
 

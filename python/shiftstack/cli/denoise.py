@@ -36,6 +36,11 @@ def add_parser(sub: Any) -> None:
                    help="also write the plain average of the frames (tone-mapped) as PNG")
     d.add_argument("--frames-out", default=None,
                    help="also write the filtered frames F_k as EXRs into this folder")
+    d.add_argument("--error-out", default=None,
+                   help="also write the estimated error of the result as an EXR: per pixel "
+                        "and channel the squared error over (radiance^2 + 0.01), whose mean is "
+                        "the estimated relMSE, from two halves of the frames denoised alone "
+                        "(three times the work; docs/error.md)")
     add_cluster_args(d, "strips")
     d.add_argument("--tile-rows", type=positive_int, default=None,
                    help="rows per strip read and filtered at a time (rounded up to a multiple "
@@ -49,7 +54,7 @@ def add_parser(sub: Any) -> None:
 
 
 def run(a: argparse.Namespace) -> int:
-    for p in (a.out, a.png, a.noisy_png):
+    for p in (a.out, a.png, a.noisy_png, a.error_out):
         check_writable(p)
     if a.frames_out and a.mode != "shift":
         raise UsageError(f"--frames-out writes the filtered frames F_k of mode shift; mode "
@@ -69,7 +74,8 @@ def run(a: argparse.Namespace) -> int:
         if a.cluster:
             runner = ClusterStrips(stack.enter_context(connect(a.cluster)), a.transfer)
         res = denoise_stack_dir(a.stack, out=a.out, png=a.png, noisy_png=a.noisy_png,
-                                frames_out=a.frames_out, reference=reference,
+                                frames_out=a.frames_out, error_out=a.error_out,
+                                reference=reference,
                                 tile_rows=a.tile_rows, threads=a.threads,
                                 progress=not a.no_progress, runner=runner, **params)
     window = (f"search radius {a.search_radius}" if a.mode == "adaptive" else f"r={a.radius}")
@@ -80,6 +86,8 @@ def run(a: argparse.Namespace) -> int:
         msg += (f"; replaced {res.nonfinite} non-finite colour samples and "
                 f"{res.nonfinite_aux} non-finite albedo/normal values")
     print(msg)
+    if res.error_relmse is not None:
+        print(f"{a.error_out}: estimated relMSE {res.error_relmse:.5f}")
     if res.metrics is not None:
         print("                 PSNR (dB, LDR)   relMSE (HDR)")
         for name, m in res.metrics.items():

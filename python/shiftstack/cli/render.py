@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from ..core.stack import OFFSET_SEQUENCES
@@ -13,6 +15,7 @@ from ..render import RENDERERS, RenderJob, render_stack
 from ..render.base import PIXEL_FILTERS
 from ..render.mitsuba.scenes import BUILTIN_SCENES
 from ..render.mitsuba.variant import VARIANTS
+from ..until import MIN_CHECK_FRAMES, Until, parse_until, until_after_frame
 from .common import EXIT_OK, EXIT_USAGE, UsageError, add_cluster_args, nonneg_int, positive_int
 
 
@@ -23,13 +26,15 @@ def add_parser(sub: Any) -> None:
                                    "if the render is killed; the same command resumes.")
     r.add_argument("scene", help=f"Mitsuba XML file, built-in scene ({', '.join(BUILTIN_SCENES)}), "
                                  "or Blender .blend file")
-    r.add_argument("--frames", "-k", type=positive_int, default=16,
-                   help="frames K (default: %(default)s)")
+    r.add_argument("--frames", "-k", type=positive_int, default=None,
+                   help="frames K (default: 16)")
     r.add_argument("--spp", type=positive_int, default=4,
                    help="samples per pixel of each frame (default: %(default)s)")
-    r.add_argument("--offsets", choices=OFFSET_SEQUENCES, default="hammersley",
-                   help="sub-pixel offsets: hammersley (a camera shift per frame), none, or "
-                        "sobol (per pixel, Owen-scrambled; Mitsuba only) (default: %(default)s)")
+    r.add_argument("--offsets", choices=OFFSET_SEQUENCES, default=None,
+                   help="sub-pixel offsets: hammersley (a camera shift per frame), progressive "
+                        "(a camera shift per frame whose every first 2^m frames are evenly "
+                        "spread), none, or sobol (per pixel, Owen-scrambled; Mitsuba only) "
+                        "(default: hammersley; progressive with --until)")
     r.add_argument("--pixel-filter", choices=PIXEL_FILTERS, default="scene",
                    help="scene: the scene's own reconstruction filter; box: each sample in "
                         "its own pixel (uncorrelated pixel noise, what OIDN expects) "
@@ -52,14 +57,52 @@ def add_parser(sub: Any) -> None:
                    help="also render reference.exr with this many samples in total, spread "
                         "over the same offsets")
     add_cluster_args(r, "frames and reference passes")
+    r.add_argument("--until", action="append", default=None, metavar="relmse=X|time=S",
+                   help="render frames one by one and stop once the denoised image's "
+                        "estimated relMSE is at most X (checked after each frame from the "
+                        "4th; docs/error.md) or S seconds of rendering are spent; both may be "
+                        "given. Writes OUT/preview/ with the estimate after each frame")
+    r.add_argument("--max-frames", type=positive_int, default=None,
+                   help="with --until: the most frames to render (default: 64)")
     r.add_argument("--preview", action="store_true",
                    help="after each frame, update OUT/preview/ (average and filtered image "
                         "so far, progress.json with metrics against a reference)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+#: Frames of a render without --until, and the most of one with it.
+DEFAULT_FRAMES = 16
+DEFAULT_MAX_FRAMES = 64
+
+
+def _frames_and_offsets(a: argparse.Namespace) -> tuple[int, str, Until | None]:
+    if not a.until:
+        if a.max_frames is not None:
+            raise UsageError("--max-frames bounds a render with --until; without it, use --frames")
+        return a.frames or DEFAULT_FRAMES, a.offsets or "hammersley", None
+    try:
+        until = parse_until(a.until)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if a.frames is not None:
+        raise UsageError("--until decides the number of frames: bound it with --max-frames, "
+                         "not --frames")
+    if a.offsets == "hammersley":
+        raise UsageError("--until with --offsets hammersley: a Hammersley set's first frames "
+                         "all lie to one side of the pixel; use progressive (the default "
+                         "with --until) or sobol")
+    if a.cluster:
+        raise UsageError("--until renders here, frame by frame; without --cluster")
+    frames = a.max_frames or DEFAULT_MAX_FRAMES
+    if until.relmse is not None and frames < MIN_CHECK_FRAMES:
+        raise UsageError(f"--max-frames {frames}: the error estimate needs at least "
+                         f"{MIN_CHECK_FRAMES} frames")
+    return frames, a.offsets or "progressive", until
+
+
 def run(a: argparse.Namespace) -> int:
-    kwargs = dict(frames=a.frames, spp=a.spp, offsets=a.offsets, width=a.width,
+    frames, offsets, until = _frames_and_offsets(a)
+    kwargs = dict(frames=frames, spp=a.spp, offsets=offsets, width=a.width,
                   height=a.height, seed=a.seed, variant=a.variant,
                   reference_spp=a.reference_spp, threads=a.render_threads,
                   renderer=a.renderer, pixel_filter=a.pixel_filter)
@@ -73,10 +116,17 @@ def run(a: argparse.Namespace) -> int:
             s, failures = render_on_cluster(client, job, transfer=a.transfer,
                                             progress=not a.no_progress)
     else:
-        on_frame = preview_after_frame() if a.preview else None
+        on_frame: Callable[[Path], str | None] | None = None
+        if until is not None:
+            on_frame = until_after_frame(until)
+        elif a.preview:
+            on_frame = preview_after_frame()
         s = render_stack(a.scene, a.out, progress=not a.no_progress, on_frame=on_frame, **kwargs)
     print(f"{s.out}: {len(s.rendered)} frames rendered, {len(s.skipped)} skipped, "
           f"reference {s.reference}, {s.seconds:.1f} s ({s.variant})")
+    if until is not None:
+        print(f"  stopped: {s.stopped}" if s.stopped else
+              f"  not reached ({until.describe()}) within {frames} frames")
     if failures:
         for f in failures:
             print(f"  failed: {f.frame}: {f.error}", file=sys.stderr)

@@ -14,6 +14,7 @@ from tqdm import tqdm
 from .. import _core
 from ..errors import DeviceError
 from .device import notice, place
+from .error import ErrorEstimate, halves, relative_error
 from .params import DEFAULTS, check_kernel, nonneg_int, validate_params
 from .stack import Stack, core_offsets
 
@@ -45,6 +46,8 @@ class Result:
     choice: np.ndarray | None = None
     #: Where it ran: "cpu", or "gpu: ADAPTER (BACKEND[, software])".
     device: str = "cpu"
+    #: With `error=True`: the estimated error of the result (docs/error.md).
+    error: ErrorEstimate | None = None
 
 
 def denoise(
@@ -67,6 +70,7 @@ def denoise(
     search_radius: int = DEFAULTS["search_radius"],
     keep_frames: bool = True,
     device: str | None = None,
+    error: bool = False,
 ) -> Result:
     """Filters `stack`; the defaults are the command line's (`DEFAULTS`).
 
@@ -85,7 +89,9 @@ def denoise(
     them (the images are the same bits). `device`: "auto" (a graphics card where one is
     found and the mode runs there, else the CPU), "cpu" or "gpu" (any adapter, a software
     one included; DeviceError where there is none); None reads $SHIFTSTACK_DEVICE, else
-    auto (docs/gpu.md). Raises ValueError on bad input.
+    auto (docs/gpu.md). `error`: also estimate the result's error from two halves of the
+    frames, each denoised alone (`Result.error`, docs/error.md; three times the work).
+    Raises ValueError on bad input.
     """
     if not isinstance(stack, Stack):
         raise ValueError(f"stack must be a shiftstack.Stack, got {type(stack).__name__}")
@@ -95,8 +101,10 @@ def denoise(
                              search_radius=search_radius)
     threads = nonneg_int("threads", threads)
     kernel = check_kernel(kernel)
-    if not isinstance(keep_frames, bool):
-        raise ValueError(f"keep_frames must be True or False, got {keep_frames!r}")
+    for name, flag in (("keep_frames", keep_frames), ("error", error)):
+        if not isinstance(flag, bool):
+            raise ValueError(f"{name} must be True or False, got {flag!r}")
+    split = halves(stack.offsets) if error else None
     where = place(device, params["mode"], stack.offset_kind == "sobol")
     t0 = time.perf_counter()
     offsets, sobol = core_offsets(stack.offsets)
@@ -109,15 +117,20 @@ def denoise(
             return _with_progress_bar(args, gpu=gpu, **kw)
         return _core.denoise(*args, gpu=gpu, **kw)
 
+    gpu = where.gpu
     try:
-        out = run(where.gpu)
+        out = run(gpu)
     except RuntimeError as e:
-        if where.gpu is None:
+        if gpu is None:
             raise
         if not where.fallback:
             raise DeviceError(str(e)) from None
         notice(f"{e}; denoising on the CPU")
+        gpu = None
         out = run(None)
+    estimate = None
+    if split is not None:
+        estimate = _estimate(stack, out, split, gpu, kw)
     return Result(
         ldr=out["ldr"],
         hdr=out["hdr"],
@@ -130,7 +143,26 @@ def denoise(
         kernel=str(out["kernel"]),
         choice=out.get("choice"),
         device=str(out.get("device", "cpu")),
+        error=estimate,
     )
+
+
+def _estimate(stack: Stack, out: dict[str, Any], split: tuple[tuple[int, ...], tuple[int, ...]],
+              gpu: bool | None, kw: dict[str, Any]) -> ErrorEstimate:
+    """Each half denoised alone, with the whole stack's depth normalisation (so a half's
+    features are those of the whole), and the estimate from them."""
+    h = stack.height
+    strip = (0, h, 0, h, float(out["depth_scale"]))
+    results, averages = [], []
+    for frames in split:
+        half = stack.subset(list(frames))
+        offsets, sobol = core_offsets(half.offsets)
+        res = _core.denoise(half.color, half.albedo, half.normal, half.depth, offsets,
+                            gpu=gpu, strip=strip, **{**kw, "sobol": sobol, "keep_frames": False})
+        results.append(res["hdr"])
+        averages.append(_core.average(half.color)[0])
+    rel = relative_error(out["hdr"], (results[0], results[1]), (averages[0], averages[1]))
+    return ErrorEstimate(rel, float(np.mean(rel, dtype=np.float64)), split)
 
 
 def _with_progress_bar(args: tuple[Any, ...], **kwargs: Any) -> dict[str, Any]:

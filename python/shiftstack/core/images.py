@@ -6,7 +6,7 @@ import numpy as np
 
 from .. import _core
 
-__all__ = ["tonemap", "to_uint8"]
+__all__ = ["tonemap", "to_uint8", "srgb_decode"]
 
 
 def tonemap(hdr: np.ndarray, operator: str = "srgb", exposure: float = 1.0) -> np.ndarray:
@@ -20,3 +20,9 @@ def tonemap(hdr: np.ndarray, operator: str = "srgb", exposure: float = 1.0) -> n
 def to_uint8(ldr: np.ndarray) -> np.ndarray:
     """[0, 1] floats to 8-bit, rounding to nearest."""
     return (np.clip(np.nan_to_num(ldr), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+def srgb_decode(v: np.ndarray) -> np.ndarray:
+    """sRGB-encoded values back to linear, float32."""
+    v = np.asarray(v, np.float64)
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4).astype(np.float32)

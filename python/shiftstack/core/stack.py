@@ -10,11 +10,12 @@ import numpy as np
 from .. import _core
 
 __all__ = ["Stack", "SobolOffsets", "Offsets", "hammersley", "none_offsets", "make_offsets",
-           "frame_offset", "recorded_offset", "core_offsets", "OFFSET_SEQUENCES", "FRAME_SEQUENCES"]
+           "frame_offset", "recorded_offset", "core_offsets", "progressive",
+           "OFFSET_SEQUENCES", "FRAME_SEQUENCES"]
 
-OFFSET_SEQUENCES = ("hammersley", "none", "sobol")
+OFFSET_SEQUENCES = ("hammersley", "progressive", "none", "sobol")
 #: The sequences of one offset per frame (a camera shift), which any renderer can render.
-FRAME_SEQUENCES = ("hammersley", "none")
+FRAME_SEQUENCES = ("hammersley", "progressive", "none")
 #: Largest Sobol seed and point index: both are 32-bit.
 SOBOL_MAX = (1 << 32) - 1
 
@@ -94,16 +95,45 @@ def hammersley(k: int) -> np.ndarray:
     return _core.hammersley(_count(k))
 
 
+def _radical_inverse(i: int) -> float:
+    return int(f"{i:032b}"[::-1], 2) / 2.0 ** 32
+
+
+def _sobol_dim1(i: int) -> float:
+    """Point i of the base-2 Sobol sequence's second dimension (the core's `sobol_dim1_bits`:
+    direction numbers v_0 = 2^31, v_(b+1) = v_b ^ (v_b >> 1))."""
+    v, out = 1 << 31, 0
+    while i:
+        if i & 1:
+            out ^= v
+        i >>= 1
+        v ^= v >> 1
+    return out / 2.0 ** 32
+
+
+def progressive(k: int) -> np.ndarray:
+    """The first K points of the Sobol (0, 2)-sequence, centred: (K, 2) float64,
+    `o_k = (radical_inverse_base2(k), sobol_dim1(k)) - 0.5`. Unlike Hammersley's, whose
+    first frames all lie to one side, every first 2^m of them are as evenly spread as a
+    2^m-point Hammersley set (a (0, m, 2)-net): the offsets of a render that may stop at any
+    frame (`render --until`)."""
+    n = _count(k)
+    return np.array([(_radical_inverse(i) - 0.5, _sobol_dim1(i) - 0.5) for i in range(n)],
+                    dtype=np.float64).reshape(n, 2)
+
+
 def none_offsets(k: int) -> np.ndarray:
     """K zero offsets, (K, 2): the paper's limiting case without shifts."""
     return _core.none_offsets(_count(k))
 
 
 def make_offsets(name: str, k: int, seed: int = 0) -> Offsets:
-    """Offsets of a named sequence: "hammersley", "none", or "sobol" (per pixel, scrambled
-    with `seed`)."""
+    """Offsets of a named sequence: "hammersley", "progressive", "none", or "sobol" (per
+    pixel, scrambled with `seed`)."""
     if name == "hammersley":
         return hammersley(k)
+    if name == "progressive":
+        return progressive(k)
     if name == "none":
         return none_offsets(k)
     if name == "sobol":

@@ -145,7 +145,8 @@ class ClusterStrips:
         self.client, self.transfer = client, _check_transfer(transfer)
 
     def __call__(self, files: StackFiles, strips: list[Strip], params: dict[str, Any],
-                 average: bool, keep_frames: bool) -> Iterator[dict[str, Any]]:
+                 average: bool, keep_frames: bool,
+                 error: bool = False) -> Iterator[dict[str, Any]]:
         client = self.client
         window = max(2, len(client.scheduler_info(n_workers=-1).get("workers", {})) + 1)
         token = os.urandom(4).hex()
@@ -155,13 +156,13 @@ class ClusterStrips:
             key = f"strip-{i}-{token}"
             if self.transfer == "shared":
                 futures.append(client.submit(filter_strip_from_files, str(files.dir.resolve()),
-                                             strips[i], params, average, keep_frames, key=key,
-                                             pure=False, retries=1))
+                                             strips[i], params, average, keep_frames, error,
+                                             key=key, pure=False, retries=1))
             else:
                 arrays = client.scatter(list(files.read(*strips[i].rows)))
                 futures.append(client.submit(filter_strip, *arrays, files.offsets, strips[i],
-                                             params, average, keep_frames=keep_frames, key=key,
-                                             pure=False, retries=1))
+                                             params, average, keep_frames=keep_frames,
+                                             error=error, key=key, pure=False, retries=1))
 
         for i in range(min(window, len(strips))):
             submit(i)

@@ -58,6 +58,9 @@ class EvalConfig:
     #: Where mode adaptive runs: "auto", "cpu" or "gpu" (docs/gpu.md); the other methods
     #: run on the CPU.
     device: str = "auto"
+    #: Mode adaptive also estimates its own error, measured against the true error in the
+    #: report ("Error estimate", docs/error.md).
+    error_estimate: bool = True
 
     def validate(self) -> None:
         for n in self.budgets:

@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from ..core.denoise import denoise
-from ..core.images import tonemap
+from ..core.error import MIN_FRAMES
+from ..core.images import srgb_decode, tonemap
 from ..core.nfor import nfor
 from ..core.stack import Stack
 
@@ -32,6 +33,8 @@ class Inputs:
     radius: int
     #: Where mode adaptive runs (`denoise`'s device; the paper's modes run on the CPU).
     device: str | None = None
+    #: Mode adaptive also estimates its own error (`Output.error`, docs/error.md).
+    error: bool = False
     _average: np.ndarray | None = field(default=None, repr=False)
     _shift: Any = field(default=None, repr=False)
 
@@ -58,16 +61,13 @@ class Output:
     spp: int  # total samples per pixel the method consumed
     ldr_only: bool = False
     note: str = ""
+    #: The method's own estimate of its error (`core.error.ErrorEstimate`), where it has one.
+    error: Any = None
 
 
 @dataclass
 class Skipped:
     reason: str
-
-
-def srgb_decode(v: np.ndarray) -> np.ndarray:
-    v = np.asarray(v, np.float64)
-    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
 def _spp(stack: Stack) -> int:
@@ -126,6 +126,9 @@ def _adaptive(inp: Inputs) -> Output:
         ran["device"] = r.device
         return r.ldr, r.hdr
     out = _timed(run, _spp(inp.shifted))
+    if inp.error and inp.shifted.frames >= MIN_FRAMES:
+        # timed apart: the estimate is an option, not part of the method's cost
+        out.error = denoise(inp.shifted, mode="adaptive", device=inp.device, error=True).error
     out.note = ("beyond the paper: noise-aware NL-means on the albedo-demodulated average, "
                 f"filter chosen per pixel by SURE; on {ran['device']}")
     return out

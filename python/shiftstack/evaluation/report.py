@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from PIL import Image
 
 from ..io.atomic import write_text_atomic
@@ -269,6 +270,95 @@ def _references_md(results: dict[str, Any]) -> list[str]:
     return lines
 
 
+#: The calibration goal: estimated over true relMSE within this factor either way.
+CALIBRATION_FACTOR = 1.5
+
+
+def _error_rows(results: dict[str, Any]) -> list[dict[str, Any]]:
+    return [r for r in results["rows"] if "error_estimate" in r]
+
+
+def _error_md(results: dict[str, Any]) -> list[str]:
+    """Mode adaptive's own error estimate against its true error, per scene, K and budget."""
+    rows = _error_rows(results)
+    if not rows:
+        return []
+    halves = results["config"].get("reference_halves")
+    lines = ["## Error estimate", "",
+             "Mode adaptive's estimate of its own relMSE (two halves of the frames denoised "
+             "alone, docs/error.md) against the true relMSE "
+             + ("(unbiased, from the reference's halves)" if halves else
+                "(against a single reference, whose own noise adds to it)")
+             + f"; ratio in bold where it is outside {CALIBRATION_FACTOR}x either way; the "
+             "correlation of the per-tile estimates with the per-tile true errors. The "
+             "reference's own relMSE (a quarter of that between its halves) says how well the "
+             "true error is known: where it is not far below it, the ratio is not conclusive.",
+             "", "| scene | K | N | estimated relMSE | true relMSE | reference's own relMSE | "
+             "ratio | tiles | tile correlation |", "|" + "---|" * 9]
+    refs = {(x["scene"], x["frames"]): f"{x['relmse_halves'] / 4:.5f}"
+            for x in results.get("references", []) if x.get("relmse_halves") is not None}
+    for r in rows:
+        e = r["error_estimate"]
+        ratio = e["ratio"]
+        off = not (math.isfinite(ratio) and 1 / CALIBRATION_FACTOR <= ratio <= CALIBRATION_FACTOR)
+        cell = f"{ratio:.2f}" if math.isfinite(ratio) else "-"
+        own = refs.get((r["scene"], r["frames"]))
+        lines.append(f"| {r['scene']} | {r['frames']} | {r['spp']} | {e['relmse']:.5f} | "
+                     f"{e['true_relmse']:.5f} | {own if own is not None else '-'} | "
+                     f"{'**' + cell + '**' if off else cell} | "
+                     f"{len(e['tiles_estimated'])} of {e['tile']} px | {e['tile_corr']:.2f} |")
+    return lines + [""]
+
+
+def _calibration_plots(out: Path, results: dict[str, Any]) -> dict[str, str]:
+    """Per scene: estimated against true error, per tile (small) and per image (large), on
+    log axes, with the calibration band."""
+    rows = _error_rows(results)
+    if not rows:
+        return {}
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plots = {}
+    for sid in dict.fromkeys(r["scene"] for r in rows):
+        fig, ax = plt.subplots(figsize=(5.5, 5))
+        mine = [r for r in rows if r["scene"] == sid]
+        lo, hi = math.inf, 0.0
+        for i, r in enumerate(mine):
+            e = r["error_estimate"]
+            est, true = np.asarray(e["tiles_estimated"]), np.asarray(e["tiles_true"])
+            ok = (est > 0) & (true > 0)
+            colour = f"C{i % 10}"
+            ax.scatter(true[ok], est[ok], s=6, alpha=0.4, color=colour)
+            if e["relmse"] > 0 and e["true_relmse"] > 0:
+                ax.scatter([e["true_relmse"]], [e["relmse"]], s=70, color=colour,
+                           edgecolor="black", label=f"K {r['frames']}, N {r['spp']}")
+            if ok.any():
+                lo = min(lo, float(true[ok].min()), float(est[ok].min()))
+                hi = max(hi, float(true[ok].max()), float(est[ok].max()))
+        if hi > 0:
+            xs = np.array([lo, hi])
+            ax.plot(xs, xs, color="black", lw=1)
+            ax.fill_between(xs, xs / CALIBRATION_FACTOR, xs * CALIBRATION_FACTOR,
+                            color="grey", alpha=0.2, label=f"within {CALIBRATION_FACTOR}x")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("true relMSE")
+        ax.set_ylabel("estimated relMSE")
+        ax.set_title(f"{sid}: tiles (dots) and images (large)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        rel = f"images/{sid}/error_calibration.png"
+        (out / rel).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out / rel, dpi=90)
+        plt.close(fig)
+        plots[sid] = rel
+    return plots
+
+
 def _noisy(results: dict[str, Any], scene: str, k: int) -> bool:
     return any(r.get("too_noisy") for r in results.get("references", [])
                if (r["scene"], r["frames"]) == (scene, k))
@@ -289,12 +379,20 @@ def write_report(out: Path, results: dict[str, Any]) -> None:
           "average needs for the same FLIP (log-log interpolation on its curve; * extrapolated).",
           ""]
     vs_oidn, refs_md = _against_oidn_md(results), _references_md(results)
-    md += vs_oidn + refs_md
+    errors_md, calibration = _error_md(results), _calibration_plots(out, results)
+    md += vs_oidn + errors_md + [f"![{sid}]({rel})" for sid, rel in calibration.items()]
+    md += [""] if calibration else []
+    md += refs_md
     body = [f"<h1>shiftstack evaluation ({html.escape(cfg['name'])})</h1>",
             f"<p>{html.escape(md[2])}</p>", f"<p>Total time {results['seconds']:.0f} s.</p>"]
     if vs_oidn:
         body.append("<h2>Adaptive against OIDN and NFOR</h2><pre>"
                     + html.escape("\n".join(vs_oidn[2:])) + "</pre>")
+    if errors_md:
+        body.append("<h2>Error estimate</h2><pre>" + html.escape("\n".join(errors_md[2:]))
+                    + "</pre>")
+        body += [f"<figure><img src='{rel}'><figcaption>{html.escape(sid)}</figcaption></figure>"
+                 for sid, rel in calibration.items()]
     if refs_md:
         body.append("<h2>References and time</h2><pre>"
                     + html.escape("\n".join(refs_md[2:])) + "</pre>")

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from ..core import metrics
+from ..core.error import tile_means
 from ..core.images import tonemap
 from ..io.exr import read_channels
 from ..io.png import write_png
@@ -21,8 +22,8 @@ from .config import EvalConfig
 from .methods import Inputs, Output, Skipped, bilateral_one_frame, run_method
 from .report import write_report
 
-__all__ = ["run_eval", "scene_id", "worth_spp", "choose_crop", "unbiased_mse", "mean_ratio",
-           "reference_too_noisy", "NOISY_REFERENCE_SHARE"]
+__all__ = ["run_eval", "scene_id", "error_calibration", "worth_spp", "choose_crop",
+           "unbiased_mse", "mean_ratio", "reference_too_noisy", "NOISY_REFERENCE_SHARE"]
 
 #: A reference whose noise floor (FLIP between its halves) is above this share of the best
 #: method's FLIP at the largest budget is marked "reference too noisy".
@@ -95,6 +96,22 @@ def unbiased_mse(test: np.ndarray, half1: np.ndarray, half2: np.ndarray,
     return float(prod.mean())
 
 
+def error_calibration(estimate: Any, true_map: np.ndarray, true_relmse: float,
+                      width: int) -> dict[str, Any]:
+    """A method's error estimate against its true error: the image's estimated relMSE, its
+    ratio to the true one, and per tile (an eighth of the width, at least 8 px) both means
+    and their correlation."""
+    tile = max(8, width // 8)
+    est = tile_means(estimate.relative, tile).ravel()
+    true = tile_means(true_map[..., None], tile).ravel()
+    varied = len(est) > 1 and est.std() > 0 and true.std() > 0
+    corr = float(np.corrcoef(est, true)[0, 1]) if varied else float("nan")
+    return {"relmse": estimate.relmse, "true_relmse": true_relmse,
+            "ratio": estimate.relmse / true_relmse if true_relmse > 0 else float("nan"),
+            "tile": tile, "tile_corr": corr, "tiles_estimated": est.tolist(),
+            "tiles_true": true.tolist(), "halves": [list(h) for h in estimate.halves]}
+
+
 class Reference:
     """A study's reference for one scene and K: the image, and where it was rendered as two
     halves, the halves (for unbiased MSE-based metrics) and the halves' disagreement."""
@@ -112,6 +129,17 @@ class Reference:
             self.ldr_halves = [np.clip(tonemap(h), 0, 1) for h in halves]
             self.quality = {"relmse_halves": metrics.relmse(h1, h2),
                             "flip_halves": metrics.flip(tonemap(h1), tonemap(h2))[0]}
+
+    def error_map(self, hdr: np.ndarray) -> np.ndarray:
+        """Per pixel the true relative squared error of `hdr` (mean over channels), as the
+        report's relMSE: against the halves without their noise where there are two."""
+        d = hdr.astype(np.float64)
+        if len(self.halves) == 2:
+            e = (d - self.halves[0]) * (d - self.halves[1]) * self.weight
+        else:
+            ref = self.hdr.astype(np.float64)
+            e = (d - ref) ** 2 / (ref ** 2 + 1e-2)
+        return e.mean(axis=-1)
 
     def measure(self, out: Output) -> dict[str, Any]:
         flip_mean, flip_map = metrics.flip(out.ldr, self.ldr)
@@ -211,7 +239,7 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
                                  log=lambda m: None, pixel_filter=cfg.pixel_filter)
                     dirs[offsets] = d
                 inp = Inputs(load_stack(dirs[cfg.offsets]), load_stack(dirs["none"]), cfg.radius,
-                             device=cfg.device)
+                             device=cfg.device, error=cfg.error_estimate)
                 render_s = {o: _render_seconds(d) for o, d in dirs.items()}
                 panel: dict[str, Any] = {
                     "scene": sid, "frames": k, "spp": n, "dir": f"images/{sid}/K{k}/N{n}",
@@ -233,6 +261,9 @@ def run_eval(scenes: list[str], out_dir: str | Path, cfg: EvalConfig,
                     row.update(m, seconds_denoise=res.seconds, input_spp=res.spp,
                                seconds_render=render_s["none" if name == "noshift" else cfg.offsets],
                                ldr_only=res.ldr_only, note=res.note)
+                    if res.error is not None:
+                        row["error_estimate"] = error_calibration(res.error, ref.error_map(res.hdr),
+                                                                  m["relmse"], cfg.width)
                     write_png(out / panel["dir"] / f"{name}.png", res.ldr)
                     write_png(out / panel["dir"] / f"{name}.flip.png", flip_map)
                     panel["methods"][name] = {"image": f"{panel['dir']}/{name}.png",

@@ -28,6 +28,7 @@ from tqdm import tqdm
 
 from .. import _core
 from ..core.device import place
+from ..core.error import halves
 from ..core.images import tonemap
 from ..core.metrics import StripErrors
 from ..core.params import check_kernel, nonneg_int, validate_params
@@ -75,6 +76,8 @@ class StripResult:
     metrics: dict[str, dict[str, float]] | None = None
     #: Where the strips ran ("cpu", or "gpu: ADAPTER (BACKEND[, software])").
     device: str = "cpu"
+    #: With `error_out`: the estimated relMSE of the result (docs/error.md).
+    error_relmse: float | None = None
 
 
 class _Outputs:
@@ -119,6 +122,7 @@ def denoise_stack_dir(
     noisy_png: str | os.PathLike[str] | None = None,
     noisy_out: str | os.PathLike[str] | None = None,
     frames_out: str | os.PathLike[str] | None = None,
+    error_out: str | os.PathLike[str] | None = None,
     reference: str | os.PathLike[str] | None = None,
     tile_rows: int | None = None,
     threads: int = 0,
@@ -132,7 +136,9 @@ def denoise_stack_dir(
 
     Writes, each optional: `out` (HDR EXR, R G B), `png` (tone-mapped result), `noisy_png`
     (the plain average, tone-mapped), `noisy_out` (the plain average, HDR EXR),
-    `frames_out` (a folder of the filtered frames F_k, mode "shift"). With `reference` (an
+    `frames_out` (a folder of the filtered frames F_k, mode "shift"), `error_out` (the
+    estimated relative squared error of the result per pixel and channel, an EXR of R G B
+    whose mean is the estimated relMSE: docs/error.md; three times the work). With `reference` (an
     EXR of R G B), reports PSNR and relMSE of the average and of the result. `tile_rows`:
     rows per strip (default: one 32-row band per thread), rounded up to a multiple of 32.
     `params`: the filter's, as for `denoise`. Outputs appear only when everything
@@ -157,7 +163,9 @@ def denoise_stack_dir(
     ref = (RowReader(reference, ["R", "G", "B"], files.width, files.height, what="reference")
            if reference is not None else None)
     paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
-             "frames_out": frames_out}
+             "frames_out": frames_out, "error_out": error_out}
+    if error_out is not None:
+        halves(files.offsets)  # refuses a stack too small to split before anything runs
     if runner is None:
         per_pixel = isinstance(files.offsets, SobolOffsets)
         runner = LocalStrips(threads, kernel, place(device, p["mode"], per_pixel).gpu)
@@ -171,7 +179,8 @@ class StripRunner(Protocol):
     core's dict, with "average" where `average`); holds few strips at a time."""
 
     def __call__(self, files: StackFiles, strips: list[Strip], params: dict[str, Any],
-                 average: bool, keep_frames: bool) -> Iterator[dict[str, Any]]: ...
+                 average: bool, keep_frames: bool,
+                 error: bool = False) -> Iterator[dict[str, Any]]: ...
 
 
 class LocalStrips:
@@ -183,7 +192,8 @@ class LocalStrips:
         self.gpu = gpu
 
     def __call__(self, files: StackFiles, strips: list[Strip], params: dict[str, Any],
-                 average: bool, keep_frames: bool) -> Iterator[dict[str, Any]]:
+                 average: bool, keep_frames: bool,
+                 error: bool = False) -> Iterator[dict[str, Any]]:
         with ThreadPoolExecutor(1, thread_name_prefix="shiftstack-read") as pool:
             pending: Future[Any] = pool.submit(files.read, *strips[0].rows)
             for i, strip in enumerate(strips):
@@ -191,7 +201,8 @@ class LocalStrips:
                 if i + 1 < len(strips):
                     pending = pool.submit(files.read, *strips[i + 1].rows)
                 yield filter_strip(color, albedo, normal, depth, files.offsets, strip, params,
-                                   average, self.threads, self.kernel, keep_frames, self.gpu)
+                                   average, self.threads, self.kernel, keep_frames, self.gpu,
+                                   error)
                 del color, albedo, normal, depth
 
 
@@ -210,9 +221,12 @@ def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str,
     keep_frames = bool(paths["frames_out"] and shift)
 
     strips = [Strip(i0, i1, o0, o1, h, float(scale)) for (o0, o1), (i0, i1) in plan]
-    results = runner(files, strips, p, want_average, keep_frames)
+    want_error = bool(paths["error_out"])
+    error_sum = 0.0
+    results = runner(files, strips, p, want_average, keep_frames, want_error)
     rgb = lambda a: {"R": a[..., 0], "G": a[..., 1], "B": a[..., 2]}  # noqa: E731
-    targets = [Path(paths[k]) for k in ("out", "png", "noisy_png", "noisy_out") if paths[k]]
+    targets = [Path(paths[k]) for k in ("out", "png", "noisy_png", "noisy_out", "error_out")
+               if paths[k]]
     if keep_frames:
         targets += [Path(paths["frames_out"]) / frame_file_name(j) for j in range(k)]
     for t in targets:
@@ -223,6 +237,7 @@ def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str,
         png_out = outs.add(PngRowWriter(paths["png"], w, h)) if paths["png"] else None
         noisy_ldr = outs.add(PngRowWriter(paths["noisy_png"], w, h)) if paths["noisy_png"] else None
         noisy_hdr = outs.add(RowWriter(paths["noisy_out"], RGB, w, h)) if paths["noisy_out"] else None
+        error_hdr = outs.add(RowWriter(paths["error_out"], RGB, w, h)) if want_error else None
         frame_outs = []
         if keep_frames:
             folder = Path(paths["frames_out"])
@@ -242,6 +257,9 @@ def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str,
                 png_out.write(res["ldr"])
             for j, fw in enumerate(frame_outs):
                 fw.write(rgb(res["frames"][j]))
+            if error_hdr is not None:
+                error_hdr.write(rgb(res["error"]))
+                error_sum += float(np.sum(res["error"], dtype=np.float64))
             if want_average:
                 average = res["average"]
                 noisy = tonemap(average, p["tonemap"], p["exposure"])
@@ -266,7 +284,8 @@ def _run(files: StackFiles, plan: list[Any], ref: RowReader | None, p: dict[str,
     return StripResult(width=w, height=h, frames=k, nonfinite=nonfinite,
                        nonfinite_aux=nonfinite_aux, depth_scale=float(scale),
                        tile_rows=strip_rows, strips=len(plan), seconds=time.perf_counter() - t0,
-                       kernel=used_kernel, params=p, metrics=metrics, device=used_device)
+                       kernel=used_kernel, params=p, metrics=metrics, device=used_device,
+                       error_relmse=error_sum / (w * h * 3) if want_error else None)
 
 
 def _bar(progress: bool, rows: int) -> Any:

@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 
 from .. import _core
-from ..core.stack import Offsets, core_offsets
+from ..core.error import halves, relative_error
+from ..core.stack import Offsets, SobolOffsets, core_offsets
 from ..io.exr import RowReader
 from ..io.stackdir import FRAME_CHANNELS, Manifest, frame_path, read_manifest, stack_dir
 
@@ -87,11 +88,13 @@ def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, dept
                  offsets: Offsets, strip: Strip,
                  params: dict[str, Any], average: bool, threads: int = 0,
                  kernel: str = "auto", keep_frames: bool = True,
-                 gpu: bool | None = None) -> dict[str, Any]:
+                 gpu: bool | None = None, error: bool = False) -> dict[str, Any]:
     """The filter of one strip (and the plain average of its output rows): the unit of work
     of out-of-core denoising, here or on a cluster's worker. `keep_frames`: return the
     strip's filtered frames (mode shift); without them the strip never holds them. `gpu`:
-    the core's device argument (`core.device.Placement.gpu`; None: the CPU)."""
+    the core's device argument (`core.device.Placement.gpu`; None: the CPU). `error`: also
+    the estimated relative error of its output rows (`"error"`, docs/error.md), from its
+    halves filtered with the same strip geometry: bitwise the in-memory estimate."""
     # Arrays that crossed the network may arrive unaligned in their message buffer, which
     # the core refuses: copy those (and only those) into aligned, contiguous memory.
     color, albedo, normal, depth = (np.require(a, np.float32, ["C", "A"])
@@ -100,15 +103,29 @@ def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, dept
     res = _core.denoise(color, albedo, normal, depth, shared, threads=threads, kernel=kernel,
                         strip=strip.core_args(), keep_frames=keep_frames, sobol=sobol,
                         gpu=gpu, **params)
+    i0, o0, o1 = strip.in_start, strip.out_start, strip.out_end
     if average:
-        i0, o0, o1 = strip.in_start, strip.out_start, strip.out_end
         res["average"] = _core.average(np.ascontiguousarray(color[:, o0 - i0:o1 - i0]))[0]
+    if error:
+        results, averages = [], []
+        for frames in halves(offsets):
+            idx = list(frames)
+            sub = (offsets[idx] if isinstance(offsets, SobolOffsets)
+                   else np.asarray(offsets)[idx])
+            shared_h, sobol_h = core_offsets(sub)
+            half = _core.denoise(color[idx], albedo[idx], normal[idx], depth[idx], shared_h,
+                                 threads=threads, kernel=kernel, strip=strip.core_args(),
+                                 keep_frames=False, sobol=sobol_h, gpu=gpu, **params)
+            results.append(half["hdr"])
+            averages.append(_core.average(np.ascontiguousarray(color[idx, o0 - i0:o1 - i0]))[0])
+        res["error"] = relative_error(res["hdr"], (results[0], results[1]),
+                                      (averages[0], averages[1]))
     return res
 
 
 def filter_strip_from_files(stack: str, strip: Strip, params: dict[str, Any], average: bool,
-                            keep_frames: bool) -> dict[str, Any]:
+                            keep_frames: bool, error: bool = False) -> dict[str, Any]:
     """`filter_strip` on rows read from a stack directory (by a worker that sees it)."""
     files = StackFiles(stack)
     return filter_strip(*files.read(*strip.rows), files.offsets, strip, params, average,
-                        keep_frames=keep_frames)
+                        keep_frames=keep_frames, error=error)

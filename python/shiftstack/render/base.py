@@ -83,11 +83,19 @@ class RenderPlan:
 
     def same_frames(self, other: dict[str, Any]) -> list[str]:
         """Names of the settings that differ from a manifest's plan (reference aside). A
-        manifest that names no pixel filter was rendered with the scene's."""
+        manifest that names no pixel filter was rendered with the scene's. The frame count
+        may differ where frame k's offset does not depend on it (PREFIX_SEQUENCES): more
+        frames extend the stack, fewer leave the extra ones unused."""
         mine = asdict(self)
         theirs = {"pixel_filter": "scene", **other}
-        return [k for k in ("scene", "frames", "spp", "offsets", "width", "height", "seed",
-                            "pixel_filter") if theirs.get(k) != mine[k]]
+        keys = ["scene", "spp", "offsets", "width", "height", "seed", "pixel_filter"]
+        if self.offsets not in PREFIX_SEQUENCES:
+            keys.insert(1, "frames")
+        return [k for k in keys if theirs.get(k) != mine[k]]
+
+
+#: Offset sequences whose frame k is the same whatever the number of frames.
+PREFIX_SEQUENCES = ("progressive", "sobol", "none")
 
 
 @dataclass
@@ -99,6 +107,8 @@ class RenderSummary:
     skipped: list[int] = field(default_factory=list)
     reference: str = "none"  # "rendered", "skipped" or "none"
     seconds: float = 0.0
+    #: Why the render stopped before its last frame (`render --until`), or None.
+    stopped: str | None = None
 
 
 def reference_spp_split(total: int, frames: int) -> list[int]:

@@ -218,6 +218,12 @@ class RenderJob:
         self.save_manifest()
         self.summary.reference = "rendered"
 
+    def stopped(self, reason: str) -> None:
+        """Records that the render stopped before its last frame, and why."""
+        self.extra["stopped"] = {"reason": reason, "frames": len(self.done)}
+        self.save_manifest()
+        self.summary.stopped = reason
+
     def finish(self) -> RenderSummary:
         if self.reference_spp is not None and self.summary.reference == "none":
             self.summary.reference = "skipped"
@@ -258,7 +264,7 @@ def render_stack(
     reference_spp: int | None = None,
     progress: bool = True,
     log: Any = None,
-    on_frame: Callable[[Path], None] | None = None,
+    on_frame: Callable[[Path], str | None] | None = None,
     threads: int | None = None,
     renderer: str = "auto",
     pixel_filter: str = "scene",
@@ -267,10 +273,13 @@ def render_stack(
 
     Frames already in `out` (from an interrupted run of the same command) are skipped.
     `on_frame(out)`: called after each finished frame, once the frame and the manifest are
-    on disk (the CLI's `--preview` rewrites `out/preview/` there); with it the reference is
-    rendered first, so that every call sees it, and called once if only the reference was
-    missing. `threads`: the renderer's threads (None: all cores; 1: bitwise reproducible
-    frames, see `MitsubaRenderer`). `pixel_filter`: "scene" or "box" (`base.PIXEL_FILTERS`).
+    on disk (the CLI's `--preview` rewrites `out/preview/` there), and once before the
+    first frame of a resumed render; with it the reference is rendered first, so that every
+    call sees it, and called once if only the reference was missing. A reason it returns
+    (`render --until`) stops the render there: recorded as `"stopped"` in the manifest
+    (`summary.stopped`); the frames left are not rendered. `threads`: the renderer's
+    threads (None: all cores; 1: bitwise reproducible frames, see `MitsubaRenderer`).
+    `pixel_filter`: "scene" or "box" (`base.PIXEL_FILTERS`).
     """
     job = RenderJob(scene, out, frames=frames, spp=spp, offsets=offsets, width=width,
                     height=height, seed=seed, variant=variant, reference_spp=reference_spp,
@@ -291,19 +300,26 @@ def render_stack(
         job.reference_finished(passes)
         bar.set_description("render")
 
+    stop: str | None = None
     if on_frame is not None:
         reference()
+        if job.done and job.todo:
+            stop = on_frame(job.out)
     for k in job.todo:
+        if stop:
+            break
         job.render_frame(k)
         bar.update(1)
         if on_frame is not None:
-            on_frame(job.out)
+            stop = on_frame(job.out)
         if kill_after and len(job.summary.rendered) >= kill_after:
             os.kill(os.getpid(), signal.SIGKILL)
     if on_frame is None:
         reference()
     elif not job.todo and job.ref_needed:
-        on_frame(job.out)
+        stop = on_frame(job.out)
+    if stop:
+        job.stopped(stop)
     bar.close()
     return job.finish()
 

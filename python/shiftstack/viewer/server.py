@@ -44,7 +44,7 @@ HALF_MAX = 65504.0
 def state_token(d: Path) -> str:
     """A short hash of everything the page shows: frames, reference, previews."""
     parts = [stack_state(d)]
-    for name in ("average.exr", "filtered.exr", PROGRESS_FILE):
+    for name in ("average.exr", "filtered.exr", "error_map.exr", PROGRESS_FILE):
         try:
             st = (d / PREVIEW_DIR / name).stat()
             parts.append((name, st.st_size, st.st_mtime_ns))
@@ -81,6 +81,8 @@ class Viewer:
         """The file behind an image route; StackFormatError for anything else."""
         if name in ("average", "filtered"):
             return self.dir / PREVIEW_DIR / f"{name}.exr"
+        if name == "error":  # the estimated error's heat map (`render --until`)
+            return self.dir / PREVIEW_DIR / "error_map.exr"
         if name == "reference":
             return self.dir / REFERENCE_FILE
         if name.startswith("frame/") and name[6:].isdigit():
@@ -106,7 +108,7 @@ class Viewer:
             out["progress"] = json.loads((d / PREVIEW_DIR / PROGRESS_FILE).read_text("utf-8"))
         except (OSError, ValueError):
             pass
-        for name in ("average", "filtered", "reference"):
+        for name in ("average", "filtered", "reference", "error"):
             out["images"][name] = self.image_path(name).is_file()
         return out
 

@@ -27,7 +27,7 @@ const viewer = {
 };
 window.viewer = viewer;
 
-const NAMES = { average: "average", filtered: "filtered", reference: "reference" };
+const NAMES = { average: "average", filtered: "filtered", reference: "reference", error: "estimated error" };
 const label = (n) => NAMES[n] || `frame ${Number(n.split("/")[1]) + 1}`;
 
 async function loadImage(name, token) {
@@ -43,7 +43,7 @@ async function loadImage(name, token) {
 
 function available(state) {
   const names = [];
-  for (const n of ["average", "filtered", "reference"]) if (state.images && state.images[n]) names.push(n);
+  for (const n of ["average", "filtered", "reference", "error"]) if (state.images && state.images[n]) names.push(n);
   const k = state.stack ? state.stack.frames_done : 0;
   for (let i = 0; i < k; i++) names.push(`frame/${i}`);
   return names;
@@ -78,6 +78,8 @@ function showState(s) {
     rows.push([`previews over`, `${p.frames_done} frames`]);
     rows.push([`render time`, `${fmt(p.render_seconds, 1)} s`]);
     rows.push([`last preview`, `${fmt(p.preview_seconds, 2)} s`]);
+    if (p.estimated_relmse !== undefined && p.estimated_relmse !== null)
+      rows.push([`estimated relMSE`, `${fmt(p.estimated_relmse, 5)} (bound ${fmt(p.estimated_relmse_bound, 5)})`]);
     if (p.note) rows.push([`note`, p.note]);
   }
   $("progress").innerHTML = rows.map(([a, b]) => `<div><b>${a}</b> ${b}</div>`).join("");
@@ -96,9 +98,13 @@ function showState(s) {
 function plot(history) {
   const c = $("plot"), g = c.getContext("2d");
   g.clearRect(0, 0, c.width, c.height);
-  const pts = history.filter((h) => h.metrics);
+  // PSNR against the reference where there is one; the estimated relMSE as -10 log10, in dB too
+  const estDb = (h) => (h.estimated_relmse > 0 ? -10 * Math.log10(h.estimated_relmse) : NaN);
+  const psnr = (h, key) => (h.metrics ? h.metrics[key].psnr : NaN);
+  const pts = history.filter((h) => h.metrics || isFinite(estDb(h)));
   if (pts.length < 1) return;
-  const ys = pts.flatMap((h) => [h.metrics.average.psnr, h.metrics.filtered.psnr]).filter(isFinite);
+  const ys = pts.flatMap((h) => [psnr(h, "average"), psnr(h, "filtered"), estDb(h)]).filter(isFinite);
+  if (ys.length < 1) return;
   const x0 = Math.min(...pts.map((h) => h.frames)), x1 = Math.max(...pts.map((h) => h.frames));
   const y0 = Math.floor(Math.min(...ys)), y1 = Math.ceil(Math.max(...ys)) + 0.01;
   const X = (x) => 30 + (c.width - 40) * (x1 > x0 ? (x - x0) / (x1 - x0) : 0.5);
@@ -107,14 +113,16 @@ function plot(history) {
   g.fillStyle = "#9aa0a6"; g.font = "10px sans-serif";
   g.fillText(`${y1.toFixed(0)} dB`, 0, 14); g.fillText(`${y0} dB`, 0, c.height - 20);
   g.fillText(`${x0}`, 30, c.height - 6); g.fillText(`${x1} frames`, c.width - 50, c.height - 6);
-  [["average", "#8ab4f8"], ["filtered", "#f0b429"]].forEach(([key, color], n) => {
-    g.fillStyle = color; g.fillText(`PSNR ${key}`, 40 + 90 * n, 22);
-  });
-  for (const [key, color] of [["average", "#8ab4f8"], ["filtered", "#f0b429"]]) {
+  const series = [["PSNR average", "#8ab4f8", (h) => psnr(h, "average")],
+                  ["PSNR filtered", "#f0b429", (h) => psnr(h, "filtered")],
+                  ["-10 log10 est. relMSE", "#e8710a", estDb]];
+  series.forEach(([name, color], n) => { g.fillStyle = color; g.fillText(name, 40 + 100 * n, 22); });
+  for (const [, color, value] of series) {
+    const own = pts.filter((h) => isFinite(value(h)));
     g.strokeStyle = color; g.fillStyle = color; g.beginPath();
-    pts.forEach((h, i) => { const x = X(h.frames), y = Y(h.metrics[key].psnr); i ? g.lineTo(x, y) : g.moveTo(x, y); });
+    own.forEach((h, i) => { const x = X(h.frames), y = Y(value(h)); i ? g.lineTo(x, y) : g.moveTo(x, y); });
     g.stroke();
-    pts.forEach((h) => g.fillRect(X(h.frames) - 2, Y(h.metrics[key].psnr) - 2, 4, 4));
+    own.forEach((h) => g.fillRect(X(h.frames) - 2, Y(value(h)) - 2, 4, 4));
   }
 }
 

@@ -1,0 +1,71 @@
+"""Does `render --until relmse=X` stop where the true error is near X?
+
+    python tools/checks/until_check.py OUT SCENE [SCENE...] [--target X] [--width W]
+        [--spp N] [--max-frames M] [--reference-spp R]
+
+Per scene: renders with `--until relmse=X` (box pixel filter, progressive offsets) into
+OUT/NAME, then a reference of two independent halves of R / 2 spp over the offsets of the
+frames it rendered, and prints the frames, the estimated relMSE of the denoised result and
+its true relMSE (the unbiased mean((D - R1)(D - R2) w) of the evaluation) against X. The
+stacks and references stay in OUT, so a second run only measures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import shiftstack
+from shiftstack.evaluation.runner import scene_id, unbiased_mse
+from shiftstack.io.exr import read_rgb
+from shiftstack.render import render_reference
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("out")
+    ap.add_argument("scenes", nargs="+")
+    ap.add_argument("--target", type=float, default=0.002)
+    ap.add_argument("--width", type=int, default=128)
+    ap.add_argument("--spp", type=int, default=4)
+    ap.add_argument("--max-frames", type=int, default=64)
+    ap.add_argument("--reference-spp", type=int, default=4096)
+    a = ap.parse_args()
+    rows = []
+    for scene in a.scenes:
+        d = Path(a.out) / scene_id(scene)
+        cmd = [sys.executable, "-m", "shiftstack", "render", scene, "--out", str(d),
+               "--width", str(a.width), "--spp", str(a.spp), "--pixel-filter", "box",
+               "--until", f"relmse={a.target}", "--max-frames", str(a.max_frames),
+               "--no-progress"]
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        stack = shiftstack.load_stack(d)
+        k = stack.frames
+        halves = []
+        for h in (1, 2):
+            path = d.parent / f"{d.name}_reference_K{k}_half{h}.exr"
+            render_reference(scene, path, frames=k, spp=a.reference_spp // 2,
+                             offsets="progressive", width=a.width, seed=1000 * h,
+                             pixel_filter="box", progress=False)
+            halves.append(read_rgb(path).astype(np.float64))
+        r = shiftstack.denoise(stack, error=True)
+        weight = 1.0 / (((halves[0] + halves[1]) / 2) ** 2 + 1e-2)
+        true = unbiased_mse(r.hdr, halves[0], halves[1], weight)
+        stopped = json.loads((d / "stack.json").read_text()).get("stopped")
+        rows.append({"scene": scene_id(scene), "frames": k, "spp": k * a.spp,
+                     "estimated": r.error.relmse, "true": true, "target": a.target,
+                     "stopped": bool(stopped)})
+        print(f"{scene_id(scene):12s} {k:3d} frames ({k * a.spp} spp): estimated relMSE "
+              f"{r.error.relmse:.5f}, true {true:.5f}, target {a.target:g}, true / target "
+              f"{true / a.target:.2f}{'' if stopped else ' (not reached)'}", flush=True)
+    (Path(a.out) / "until_check.json").write_text(json.dumps(rows, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
