@@ -47,19 +47,24 @@ def _shifted(a, dy, dx):
 COLOR_MAX = float(np.float32(1e18))  # the core compares in f32
 
 
-def _prepare(color, albedo, normal, depth, z_max):
+def _prepare(color, albedo, normal, depth, z_max, mask=None):
+    """`mask` (K, H, W): where each frame covers the image (its crop); values outside are
+    neither counted nor used."""
     c = np.array(color, np.float64)
+    if mask is None:
+        mask = np.ones(c.shape[:3], bool)
     # A sample is usable where every channel is finite and |c| <= COLOR_MAX (1e18).
     with np.errstate(invalid="ignore"):
-        bad = ~(np.abs(c) <= COLOR_MAX).all(axis=-1)
-    c[bad] = 0.0
+        bad = ~(np.abs(c) <= COLOR_MAX).all(axis=-1) & mask
+    c[bad | ~mask] = 0.0
     alb = np.array(albedo, np.float64)
     nrm = np.array(normal, np.float64)
-    aux_bad = int((~np.isfinite(alb)).sum() + (~np.isfinite(nrm)).sum())
-    alb[~np.isfinite(alb)] = 0.0
-    nrm[~np.isfinite(nrm)] = 0.0
+    aux_bad = int(((~np.isfinite(alb)) & mask[..., None]).sum()
+                  + ((~np.isfinite(nrm)) & mask[..., None]).sum())
+    alb[~np.isfinite(alb) | ~mask[..., None]] = 0.0
+    nrm[~np.isfinite(nrm) | ~mask[..., None]] = 0.0
     d = np.array(depth, np.float64)
-    hit = np.isfinite(d) & (d > 0)
+    hit = np.isfinite(d) & (d > 0) & mask
     scale = d[hit].max() if hit.any() else 1.0
     z = np.where(hit, d / np.where(hit, scale, 1.0), 1.0 + z_max)
     return c, alb, nrm, z, int(bad.sum()), aux_bad
@@ -224,17 +229,33 @@ def _box(a, radius):
     return out / (2 * radius + 1) ** 2
 
 
-def _mean_and_variance(x):
-    """Per pixel mean over frames and the variance of that mean (sample variance / K)."""
-    k = x.shape[0]
-    m = x.mean(axis=0)
-    v = ((x - m) ** 2).sum(axis=0) / (k * (k - 1))
+def _mean_and_variance(x, mask=None):
+    """Per pixel mean over frames and the variance of that mean (sample variance / K); with
+    `mask` (K, H, W), over the frames that cover each pixel (variance 0 where one does)."""
+    if mask is None:
+        k = x.shape[0]
+        m = x.mean(axis=0)
+        v = ((x - m) ** 2).sum(axis=0) / (k * (k - 1))
+        return m, v
+    w = mask.reshape(mask.shape + (1,) * (x.ndim - 3)).astype(np.float64)
+    n = w.sum(axis=0)
+    m = (w * x).sum(axis=0) / n
+    ss = (w * (x - m) ** 2).sum(axis=0)
+    v = np.where(n > 1, ss / np.maximum(n * (n - 1), 1), 0.0)
     return m, v
+
+
+def crop_mask(crops, k, h, w):
+    """(K, H, W) bool: where each frame's window [x0, y0, x1, y1] lies."""
+    mask = np.zeros((k, h, w), bool)
+    for j, (x0, y0, x1, y1) in enumerate(crops):
+        mask[j, y0:y1, x0:x1] = True
+    return mask
 
 
 def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="srgb",
                        exposure=1.0, demodulate=True, feature_variance=True, select=True,
-                       noise="pixel", features="mean", **overrides):
+                       noise="pixel", features="mean", crops=None, **overrides):
     """The shipped mode with every switch on its default; the switches turn one idea off
     each, for the ablation study (tools/figures/ablation_adaptive.py): `demodulate=False` filters
     colour, not colour / albedo; `feature_variance=False` ignores the features' spread;
@@ -250,16 +271,17 @@ def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="s
         albedo = np.repeat(np.asarray(albedo)[:1], len(albedo), axis=0)
         normal = np.repeat(np.asarray(normal)[:1], len(normal), axis=0)
         depth = np.repeat(np.asarray(depth)[:1], len(depth), axis=0)
-    c, alb, nrm, z, nonfinite, aux_bad = _prepare(color, albedo, normal, depth, z_max)
-    K, H, W, _ = c.shape
-    mu = c.mean(axis=0)
+    K, H, W = np.shape(depth)
+    mask = None if crops is None else crop_mask(crops, K, H, W)
+    c, alb, nrm, z, nonfinite, aux_bad = _prepare(color, albedo, normal, depth, z_max, mask)
     if K < 2:  # no spread to measure the noise by: the average is the answer
+        mu = c[0]
         return {"hdr": mu, "ldr": tonemap(mu, tonemap_op, exposure), "nonfinite": nonfinite,
                 "nonfinite_aux": aux_bad, "choice": None}
-    _, v = _mean_and_variance(c)
+    mu, v = _mean_and_variance(c, mask)
     feats = []
     for f in (alb, nrm, z[..., None]):
-        m, fv = _mean_and_variance(f)
+        m, fv = _mean_and_variance(f, mask)
         fv = fv.mean(axis=-1) if feature_variance else np.zeros((H, W))
         gy = np.gradient(m, axis=0) if H > 1 else 0 * m
         gx = np.gradient(m, axis=1) if W > 1 else 0 * m

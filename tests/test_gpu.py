@@ -53,6 +53,15 @@ def test_the_gpu_equals_the_cpu(k, h, w):
 
 
 @needs_adapter
+def test_a_stack_with_windows_on_the_gpu_equals_the_cpu():
+    """Per-pixel frame counts are the CPU's preparation; the card sums the same planes."""
+    s = synthetic_stack(k=6, h=18, w=20, seed=5)
+    crops = np.array([[0, 0, 20, 18]] * 4 + [[3, 2, 14, 12]] * 2)
+    s = shiftstack.Stack(s.color, s.albedo, s.normal, s.depth, s.offsets, crops=crops)
+    _close(shiftstack.denoise(s, device="cpu"), shiftstack.denoise(s, device="gpu"))
+
+
+@needs_adapter
 def test_out_of_core_on_the_gpu_equals_the_cpu(tmp_path):
     s = synthetic_stack(k=4, h=70, w=19, seed=5)
     shiftstack.save_stack(s, tmp_path / "stack")

@@ -30,7 +30,13 @@ def sobol_offsets(
 def tonemap(
     image: npt.NDArray[np.float32], operator: str = "srgb", exposure: float = 1.0
 ) -> npt.NDArray[np.float32]: ...
-def average(color: npt.NDArray[np.float32]) -> tuple[npt.NDArray[np.float32], int]: ...
+def average(
+    color: npt.NDArray[np.float32],
+    *,
+    crops: list[tuple[int, int, int, int]] | None = None,
+    first_row: int = 0,
+    image_height: int | None = None,
+) -> tuple[npt.NDArray[np.float32], int]: ...
 def nfor(
     color_a: npt.NDArray[np.float32],
     color_b: npt.NDArray[np.float32],
@@ -67,6 +73,7 @@ def denoise(
     keep_frames: bool = True,
     sobol: tuple[int, list[int]] | None = None,
     gpu: bool | None = None,
+    crops: list[tuple[int, int, int, int]] | None = None,
 ) -> dict[str, Any]: ...
 def gpu_device(allow_software: bool) -> str: ...
 def gpu_adapters() -> list[tuple[str, str, str]]: ...

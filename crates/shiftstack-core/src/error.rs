@@ -16,6 +16,10 @@ pub enum Error {
     /// A frame offset is NaN or infinite.
     #[error("offset of frame {frame} is not finite: ({x}, {y})")]
     Offset { frame: usize, x: f32, y: f32 },
+    /// A frame's crop window lies outside the image, is empty, or the crops leave pixels
+    /// that no frame covers; or a mode that needs whole frames got cropped ones.
+    #[error("frame crops: {0}")]
+    Crop(String),
     /// The thread pool could not be built.
     #[error("cannot start {threads} worker threads: {why}")]
     Threads { threads: usize, why: String },

@@ -23,7 +23,7 @@ pub use nfor::{nfor, Nfor, NforInput, MAX_FEATURES};
 pub use offsets::Offsets;
 pub use params::{ColorSpace, FilterParams, Mode, MAX_RADIUS};
 pub use pipeline::bands::BAND_ROWS;
-pub use pipeline::denoise::{average, denoise, denoise_rows, denoise_with, Denoised, Frames};
+pub use pipeline::denoise::{average, denoise, denoise_rows, denoise_with, refuse_crops, Denoised, Frames};
 pub use pipeline::tiles::strips;
 pub use stack::{input_rows, StackView, MAX_SIDE};
 pub use tonemap::{Operator, Tonemap};

@@ -28,6 +28,10 @@ pub struct StackView<'a> {
     pub normal: &'a [f32],
     pub depth: &'a [f32],
     pub offsets: Offsets<'a>,
+    /// Per frame the window of the image it covers, `[x0, y0, x1, y1]` (image pixels,
+    /// half-open); None: every frame covers the whole image. Outside its window a frame's
+    /// values are not read (see [`StackView::with_crops`]).
+    pub crops: Option<&'a [[u32; 4]]>,
 }
 
 fn check_len(buffer: &'static str, actual: usize, expected: usize, shape: String) -> Result<()> {
@@ -90,7 +94,69 @@ impl<'a> StackView<'a> {
             normal,
             depth,
             offsets: Offsets::Frames(offsets),
+            crops: None,
         })
+    }
+
+    /// Gives each frame its crop window `[x0, y0, x1, y1]` (image coordinates, half-open):
+    /// a frame rendered only where the image needed more samples. Checks every window lies
+    /// inside the image and is not empty, and that every pixel of this view's rows is
+    /// covered by at least one frame. Call after [`StackView::strip_of`].
+    pub fn with_crops(mut self, crops: &'a [[u32; 4]]) -> Result<Self> {
+        check_len("crops", crops.len(), self.frames, format!("K={} windows", self.frames))?;
+        for (frame, c) in crops.iter().enumerate() {
+            let [x0, y0, x1, y1] = c.map(|v| v as usize);
+            if !(x0 < x1 && y0 < y1 && x1 <= self.width && y1 <= self.image_height) {
+                return Err(Error::Crop(format!(
+                    "frame {frame}'s window [{x0}, {y0}, {x1}, {y1}] is empty or outside the \
+                     {}x{} image",
+                    self.width, self.image_height
+                )));
+            }
+        }
+        let mut spans: Vec<(usize, usize)> = Vec::with_capacity(self.frames);
+        for y in self.rows() {
+            spans.clear();
+            spans.extend(
+                crops
+                    .iter()
+                    .filter(|c| (c[1] as usize..c[3] as usize).contains(&y))
+                    .map(|c| (c[0] as usize, c[2] as usize)),
+            );
+            spans.sort_unstable();
+            let mut reach = 0;
+            for &(a, b) in &spans {
+                if a > reach {
+                    break;
+                }
+                reach = reach.max(b);
+            }
+            if reach < self.width {
+                return Err(Error::Crop(format!(
+                    "no frame covers pixel ({reach}, {y}): the frames' windows must cover the image"
+                )));
+            }
+        }
+        self.crops = Some(crops);
+        Ok(self)
+    }
+
+    /// Whether frame `j` covers image pixel (x, y).
+    #[inline(always)]
+    pub fn covers(&self, j: usize, x: usize, y: usize) -> bool {
+        match self.crops {
+            None => true,
+            Some(c) => {
+                let [x0, y0, x1, y1] = c[j].map(|v| v as usize);
+                (x0..x1).contains(&x) && (y0..y1).contains(&y)
+            }
+        }
+    }
+
+    /// Whether some frame covers less than the whole image.
+    pub fn cropped(&self) -> bool {
+        let full = [0, 0, self.width as u32, self.image_height as u32];
+        self.crops.is_some_and(|c| c.iter().any(|w| *w != full))
     }
 
     /// Gives every pixel its own offsets: frame k's are point `points[k]` of the pixel's

@@ -722,3 +722,37 @@ fn sobol_points_must_match_the_frames() {
     let e = v.with_sobol(1, &[0, 1]).unwrap_err();
     assert!(e.to_string().contains("offsets"), "{e}");
 }
+
+#[test]
+fn crops_are_checked_and_cover_the_image() {
+    let s = synthetic(2, 6, 5, 3);
+    let err = |crops: &[[u32; 4]]| s.view().with_crops(crops).err().map(|e| e.to_string());
+    assert!(err(&[[0, 0, 5, 6], [0, 0, 6, 6]]).unwrap().contains("outside the 5x6 image"));
+    assert!(err(&[[0, 0, 5, 6], [2, 2, 2, 4]]).unwrap().contains("empty"));
+    assert!(err(&[[0, 0, 5, 3], [0, 4, 5, 6]]).unwrap().contains("no frame covers pixel (0, 3)"));
+    assert!(err(&[[0, 0, 5, 6]]).unwrap().contains("crops has 1 values"));
+    let v = s.view().with_crops(&[[0, 0, 5, 6], [1, 2, 4, 5]]).unwrap();
+    assert!(v.cropped() && v.covers(1, 1, 2) && !v.covers(1, 4, 2) && !v.covers(1, 1, 5));
+    assert!(!s.view().with_crops(&[[0, 0, 5, 6], [0, 0, 5, 6]]).unwrap().cropped());
+}
+
+#[test]
+fn whole_windows_change_nothing_and_the_average_counts_per_pixel() {
+    let s = synthetic(4, 9, 7, 5);
+    let p = FilterParams::default();
+    let full = [[0, 0, 7, 9]; 4];
+    let a = denoise(&s.view(), Mode::Adaptive, &p, &Exec::SERIAL).unwrap();
+    let b = denoise(&s.view().with_crops(&full).unwrap(), Mode::Adaptive, &p, &Exec::SERIAL).unwrap();
+    assert_eq!(a.hdr, b.hdr);
+    let crops = [[0, 0, 7, 9], [0, 0, 7, 9], [0, 0, 7, 9], [2, 3, 5, 6]];
+    let v = s.view().with_crops(&crops).unwrap();
+    let (avg, _) = average(&v);
+    for (x, y) in [(0, 0), (3, 4)] {
+        let frames = if (2..5).contains(&x) && (3..6).contains(&y) { 4 } else { 3 };
+        let want: f64 =
+            (0..frames).map(|j| s.color[((j * 9 + y) * 7 + x) * 3] as f64).sum::<f64>() / frames as f64;
+        assert!((avg[(y * 7 + x) * 3] as f64 - want).abs() < 1e-6, "pixel ({x}, {y})");
+    }
+    let refused = denoise(&v, Mode::Shift, &p, &Exec::SERIAL).err().unwrap().to_string();
+    assert!(refused.contains("mode shift needs frames that cover the whole image"), "{refused}");
+}

@@ -149,11 +149,17 @@ fn offsets_f32(offsets: &PyReadonlyArray2<'_, f64>, k: usize) -> PyResult<Vec<[f
     Ok((0..k).map(|i| [a[[i, 0]] as f32, a[[i, 1]] as f32]).collect())
 }
 
-/// average(color (K, H, W, 3) float32) -> (float32 (H, W, 3), nonfinite count).
+/// average(color (K, H, W, 3) float32, crops=None, first_row=0, image_height=None) ->
+/// (float32 (H, W, 3), nonfinite count). `crops`: per frame its window [x0, y0, x1, y1] of
+/// the image; the arrays hold image rows first_row.. of an image of image_height rows.
 #[pyfunction]
+#[pyo3(signature = (color, *, crops = None, first_row = 0, image_height = None))]
 fn average<'py>(
     py: Python<'py>,
     color: PyReadonlyArray4<'py, f32>,
+    crops: Option<Vec<[u32; 4]>>,
+    first_row: usize,
+    image_height: Option<usize>,
 ) -> PyResult<(Bound<'py, numpy::PyArray3<f32>>, usize)> {
     let d = dims_of(&color)?;
     let c = slice("color", &color)?;
@@ -161,7 +167,12 @@ fn average<'py>(
     let offsets = vec![[0.0_f32; 2]; d.k];
     let (img, bad) = py
         .detach(|| {
-            let stack = core::StackView::new(d.k, d.h, d.w, c, c, c, &depth, &offsets)?;
+            let stack = core::StackView::new(d.k, d.h, d.w, c, c, c, &depth, &offsets)?
+                .strip_of(first_row, image_height.unwrap_or(first_row + d.h))?;
+            let stack = match &crops {
+                Some(cr) => stack.with_crops(cr)?,
+                None => stack,
+            };
             Ok::<_, core::Error>(core::average(&stack))
         })
         .map_err(value_error)?;
@@ -174,7 +185,8 @@ fn average<'py>(
 /// `sobol = (seed, points)`: per-pixel offsets (see `sobol_offsets`) in place of `offsets`.
 /// The dict has `frames` (or None), `hdr`, `ldr`, `nonfinite`, `nonfinite_aux`, `depth_scale`.
 /// `keep_frames=False`: `frames` is None in mode shift too, and the K filtered frames are
-/// never held (the images are the same bits).
+/// never held (the images are the same bits). `crops`: per frame its window [x0, y0, x1, y1]
+/// of the image (mode adaptive only; every pixel must be covered).
 ///
 /// Out of core: with `strip = (first_row, image_height, out_start, out_end, depth_scale)` the
 /// arrays hold rows first_row.. of an image of image_height rows, and only image rows
@@ -183,7 +195,8 @@ fn average<'py>(
 #[pyfunction]
 #[pyo3(signature = (color, albedo, normal, depth, offsets, *, mode, radius, sigma, k_tex, k_col,
     z_max, n_max, k_s, tonemap, exposure, color_space, search_radius, threads = 0,
-    progress = None, kernel = "auto", strip = None, keep_frames = true, sobol = None, gpu = None))]
+    progress = None, kernel = "auto", strip = None, keep_frames = true, sobol = None, gpu = None,
+    crops = None))]
 #[allow(clippy::too_many_arguments)]
 fn denoise<'py>(
     py: Python<'py>,
@@ -211,6 +224,7 @@ fn denoise<'py>(
     keep_frames: bool,
     sobol: Option<(u32, Vec<u32>)>,
     gpu: Option<bool>,
+    crops: Option<Vec<[u32; 4]>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let card = match gpu {
         Some(allow_software) => Some(open_gpu(py, allow_software)?),
@@ -263,6 +277,11 @@ fn denoise<'py>(
                     (stack.strip_of(first, image_h)?, Some(scale), y0..y1)
                 }
             };
+            let stack = match &crops {
+                Some(c) => stack.with_crops(c)?,
+                None => stack,
+            };
+            core::refuse_crops(&stack, mode)?;
             match (&card, scale) {
                 (None, None) => Ok((core::denoise_with(&stack, mode, &params, &exec, frames)?, None)),
                 (None, Some(scale)) => {

@@ -16,7 +16,7 @@ from ..errors import DeviceError
 from .device import notice, place
 from .error import ErrorEstimate, halves, relative_error
 from .params import DEFAULTS, check_kernel, nonneg_int, validate_params
-from .stack import Stack, core_offsets
+from .stack import Stack, core_offsets, depth_max_in_crops
 
 __all__ = ["Result", "denoise"]
 
@@ -104,13 +104,17 @@ def denoise(
     for name, flag in (("keep_frames", keep_frames), ("error", error)):
         if not isinstance(flag, bool):
             raise ValueError(f"{name} must be True or False, got {flag!r}")
-    split = halves(stack.offsets) if error else None
+    split = halves(stack.offsets, stack.crops) if error else None
     where = place(device, params["mode"], stack.offset_kind == "sobol")
     t0 = time.perf_counter()
     offsets, sobol = core_offsets(stack.offsets)
     args = (stack.color, stack.albedo, stack.normal, stack.depth, offsets)
     kw: dict[str, Any] = dict(threads=threads, kernel=kernel, keep_frames=keep_frames,
-                              sobol=sobol, **params)
+                              sobol=sobol, crops=stack.core_crops(), **params)
+    if stack.crops is not None:
+        # the depth normalisation from inside the frames' windows only
+        scale = depth_max_in_crops(stack.depth, stack.crops) or 1.0
+        kw["strip"] = (0, stack.height, 0, stack.height, float(scale))
 
     def run(gpu: bool | None) -> dict[str, Any]:
         if progress:
@@ -158,9 +162,10 @@ def _estimate(stack: Stack, out: dict[str, Any], split: tuple[tuple[int, ...], t
         half = stack.subset(list(frames))
         offsets, sobol = core_offsets(half.offsets)
         res = _core.denoise(half.color, half.albedo, half.normal, half.depth, offsets,
-                            gpu=gpu, strip=strip, **{**kw, "sobol": sobol, "keep_frames": False})
+                            **{**kw, "gpu": gpu, "strip": strip, "sobol": sobol,
+                               "keep_frames": False, "crops": half.core_crops()})
         results.append(res["hdr"])
-        averages.append(_core.average(half.color)[0])
+        averages.append(_core.average(half.color, crops=half.core_crops())[0])
     rel = relative_error(out["hdr"], (results[0], results[1]), (averages[0], averages[1]))
     return ErrorEstimate(rel, float(np.mean(rel, dtype=np.float64)), split)
 

@@ -47,7 +47,8 @@ class ErrorEstimate:
     halves: tuple[tuple[int, ...], tuple[int, ...]]
 
 
-def halves(offsets: Offsets) -> tuple[tuple[int, ...], tuple[int, ...]]:
+def halves(offsets: Offsets, crops: np.ndarray | None = None
+           ) -> tuple[tuple[int, ...], tuple[int, ...]]:
     """Two disjoint halves of the frames, floor(K / 2) each (with K odd the last frame is in
     neither), whose mean offsets are as close as can be: a half whose frames all lie to one
     side would see edges shifted, and the estimate would take that for noise.
@@ -56,7 +57,14 @@ def halves(offsets: Offsets) -> tuple[tuple[int, ...], tuple[int, ...]]:
     difference of mean offsets, then of mean squared offsets, then the first found);
     beyond, frames are dealt out one by one, farthest from the mean first, to the half that
     keeps the sums closest. Per-pixel (Sobol) offsets differ from pixel to pixel: frames
-    4j and 4j + 3 form one half, 4j + 1 and 4j + 2 the other (the Hammersley pattern)."""
+    4j and 4j + 3 form one half, 4j + 1 and 4j + 2 the other (the Hammersley pattern).
+
+    With `crops` ((K, 4) windows, `Stack.crops`), the frames of each window are split so,
+    each half taking as many of them: every pixel then has as many frames in one half as in
+    the other (`render --until` renders cropped frames in pairs for this). A window with a
+    single frame is in neither half."""
+    if crops is not None and len({tuple(c) for c in np.asarray(crops).tolist()}) > 1:
+        return _halves_by_window(offsets, np.asarray(crops))
     k = len(offsets)
     if k < MIN_FRAMES:
         raise ValueError(f"an error estimate needs at least {MIN_FRAMES} frames (two halves), "
@@ -75,6 +83,26 @@ def halves(offsets: Offsets) -> tuple[tuple[int, ...], tuple[int, ...]]:
     if 2 * m <= _EXHAUSTIVE:
         return _best_split(o, m)
     return _dealt_split(o, m)
+
+
+def _halves_by_window(offsets: Offsets, crops: np.ndarray
+                      ) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    groups: dict[tuple[int, ...], list[int]] = {}
+    for j, c in enumerate(crops.tolist()):
+        groups.setdefault(tuple(c), []).append(j)
+    a: list[int] = []
+    b: list[int] = []
+    for frames in groups.values():
+        if len(frames) < MIN_FRAMES:
+            continue
+        ga, gb = halves(offsets[frames] if isinstance(offsets, SobolOffsets)
+                        else np.asarray(offsets)[frames])
+        a += [frames[i] for i in ga]
+        b += [frames[i] for i in gb]
+    if not a:
+        raise ValueError("an error estimate needs two frames of one crop window at least; "
+                         "every window of this stack has one frame")
+    return tuple(sorted(a)), tuple(sorted(b))
 
 
 def _best_split(o: np.ndarray, m: int) -> tuple[tuple[int, ...], tuple[int, ...]]:

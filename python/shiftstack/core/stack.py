@@ -10,7 +10,8 @@ import numpy as np
 from .. import _core
 
 __all__ = ["Stack", "SobolOffsets", "Offsets", "hammersley", "none_offsets", "make_offsets",
-           "frame_offset", "recorded_offset", "core_offsets", "progressive",
+           "frame_offset", "recorded_offset", "core_offsets", "progressive", "check_crops",
+           "core_crops", "depth_max_in_crops",
            "OFFSET_SEQUENCES", "FRAME_SEQUENCES"]
 
 OFFSET_SEQUENCES = ("hammersley", "progressive", "none", "sobol")
@@ -161,6 +162,50 @@ def _float32(name: str, a: Any, ndim: int, last: int | None) -> np.ndarray:
     return np.ascontiguousarray(arr)
 
 
+def check_crops(crops: Any, k: int, width: int, height: int) -> np.ndarray | None:
+    """(K, 4) int64 windows [x0, y0, x1, y1] inside the image and not empty, whose union
+    covers it; None stays None. ValueError naming the frame or the uncovered pixel."""
+    if crops is None:
+        return None
+    c = np.asarray(crops)
+    if c.dtype.kind not in "iu" or c.shape != (k, 4):
+        raise ValueError(f"crops must be (K, 4) = ({k}, 4) integers [x0, y0, x1, y1], got "
+                         f"{c.dtype} {c.shape}")
+    c = c.astype(np.int64)
+    for j, (x0, y0, x1, y1) in enumerate(c.tolist()):
+        if not (0 <= x0 < x1 <= width and 0 <= y0 < y1 <= height):
+            raise ValueError(f"frame {j}'s crop [{x0}, {y0}, {x1}, {y1}] is empty or outside "
+                             f"the {width}x{height} image")
+    covered = np.zeros((height, width), dtype=bool)
+    for x0, y0, x1, y1 in c.tolist():
+        covered[y0:y1, x0:x1] = True
+    if not covered.all():
+        y, x = np.argwhere(~covered)[0]
+        raise ValueError(f"no frame covers pixel ({x}, {y}): the frames' crops must cover the "
+                         "image")
+    return c
+
+
+def depth_max_in_crops(depth: np.ndarray, crops: np.ndarray, first_row: int = 0) -> float:
+    """The largest finite, positive depth of (K, n, W) rows first_row.. inside each frame's
+    crop (0 where there is none): what lies outside a frame's window is never read."""
+    best = 0.0
+    n = depth.shape[1]
+    for j, (x0, y0, x1, y1) in enumerate(crops.tolist()):
+        r0, r1 = max(y0 - first_row, 0), min(y1 - first_row, n)
+        if r1 > r0:
+            part = np.ascontiguousarray(depth[j, r0:r1, x0:x1])
+            best = max(best, _core.depth_max(part))
+    return best
+
+
+def core_crops(crops: np.ndarray | None) -> list[tuple[int, int, int, int]] | None:
+    """Crops as the core's `crops=` argument."""
+    if crops is None:
+        return None
+    return [(int(a), int(b), int(c), int(d)) for a, b, c, d in crops.tolist()]
+
+
 class Stack:
     """K frames of H x W pixels and their sub-pixel offsets.
 
@@ -169,9 +214,13 @@ class Stack:
     (x, y) integrates the footprint centred at (x + 0.5 + ox, y + 0.5 + oy) of the unshifted
     image plane (x right, y down).
     `metadata` is free-form (it is written to the manifest by `save`).
+    `crops`: per frame the window of the image it covers, (K, 4) integers [x0, y0, x1, y1]
+    (half-open; `render --until` renders more frames where the image needs them), or None:
+    every frame covers the whole image. Outside its window a frame's values are not read;
+    every pixel must be covered by some frame. Only mode adaptive filters cropped stacks.
     """
 
-    __slots__ = ("color", "albedo", "normal", "depth", "offsets", "metadata")
+    __slots__ = ("color", "albedo", "normal", "depth", "offsets", "metadata", "crops")
 
     def __init__(
         self,
@@ -182,6 +231,7 @@ class Stack:
         offsets: Any,
         *,
         metadata: dict[str, Any] | None = None,
+        crops: Any = None,
     ) -> None:
         self.color = _float32("color", color, 4, 3)
         self.albedo = _float32("albedo", albedo, 4, 3)
@@ -201,6 +251,7 @@ class Stack:
         if self.depth.shape != (k, h, w):
             raise ValueError(f"depth has shape {self.depth.shape}, expected {(k, h, w)}")
         self.metadata = dict(metadata or {})
+        self.crops = check_crops(crops, k, w, h)
         if isinstance(offsets, SobolOffsets):
             if len(offsets) != k:
                 raise ValueError(f"Sobol offsets name {len(offsets)} points for K = {k} frames")
@@ -232,7 +283,7 @@ class Stack:
 
     def average(self) -> np.ndarray:
         """The plain HDR average of the frames, (H, W, 3); non-finite samples count as black."""
-        img, _ = _core.average(self.color)
+        img, _ = _core.average(self.color, crops=self.core_crops())
         return img
 
     def subset(self, frames: Any) -> Stack:
@@ -241,7 +292,12 @@ class Stack:
         return Stack(
             self.color[idx], self.albedo[idx], self.normal[idx], self.depth[idx],
             self.offsets[idx], metadata=self.metadata,
+            crops=None if self.crops is None else self.crops[idx],
         )
+
+    def core_crops(self) -> list[tuple[int, int, int, int]] | None:
+        """The crops as the core takes them (None where every frame is whole)."""
+        return core_crops(self.crops)
 
     @property
     def offset_kind(self) -> str:

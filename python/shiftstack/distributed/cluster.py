@@ -162,7 +162,8 @@ class ClusterStrips:
                 arrays = client.scatter(list(files.read(*strips[i].rows)))
                 futures.append(client.submit(filter_strip, *arrays, files.offsets, strips[i],
                                              params, average, keep_frames=keep_frames,
-                                             error=error, key=key, pure=False, retries=1))
+                                             error=error, crops=files.crops, key=key,
+                                             pure=False, retries=1))
 
         for i in range(min(window, len(strips))):
             submit(i)

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.stack import SOBOL_MAX, Offsets, SobolOffsets, Stack, recorded_offset
+from ..core.stack import SOBOL_MAX, Offsets, SobolOffsets, Stack, check_crops, recorded_offset
 from ..errors import StackFormatError
 from .atomic import write_text_atomic
 from .exr import read_channels, write_channels
@@ -78,6 +78,24 @@ class Manifest:
             return SobolOffsets(int(self.extra["offsets"]["seed"]),
                                 tuple(int(f.offset) for f in self.frames))  # type: ignore[arg-type]
         return np.array([f.offset for f in self.frames], dtype=np.float64)
+
+    def crops(self, where: str = MANIFEST) -> np.ndarray | None:
+        """The frames' crop windows, (K, 4) [x0, y0, x1, y1] (a frame without `"crop"` covers
+        the whole image), or None where no frame has one; StackFormatError for a window
+        outside the image or crops that leave pixels uncovered."""
+        if not any("crop" in f.extra for f in self.frames):
+            return None
+        full = [0, 0, self.width, self.height]
+        raw = [f.extra.get("crop", full) for f in self.frames]
+        for i, c in enumerate(raw):
+            if not (isinstance(c, list) and len(c) == 4
+                    and all(isinstance(v, int) and not isinstance(v, bool) for v in c)):
+                raise StackFormatError(f"{where}: frames[{i}]: 'crop' must be [x0, y0, x1, y1] "
+                                       f"(integers), got {c!r}")
+        try:
+            return check_crops(np.array(raw, dtype=np.int64), len(raw), self.width, self.height)
+        except ValueError as e:
+            raise StackFormatError(f"{where}: {e}") from None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -275,7 +293,8 @@ def load_stack(path: str | os.PathLike[str]) -> Stack:
         )
     meta = dict(m.extra)
     meta["frames"] = [f.extra for f in m.frames]
-    return Stack(color, albedo, normal, depth, m.offsets(), metadata=meta)
+    return Stack(color, albedo, normal, depth, m.offsets(), metadata=meta,
+                 crops=m.crops(str(d / MANIFEST)))
 
 
 def write_frame(path: Path, color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
@@ -309,7 +328,10 @@ def save_stack(stack: Stack, path: str | os.PathLike[str]) -> None:
     for i in range(stack.frames):
         name = frame_file_name(i)
         write_frame(d / name, stack.color[i], stack.albedo[i], stack.normal[i], stack.depth[i])
-        extra = {k: v for k, v in dict(per_frame[i]).items() if k not in ("file", "offset")}
+        extra = {k: v for k, v in dict(per_frame[i]).items()
+                 if k not in ("file", "offset", "crop")}
+        if stack.crops is not None:
+            extra["crop"] = [int(v) for v in stack.crops[i]]
         entries.append(FrameEntry(name, recorded_offset(offs, i), extra))
     for key in ("version", "width", "height"):
         meta.pop(key, None)

@@ -165,7 +165,7 @@ def denoise_stack_dir(
     paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
              "frames_out": frames_out, "error_out": error_out}
     if error_out is not None:
-        halves(files.offsets)  # refuses a stack too small to split before anything runs
+        halves(files.offsets, files.crops)  # refuses a stack too small to split, up front
     if runner is None:
         per_pixel = isinstance(files.offsets, SobolOffsets)
         runner = LocalStrips(threads, kernel, place(device, p["mode"], per_pixel).gpu)
@@ -202,7 +202,7 @@ class LocalStrips:
                     pending = pool.submit(files.read, *strips[i + 1].rows)
                 yield filter_strip(color, albedo, normal, depth, files.offsets, strip, params,
                                    average, self.threads, self.kernel, keep_frames, self.gpu,
-                                   error)
+                                   error, files.crops)
                 del color, albedo, normal, depth
 
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import _core
 from ..core.error import halves, relative_error
-from ..core.stack import Offsets, SobolOffsets, core_offsets
+from ..core.stack import Offsets, SobolOffsets, core_crops, core_offsets, depth_max_in_crops
 from ..io.exr import RowReader
 from ..io.stackdir import FRAME_CHANNELS, Manifest, frame_path, read_manifest, stack_dir
 
@@ -55,6 +55,7 @@ class StackFiles:
         m = self.manifest
         self.width, self.height, self.frames = m.width, m.height, len(m.frames)
         self.offsets: Offsets = m.offsets()
+        self.crops = m.crops(str(self.dir / "stack.json"))
         self._readers = [RowReader(frame_path(self.dir, f.file), _CHANNELS, m.width, m.height,
                                    "frame", "the manifest says") for f in m.frames]
 
@@ -77,10 +78,13 @@ class StackFiles:
         every pixel is a miss), from the depth channels read `rows` rows at a time."""
         z = FRAME_CHANNELS["depth"][0]
         best = 0.0
-        for reader in self._readers:
+        for j, reader in enumerate(self._readers):
             for y0 in range(0, self.height, rows):
                 part = reader.read(y0, min(self.height, y0 + rows), [z])[z]
-                best = max(best, _core.depth_max(np.ascontiguousarray(part)))
+                if self.crops is None:
+                    best = max(best, _core.depth_max(np.ascontiguousarray(part)))
+                else:  # only inside the frame's window
+                    best = max(best, depth_max_in_crops(part[None], self.crops[j:j + 1], y0))
         return best if best > 0 else 1.0
 
 
@@ -88,13 +92,15 @@ def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, dept
                  offsets: Offsets, strip: Strip,
                  params: dict[str, Any], average: bool, threads: int = 0,
                  kernel: str = "auto", keep_frames: bool = True,
-                 gpu: bool | None = None, error: bool = False) -> dict[str, Any]:
+                 gpu: bool | None = None, error: bool = False,
+                 crops: np.ndarray | None = None) -> dict[str, Any]:
     """The filter of one strip (and the plain average of its output rows): the unit of work
     of out-of-core denoising, here or on a cluster's worker. `keep_frames`: return the
     strip's filtered frames (mode shift); without them the strip never holds them. `gpu`:
     the core's device argument (`core.device.Placement.gpu`; None: the CPU). `error`: also
     the estimated relative error of its output rows (`"error"`, docs/error.md), from its
-    halves filtered with the same strip geometry: bitwise the in-memory estimate."""
+    halves filtered with the same strip geometry: bitwise the in-memory estimate. `crops`:
+    the frames' windows in image coordinates (`Stack.crops`)."""
     # Arrays that crossed the network may arrive unaligned in their message buffer, which
     # the core refuses: copy those (and only those) into aligned, contiguous memory.
     color, albedo, normal, depth = (np.require(a, np.float32, ["C", "A"])
@@ -102,22 +108,30 @@ def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, dept
     shared, sobol = core_offsets(offsets)
     res = _core.denoise(color, albedo, normal, depth, shared, threads=threads, kernel=kernel,
                         strip=strip.core_args(), keep_frames=keep_frames, sobol=sobol,
-                        gpu=gpu, **params)
+                        gpu=gpu, crops=core_crops(crops), **params)
     i0, o0, o1 = strip.in_start, strip.out_start, strip.out_end
+
+    def mean_of(frames: Any, windows: np.ndarray | None) -> np.ndarray:
+        return _core.average(np.ascontiguousarray(color[frames, o0 - i0:o1 - i0]),
+                             crops=core_crops(windows), first_row=o0,
+                             image_height=strip.image_height)[0]
+
     if average:
-        res["average"] = _core.average(np.ascontiguousarray(color[:, o0 - i0:o1 - i0]))[0]
+        res["average"] = mean_of(slice(None), crops)
     if error:
         results, averages = [], []
-        for frames in halves(offsets):
+        for frames in halves(offsets, crops):
             idx = list(frames)
             sub = (offsets[idx] if isinstance(offsets, SobolOffsets)
                    else np.asarray(offsets)[idx])
+            sub_crops = None if crops is None else crops[idx]
             shared_h, sobol_h = core_offsets(sub)
             half = _core.denoise(color[idx], albedo[idx], normal[idx], depth[idx], shared_h,
                                  threads=threads, kernel=kernel, strip=strip.core_args(),
-                                 keep_frames=False, sobol=sobol_h, gpu=gpu, **params)
+                                 keep_frames=False, sobol=sobol_h, gpu=gpu,
+                                 crops=core_crops(sub_crops), **params)
             results.append(half["hdr"])
-            averages.append(_core.average(np.ascontiguousarray(color[idx, o0 - i0:o1 - i0]))[0])
+            averages.append(mean_of(idx, sub_crops))
         res["error"] = relative_error(res["hdr"], (results[0], results[1]),
                                       (averages[0], averages[1]))
     return res
@@ -128,4 +142,4 @@ def filter_strip_from_files(stack: str, strip: Strip, params: dict[str, Any], av
     """`filter_strip` on rows read from a stack directory (by a worker that sees it)."""
     files = StackFiles(stack)
     return filter_strip(*files.read(*strip.rows), files.offsets, strip, params, average,
-                        keep_frames=keep_frames, error=error)
+                        keep_frames=keep_frames, error=error, crops=files.crops)

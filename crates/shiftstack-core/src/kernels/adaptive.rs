@@ -189,9 +189,17 @@ fn prepare_row(
     let (mut bad, mut bad_aux) = (0, 0);
     let mut vals = vec![0.0_f64; k];
     let mut col = vec![[0.0_f64; 3]; k];
+    // the frames that cover the pixel (all of them unless the stack has crops)
+    let mut seen: Vec<usize> = (0..k).collect();
     for x in 0..w {
+        if stack.crops.is_some() {
+            seen.clear();
+            seen.extend((0..k).filter(|&j| stack.covers(j, x, y)));
+        }
+        let n = seen.len();
+        let (vals, col) = (&mut vals[..n], &mut col[..n]);
         let mut out = [0.0_f32; NPL];
-        for (j, cj) in col.iter_mut().enumerate() {
+        for (&j, cj) in seen.iter().zip(col.iter_mut()) {
             let i = stack.pixel(j, x, y);
             let c = &stack.color[i * 3..i * 3 + 3];
             let ok = c.iter().all(|v| usable(*v));
@@ -201,27 +209,27 @@ fn prepare_row(
         let mut fv = [0.0_f64; 3];
         for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
             for ch in 0..3 {
-                for (j, v) in vals.iter_mut().enumerate() {
+                for (&j, v) in seen.iter().zip(vals.iter_mut()) {
                     let a = buf[stack.pixel(j, x, y) * 3 + ch];
                     bad_aux += usize::from(!a.is_finite());
                     *v = if a.is_finite() { a as f64 } else { 0.0 };
                 }
-                let (m, var) = mean_var(&vals);
+                let (m, var) = mean_var(vals);
                 out[FEAT + 3 * f + ch] = m as f32;
                 fv[f] += var / 3.0;
             }
         }
-        for (j, v) in vals.iter_mut().enumerate() {
+        for (&j, v) in seen.iter().zip(vals.iter_mut()) {
             *v = normalise_depth(stack.depth[stack.pixel(j, x, y)], depth_scale, z_max) as f64;
         }
-        let (m, var) = mean_var(&vals);
+        let (m, var) = mean_var(vals);
         out[FEAT + 6] = m as f32;
         fv[2] = var;
         for ch in 0..3 {
-            for (v, c) in vals.iter_mut().zip(&col) {
+            for (v, c) in vals.iter_mut().zip(col.iter()) {
                 *v = c[ch];
             }
-            let (m, var) = mean_var(&vals);
+            let (m, var) = mean_var(vals);
             let s = out[FEAT + ch].max(p.albedo_floor) as f64;
             out[MU + ch] = m as f32;
             out[V + ch] = var as f32;

@@ -82,6 +82,7 @@ pub fn denoise_rows(
             choice: Some(a.choice),
         });
     }
+    refuse_crops(stack, mode)?;
     let run = run_bands(stack, mode, params, depth_scale, out, exec, frames == Frames::Keep)?;
     let (hdr, ldr) = (run.hdr, run.ldr);
     Ok(Denoised {
@@ -95,24 +96,49 @@ pub fn denoise_rows(
     })
 }
 
-/// The plain HDR average of the frames of `stack` (non-finite samples, see
-/// [`crate::kernels::features::COLOR_MAX`], as black), and how
+/// The plain HDR average of the frames of `stack`, per pixel over the frames that cover it
+/// (non-finite samples, see [`crate::kernels::features::COLOR_MAX`], as black), and how
 /// many samples were non-finite: the brute-force image the filter is compared with.
 pub fn average(stack: &StackView) -> (Vec<f32>, usize) {
-    let n = stack.frame_pixels();
+    let (w, n) = (stack.width, stack.frame_pixels());
     let mut sum = vec![0.0_f64; n * 3];
+    let mut count = vec![0_u32; n];
     let mut bad = 0;
-    for frame in stack.color.chunks_exact(n * 3) {
-        for (acc, c) in sum.chunks_exact_mut(3).zip(frame.chunks_exact(3)) {
+    for (j, frame) in stack.color.chunks_exact(n * 3).enumerate() {
+        for (i, c) in frame.chunks_exact(3).enumerate() {
+            let (x, y) = (i % w, stack.first_row + i / w);
+            if !stack.covers(j, x, y) {
+                continue;
+            }
+            count[i] += 1;
             if c.iter().all(|v| usable(*v)) {
                 for ch in 0..3 {
-                    acc[ch] += f64::from(c[ch]);
+                    sum[i * 3 + ch] += f64::from(c[ch]);
                 }
             } else {
                 bad += 1;
             }
         }
     }
-    let inv = 1.0 / stack.frames as f64;
-    (sum.into_iter().map(|v| (v * inv) as f32).collect(), bad)
+    let img = sum
+        .chunks_exact(3)
+        .zip(&count)
+        .flat_map(|(s, &c)| {
+            let inv = if c > 0 { 1.0 / f64::from(c) } else { 0.0 };
+            [(s[0] * inv) as f32, (s[1] * inv) as f32, (s[2] * inv) as f32]
+        })
+        .collect();
+    (img, bad)
+}
+
+/// Modes shift and noshift filter whole frames: a stack with cropped frames is refused.
+pub fn refuse_crops(stack: &StackView, mode: Mode) -> Result<()> {
+    if mode != Mode::Adaptive && stack.cropped() {
+        return Err(crate::error::Error::Crop(format!(
+            "mode {} needs frames that cover the whole image; this stack has cropped frames \
+             (render --until with tiles): use mode adaptive",
+            mode.name()
+        )));
+    }
+    Ok(())
 }
