@@ -68,6 +68,26 @@ def test_offset_moves_an_edge_the_documented_way(mi_renderer, vertical):
     assert pos[+0.5] == pytest.approx(pos[0.0] - 0.5, abs=0.1)
 
 
+def test_a_cropped_frame_is_the_window_of_a_whole_one(mi_renderer):
+    """A frame rendered over a window has the whole frame's geometry there (the same shifted
+    edge), and nothing outside it."""
+    r = mi_renderer(lambda mi: _edge_scene(mi, True, w=16, h=8), variant="auto")
+    crop = (4, 2, 13, 6)
+    for o in (+0.5, -0.5):
+        whole = r.render_frame((o, 0.0), 256, r.seeds(1, "frame", 0, 256))
+        part = r.render_frame((o, 0.0), 256, r.seeds(1, "frame", 0, 256), crop=crop)
+        assert part.color.shape == whole.color.shape
+        inside = part.color[2:6, 4:13, 0]
+        assert _crossing(inside[1]) + 4 == pytest.approx(_crossing(whole.color[3, :, 0]), abs=0.1)
+        outside = np.ones((8, 16), bool)
+        outside[2:6, 4:13] = False
+        assert (part.color[outside] == 0).all() and (part.depth[outside] == 0).all()
+    with pytest.raises(ValueError, match="outside the 16x8 image"):
+        r.render_frame((0.0, 0.0), 4, r.seeds(1, "frame", 0, 4), crop=(0, 0, 17, 8))
+    # the film is whole again afterwards
+    assert r.render_frame((0.0, 0.0), 4, r.seeds(1, "frame", 0, 4)).color.shape == (8, 16, 3)
+
+
 def _cuda_reason() -> str | None:
     from shiftstack.render.mitsuba.variant import cuda_devices
 

@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import shiftstack
@@ -54,6 +55,10 @@ def _render(out, *extra, env=None):
     (["--until", "relmse=0.1", "--offsets", "hammersley"], "one side of the pixel"),
     (["--until", "relmse=0.1", "--max-frames", "3"], "at least 4 frames"),
     (["--max-frames", "8"], "bounds a render with --until"),
+    (["--tiles", "8"], "add --until"),
+    (["--until", "time=5", "--tiles", "8"], "needs a relMSE target"),
+    (["--until", "relmse=0.1", "--tiles", "8", "--offsets", "sobol"], "not with --offsets sobol"),
+    (["--until", "relmse=0.1", "--tiles", "8", "--max-frames", "9"], "8 whole frames first"),
 ])
 def test_bad_until_is_refused_before_rendering(tmp_path, args, why):
     p = _render(tmp_path / "s", *args)
@@ -102,3 +107,80 @@ def test_the_viewer_offers_the_error_heat_map(tmp_path):
     assert v.image_path("error").name == "error_map.exr"
     update_preview(tmp_path / "s")  # without the estimate: none of an older one is left
     assert v.state()["images"]["error"] is False
+
+
+def test_hard_windows_are_runs_of_tiles_above_the_target():
+    from shiftstack.until import hard_windows
+
+    rel = np.zeros((20, 30, 3), np.float32)
+    rel[0:10, 0:10] = 1.0     # tile (0, 0)
+    rel[0:10, 20:30] = 1.0    # tile (0, 2)
+    rel[10:20, 10:30] = 1.0   # tiles (1, 1) and (1, 2): one run
+    assert hard_windows(rel, 10, 0.5) == [(0, 0, 10, 10), (20, 0, 30, 10), (10, 10, 30, 20)]
+    # nothing above the target while the image is: every row of tiles, whole
+    assert hard_windows(rel * 0, 10, 0.5) == [(0, 0, 30, 10), (0, 10, 30, 20)]
+    # the last tiles of a row or column may be smaller than a tile
+    assert hard_windows(np.ones((15, 25, 3)), 10, 0.5) == [(0, 0, 25, 10), (0, 10, 25, 15)]
+    # a tile with four times the frames gains a quarter as much from one more: left out
+    frames = np.ones((20, 30))
+    frames[0:10, 0:10] = 4
+    assert hard_windows(rel, 10, 0.5, frames) == [(20, 0, 30, 10), (10, 10, 30, 20)]
+
+
+def test_frame_counts_follow_the_windows(tmp_path):
+    from shiftstack.until import frame_counts
+
+    st = synthetic_stack(k=3, h=10, w=10)
+    st = shiftstack.Stack(st.color, st.albedo, st.normal, st.depth, st.offsets,
+                          crops=np.array([[0, 0, 10, 10], [0, 0, 10, 10], [0, 0, 5, 10]]))
+    shiftstack.save_stack(st, tmp_path / "s")
+    counts = frame_counts(tmp_path / "s")
+    assert (counts[:, :5] == 3).all() and (counts[:, 5:] == 2).all()
+
+
+def test_samples_per_pixel_count_a_window_by_its_share(tmp_path):
+    from shiftstack.until import samples_per_pixel
+
+    st = synthetic_stack(k=3, h=10, w=10)
+    st = shiftstack.Stack(st.color, st.albedo, st.normal, st.depth, st.offsets,
+                          crops=np.array([[0, 0, 10, 10], [0, 0, 10, 10], [0, 0, 5, 10]]),
+                          metadata={"frames": [{"spp": 4}, {"spp": 4}, {"spp": 4}]})
+    shiftstack.save_stack(st, tmp_path / "s")
+    assert samples_per_pixel(tmp_path / "s") == pytest.approx(10.0)
+
+
+@pytest.mark.render
+def test_tiles_render_windows_in_pairs_and_resume_after_a_kill(tmp_path):
+    out = tmp_path / "s"
+    env = dict(os.environ, SHIFTSTACK_TEST_KILL_AFTER_FRAMES="11")
+    killed = _render(out, "--until", "relmse=1e-9", "--tiles", "8", "--max-frames", "20", env=env)
+    assert killed.returncode == -9
+    assert shiftstack.load_stack(out).frames == 11
+    # resumed: first the second frame of the pair the kill split, then whole steps of pairs
+    # until the next does not fit in the frames left
+    done = _render(out, "--until", "relmse=1e-9", "--tiles", "8", "--max-frames", "20")
+    assert done.returncode == 0, done.stderr
+    assert "11 skipped" in done.stdout and "not reached" in done.stdout
+    m = json.loads((out / "stack.json").read_text())
+    frames = m["frames"]
+    assert 12 <= len(frames) <= 20 and all("crop" not in f for f in frames[:8])
+    assert f"{len(frames) - 11} frames rendered" in done.stdout
+    assert frames[11]["crop"] == frames[10]["crop"]
+    assert {frames[10]["point"], frames[11]["point"]} == {frames[10]["point"] // 2 * 2,
+                                                          frames[10]["point"] // 2 * 2 + 1}
+    crops = [tuple(f["crop"]) for f in frames[8:]]
+    assert all(crops.count(c) % 2 == 0 for c in crops)
+    windowed = frames[8:]
+    assert all("crop" in f and "point" in f for f in windowed)
+    # two frames of each window, with two successive points of the offsets
+    assert windowed[0]["crop"] == windowed[1]["crop"]
+    assert windowed[1]["point"] == windowed[0]["point"] + 1 == 9
+    st = shiftstack.load_stack(out)
+    assert st.crops is not None and (st.crops[:8] == [0, 0, 24, 24]).all()
+    r = shiftstack.denoise(st, error=True)
+    assert np.isfinite(r.hdr).all() and r.error.relmse > 0
+    # outside its window a frame holds nothing
+    x0, y0, x1, y1 = windowed[0]["crop"]
+    outside = np.ones((24, 24), bool)
+    outside[y0:y1, x0:x1] = False
+    assert (st.color[8][outside] == 0).all()

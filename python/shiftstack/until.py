@@ -5,6 +5,12 @@ After each frame (from `MIN_CHECK_FRAMES` on) the previews are rewritten with th
 estimate (`preview.update_preview(error=True)`), and rendering stops once the estimated
 relMSE plus two of its standard errors (`core.error.upper_bound`) is at or below the
 target. The render's frame budget (`--max-frames`) bounds it.
+
+With tiles (`render_tiles`), after `BASE_FRAMES` whole frames the next frames cover only
+tiles whose estimated error is still above the target, those that gain most from more
+frames (`hard_windows`): per row of tiles one window over each run of such tiles,
+rendered twice (two frames of one window, so that the estimate's halves stay even), each
+step with the next two points of the offsets.
 """
 
 from __future__ import annotations
@@ -16,10 +22,22 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .io.stackdir import read_manifest
-from .preview import update_preview
+import numpy as np
+from tqdm import tqdm
 
-__all__ = ["Until", "parse_until", "until_after_frame", "MIN_CHECK_FRAMES"]
+from .core.error import tile_means
+from .io.exr import read_rgb
+from .io.stackdir import read_manifest
+from .preview import PREVIEW_DIR, update_preview
+from .render import RenderJob
+from .render.base import RenderSummary
+
+__all__ = ["Until", "parse_until", "until_after_frame", "render_tiles", "hard_windows",
+           "samples_per_pixel", "frame_counts", "MIN_CHECK_FRAMES", "BASE_FRAMES", "GAIN_SHARE"]
+
+#: Whole frames before tiles: with fewer, halves of two frames make the estimate several
+#: times too high (docs/error.md), and easy tiles would look hard.
+BASE_FRAMES = 8
 
 #: The estimate is first checked with this many frames (two halves of two frames: with one
 #: frame a half has no spread to measure its noise by).
@@ -99,3 +117,127 @@ def until_after_frame(until: Until, log: Any = None,
         return None
 
     return on_frame
+
+
+#: A tile is rendered again where its gain, estimated error over frames, is at least this
+#: share of the largest (see `hard_windows`).
+GAIN_SHARE = 0.5
+
+
+def hard_windows(relative: np.ndarray, tile: int, target: float,
+                 frames: np.ndarray | None = None) -> list[tuple[int, int, int, int]]:
+    """Where to render next: the windows [x0, y0, x1, y1] of each run of adjacent
+    `tile`-pixel tiles in a row of tiles that are above `target` and gain most from more
+    frames. A tile's error falls as 1 / n with its n frames, so a frame more gains it about
+    error / n: the tiles whose error / n is at least GAIN_SHARE of the largest are taken
+    (`frames`: (H, W) per-pixel frame counts; none: the same everywhere). This spends the
+    samples where the image's mean error falls fastest, towards counts proportional to the
+    square root of each tile's error at one frame. Where no tile is above the target while
+    the image is, the whole image, row of tiles by row of tiles."""
+    h, w = relative.shape[:2]
+    err = tile_means(relative, tile)
+    count = tile_means(np.ones((h, w)) if frames is None else frames.astype(np.float64), tile)
+    above = err > target
+    if above.any():
+        gain = np.where(above, err / count, 0.0)
+        above &= gain >= GAIN_SHARE * gain.max()
+    else:
+        above[:] = True
+    windows = []
+    for i, row in enumerate(above):
+        j = 0
+        while j < len(row):
+            if not row[j]:
+                j += 1
+                continue
+            start = j
+            while j < len(row) and row[j]:
+                j += 1
+            windows.append((start * tile, i * tile, min(w, j * tile), min(h, (i + 1) * tile)))
+    return windows
+
+
+def frame_counts(out: Path) -> np.ndarray:
+    """(H, W) how many frames of a stack directory cover each pixel."""
+    m = read_manifest(out)
+    counts = np.zeros((m.height, m.width), np.int64)
+    for f in m.frames:
+        x0, y0, x1, y1 = f.extra.get("crop", [0, 0, m.width, m.height])
+        counts[y0:y1, x0:x1] += 1
+    return counts
+
+
+def samples_per_pixel(out: Path) -> float:
+    """The samples a stack's frames spent, per pixel of the image (a frame over a window
+    counts its window's share)."""
+    m = read_manifest(out)
+    total = 0.0
+    for f in m.frames:
+        spp = f.extra.get("spp", 0)
+        x0, y0, x1, y1 = f.extra.get("crop", [0, 0, m.width, m.height])
+        total += float(spp) * (x1 - x0) * (y1 - y0)
+    return total / (m.width * m.height)
+
+
+def _unpaired(job: RenderJob) -> list[tuple[tuple[int, int, int, int], int]]:
+    """(window, point) of the missing second frame of each pair a kill left single."""
+    points: dict[tuple[int, ...], list[int]] = {}
+    for e in job.done.values():
+        if "crop" in e.extra and "point" in e.extra:
+            points.setdefault(tuple(e.extra["crop"]), []).append(int(e.extra["point"]))
+    missing = []
+    for crop, pts in points.items():
+        for p in set(pts):
+            partner = p + 1 if (p - BASE_FRAMES) % 2 == 0 else p - 1
+            if partner not in pts:
+                x0, y0, x1, y1 = crop
+                missing.append(((x0, y0, x1, y1), partner))
+    return missing
+
+
+def render_tiles(job: RenderJob, until: Until, tile: int, *, progress: bool = True,
+                 log: Any = None, **params: Any) -> RenderSummary:
+    """Renders `job` (Mitsuba, frame offsets) with tiles until `until` says stop or its
+    frames run out; records why it stopped. `params`: the filter's, for the estimate."""
+    log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    if until.relmse is None:
+        raise ValueError("tiles need a relMSE target (--until relmse=X)")
+    check = until_after_frame(until, log, **params)
+    out = job.out
+    bar = tqdm(total=job.frames, initial=len(job.done), unit="frame", desc="render",
+               disable=not progress, file=sys.stderr, dynamic_ncols=True)
+
+    def free() -> list[int]:
+        return [k for k in range(job.frames) if k not in job.done]
+
+    stop: str | None = None
+    for k in [k for k in range(min(BASE_FRAMES, job.frames)) if k not in job.done]:
+        job.render_frame(k)
+        bar.update(1)
+    # a window left with one frame of its pair (a kill between the two) gets its second
+    for crop, point in _unpaired(job):
+        slots = free()
+        if slots:
+            job.render_frame(slots[0], crop=crop, point=point)
+            bar.update(1)
+    while stop is None:
+        stop = check(out)
+        if stop:
+            break
+        windows = hard_windows(read_rgb(out / PREVIEW_DIR / "error.exr"), tile, until.relmse,
+                               frame_counts(out))
+        slots = free()
+        if len(slots) < 2 * len(windows):
+            break
+        points = [int(e.extra["point"]) for e in job.done.values() if "point" in e.extra]
+        point = max(points) + 1 if points else BASE_FRAMES
+        log(f"{len(job.done)} frames: {len(windows)} window(s) of {tile}-px tile rows above "
+            f"the target, points {point} and {point + 1}")
+        for crop in windows:
+            for j in (0, 1):
+                job.render_frame(slots.pop(0), crop=crop, point=point + j)
+                bar.update(1)
+    bar.close()
+    if stop:
+        job.stopped(stop)
+    return job.finish()

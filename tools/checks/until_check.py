@@ -1,13 +1,14 @@
 """Does `render --until relmse=X` stop where the true error is near X?
 
     python tools/checks/until_check.py OUT SCENE [SCENE...] [--target X] [--width W]
-        [--spp N] [--max-frames M] [--reference-spp R]
+        [--spp N] [--max-frames M] [--reference-spp R] [--tiles PX]
 
-Per scene: renders with `--until relmse=X` (box pixel filter, progressive offsets) into
-OUT/NAME, then a reference of two independent halves of R / 2 spp over the offsets of the
-frames it rendered, and prints the frames, the estimated relMSE of the denoised result and
-its true relMSE (the unbiased mean((D - R1)(D - R2) w) of the evaluation) against X. The
-stacks and references stay in OUT, so a second run only measures.
+Per scene: renders with `--until relmse=X` (box pixel filter, progressive offsets; with
+`--tiles PX` the later frames only where the estimate is above X) into OUT/NAME, then a
+reference of two independent halves of R / 2 spp over the offsets it used, and prints the
+frames, the samples per pixel, the estimated relMSE of the denoised result and its true
+relMSE (the unbiased mean((D - R1)(D - R2) w) of the evaluation) against X. The stacks and
+references stay in OUT, so a second run only measures.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import shiftstack
 from shiftstack.evaluation.runner import scene_id, unbiased_mse
 from shiftstack.io.exr import read_rgb
 from shiftstack.render import render_reference
+from shiftstack.until import samples_per_pixel
 
 
 def main() -> int:
@@ -35,6 +37,7 @@ def main() -> int:
     ap.add_argument("--spp", type=int, default=4)
     ap.add_argument("--max-frames", type=int, default=64)
     ap.add_argument("--reference-spp", type=int, default=4096)
+    ap.add_argument("--tiles", type=int, default=None)
     a = ap.parse_args()
     rows = []
     for scene in a.scenes:
@@ -42,10 +45,11 @@ def main() -> int:
         cmd = [sys.executable, "-m", "shiftstack", "render", scene, "--out", str(d),
                "--width", str(a.width), "--spp", str(a.spp), "--pixel-filter", "box",
                "--until", f"relmse={a.target}", "--max-frames", str(a.max_frames),
-               "--no-progress"]
+               "--no-progress"] + (["--tiles", str(a.tiles)] if a.tiles else [])
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         stack = shiftstack.load_stack(d)
-        k = stack.frames
+        points = [f.get("point", f.get("index", 0)) for f in stack.metadata["frames"]]
+        k = max(points) + 1  # the offsets the stack used: the first k of the sequence
         halves = []
         for h in (1, 2):
             path = d.parent / f"{d.name}_reference_K{k}_half{h}.exr"
@@ -57,13 +61,16 @@ def main() -> int:
         weight = 1.0 / (((halves[0] + halves[1]) / 2) ** 2 + 1e-2)
         true = unbiased_mse(r.hdr, halves[0], halves[1], weight)
         stopped = json.loads((d / "stack.json").read_text()).get("stopped")
-        rows.append({"scene": scene_id(scene), "frames": k, "spp": k * a.spp,
+        spp = samples_per_pixel(d)
+        rows.append({"scene": scene_id(scene), "frames": stack.frames, "spp": spp,
+                     "tiles": a.tiles,
                      "estimated": r.error.relmse, "true": true, "target": a.target,
                      "stopped": bool(stopped)})
-        print(f"{scene_id(scene):12s} {k:3d} frames ({k * a.spp} spp): estimated relMSE "
+        print(f"{scene_id(scene):12s} {stack.frames:3d} frames ({spp:.1f} spp): estimated relMSE "
               f"{r.error.relmse:.5f}, true {true:.5f}, target {a.target:g}, true / target "
               f"{true / a.target:.2f}{'' if stopped else ' (not reached)'}", flush=True)
-    (Path(a.out) / "until_check.json").write_text(json.dumps(rows, indent=2) + "\n")
+    name = "until_check_tiles.json" if a.tiles else "until_check.json"
+    (Path(a.out) / name).write_text(json.dumps(rows, indent=2) + "\n")
     return 0
 
 

@@ -15,7 +15,15 @@ from ..render import RENDERERS, RenderJob, render_stack
 from ..render.base import PIXEL_FILTERS
 from ..render.mitsuba.scenes import BUILTIN_SCENES
 from ..render.mitsuba.variant import VARIANTS
-from ..until import MIN_CHECK_FRAMES, Until, parse_until, until_after_frame
+from ..until import (
+    BASE_FRAMES,
+    MIN_CHECK_FRAMES,
+    Until,
+    parse_until,
+    render_tiles,
+    samples_per_pixel,
+    until_after_frame,
+)
 from .common import EXIT_OK, EXIT_USAGE, UsageError, add_cluster_args, nonneg_int, positive_int
 
 
@@ -64,6 +72,10 @@ def add_parser(sub: Any) -> None:
                         "given. Writes OUT/preview/ with the estimate after each frame")
     r.add_argument("--max-frames", type=positive_int, default=None,
                    help="with --until: the most frames to render (default: 64)")
+    r.add_argument("--tiles", type=positive_int, default=None, metavar="PX",
+                   help="with --until relmse=X: after 8 whole frames, render further frames "
+                        "only over the rows of PX-pixel tiles whose estimated error is above X "
+                        "(Mitsuba; docs/error.md)")
     r.add_argument("--preview", action="store_true",
                    help="after each frame, update OUT/preview/ (average and filtered image "
                         "so far, progress.json with metrics against a reference)")
@@ -79,6 +91,9 @@ def _frames_and_offsets(a: argparse.Namespace) -> tuple[int, str, Until | None]:
     if not a.until:
         if a.max_frames is not None:
             raise UsageError("--max-frames bounds a render with --until; without it, use --frames")
+        if a.tiles is not None:
+            raise UsageError("--tiles renders where an --until relmse=X target is not met yet; "
+                             "add --until")
         return a.frames or DEFAULT_FRAMES, a.offsets or "hammersley", None
     try:
         until = parse_until(a.until)
@@ -94,6 +109,15 @@ def _frames_and_offsets(a: argparse.Namespace) -> tuple[int, str, Until | None]:
     if a.cluster:
         raise UsageError("--until renders here, frame by frame; without --cluster")
     frames = a.max_frames or DEFAULT_MAX_FRAMES
+    if a.tiles is not None:
+        if until.relmse is None:
+            raise UsageError("--tiles needs a relMSE target: --until relmse=X")
+        if a.offsets == "sobol":
+            raise UsageError("--tiles renders windows with one camera shift each; not with "
+                             "--offsets sobol")
+        if frames < BASE_FRAMES + 2:
+            raise UsageError(f"--max-frames {frames}: --tiles renders {BASE_FRAMES} whole frames "
+                             "first, then pairs of windows")
     if until.relmse is not None and frames < MIN_CHECK_FRAMES:
         raise UsageError(f"--max-frames {frames}: the error estimate needs at least "
                          f"{MIN_CHECK_FRAMES} frames")
@@ -121,12 +145,21 @@ def run(a: argparse.Namespace) -> int:
             on_frame = until_after_frame(until)
         elif a.preview:
             on_frame = preview_after_frame()
-        s = render_stack(a.scene, a.out, progress=not a.no_progress, on_frame=on_frame, **kwargs)
+        if until is not None and a.tiles is not None:
+            if a.reference_spp is not None:
+                raise UsageError("--tiles with --reference-spp: render the reference on its own "
+                                 "(shiftstack render ... --reference-spp into another folder)")
+            job = RenderJob(a.scene, a.out, **kwargs)
+            s = render_tiles(job, until, a.tiles, progress=not a.no_progress)
+        else:
+            s = render_stack(a.scene, a.out, progress=not a.no_progress, on_frame=on_frame,
+                             **kwargs)
     print(f"{s.out}: {len(s.rendered)} frames rendered, {len(s.skipped)} skipped, "
           f"reference {s.reference}, {s.seconds:.1f} s ({s.variant})")
     if until is not None:
         print(f"  stopped: {s.stopped}" if s.stopped else
               f"  not reached ({until.describe()}) within {frames} frames")
+        print(f"  {samples_per_pixel(s.out):.1f} samples per pixel")
     if failures:
         for f in failures:
             print(f"  failed: {f.frame}: {f.error}", file=sys.stderr)

@@ -12,7 +12,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-__all__ = ["Frame", "FrameOffset", "Renderer", "RenderPlan", "RenderSummary", "render_seed",
+__all__ = ["Crop", "Frame", "FrameOffset", "Renderer", "RenderPlan", "RenderSummary", "render_seed",
            "reference_spp_split", "REFERENCE_FILE", "PIXEL_FILTERS", "check_pixel_filter"]
 
 REFERENCE_FILE = "reference.exr"
@@ -24,6 +24,8 @@ PIXEL_FILTERS = ("scene", "box")
 #: A frame's offset as a renderer takes it: (x, y) in pixels for the whole frame (a camera
 #: shift), or float32 (H, W, 2) with each pixel's own.
 FrameOffset = tuple[float, float] | np.ndarray
+#: A window of the image a frame is rendered in: [x0, y0, x1, y1], pixels, half-open.
+Crop = tuple[int, int, int, int]
 
 
 def render_seed(base: int, role: str, index: int, chunk: int = 0) -> int:
@@ -57,12 +59,15 @@ class Renderer(Protocol):
     choice: Any
     #: Whether it can shift each pixel's samples on its own (a per-pixel FrameOffset).
     per_pixel_offsets: bool
+    #: Whether it can render a window of the image (`render_frame(..., crop=)`).
+    crops: bool
 
     @property
     def info(self) -> dict[str, Any]: ...
 
     def seeds(self, base: int, role: str, index: int, spp: int) -> list[int]: ...
-    def render_frame(self, offset: FrameOffset, spp: int, seeds: list[int]) -> Frame: ...
+    def render_frame(self, offset: FrameOffset, spp: int, seeds: list[int],
+                     crop: Crop | None = None) -> Frame: ...
     def render_color(self, offset: FrameOffset, spp: int,
                      seeds: list[int]) -> np.ndarray: ...
 

@@ -34,6 +34,7 @@ from ..io.stackdir import (
 )
 from .base import (
     REFERENCE_FILE,
+    Crop,
     Renderer,
     RenderPlan,
     RenderSummary,
@@ -148,10 +149,12 @@ class RenderJob:
         if prior is not None and isinstance(prior.extra.get("reference"), dict):
             self.extra["reference"] = prior.extra["reference"]
         # A frame file renamed into place just before a kill, but not yet in the manifest, is
-        # complete (writes are atomic): adopt it rather than render it again.
+        # complete (writes are atomic): adopt it rather than render it again. Not where frames
+        # have windows: what such a frame covers is only known from its manifest entry.
+        windows = any("crop" in e.extra for e in self.done.values())
         for k in range(self.frames):
             f = out / frame_file_name(k)
-            if k not in self.done and f.is_file():
+            if k not in self.done and f.is_file() and not windows:
                 try:
                     load_frame(f, plan.width, plan.height)
                 except StackFormatError:
@@ -173,9 +176,11 @@ class RenderJob:
         """Frame k's offset as the renderer takes it: (x, y), or (H, W, 2) per pixel."""
         return frame_offset(self.offs, k, self.plan.width, self.plan.height)
 
-    def entry(self, k: int, seconds: float | None) -> FrameEntry:
-        return _entry(k, recorded_offset(self.offs, k), self.spp, self.seeds(k), self.renderer.choice.variant,
-                      seconds)
+    def entry(self, k: int, seconds: float | None, point: int | None = None) -> FrameEntry:
+        """Frame k's manifest entry; its offset that of the sequence's point `point` (k by
+        default)."""
+        off = recorded_offset(self.offs, k if point is None else point)
+        return _entry(k, off, self.spp, self.seeds(k), self.renderer.choice.variant, seconds)
 
     def save_manifest(self) -> None:
         entries = [self.done[k] for k in sorted(self.done)]
@@ -183,21 +188,39 @@ class RenderJob:
             write_manifest(self.out, Manifest(self.plan.width, self.plan.height, entries,
                                               extra=self.extra))
 
-    def render_frame(self, k: int) -> None:
-        """Renders frame k here, with this job's renderer, and records it."""
+    def render_frame(self, k: int, crop: Crop | None = None, point: int | None = None) -> None:
+        """Renders frame k here, with this job's renderer, and records it. `crop`: only that
+        window of the image ([x0, y0, x1, y1]); `point`: the offset of the sequence's point
+        `point` instead of point k (the frames of one window take their own run of points)."""
+        if crop is not None and not getattr(self.renderer, "crops", False):
+            raise RenderError(f"{self.renderer_name} cannot render a window of the image; "
+                              "cropped frames need Mitsuba")
         t = time.perf_counter()
-        frame = self.renderer.render_frame(self.frame_offset(k), self.spp, self.seeds(k))
-        self.frame_finished(k, frame, time.perf_counter() - t)
+        at = self.frame_offset(k if point is None else point)
+        if crop is None:
+            frame = self.renderer.render_frame(at, self.spp, self.seeds(k))
+        else:
+            frame = self.renderer.render_frame(at, self.spp, self.seeds(k), crop=crop)
+        self.frame_finished(k, frame, time.perf_counter() - t, crop, point)
 
-    def frame_finished(self, k: int, frame: Any | None, seconds: float) -> None:
+    def frame_finished(self, k: int, frame: Any | None, seconds: float,
+                       crop: Crop | None = None, point: int | None = None) -> None:
         """Records frame k; writes its file first where `frame` carries the pixels (else a
         worker has written it already)."""
         if frame is not None:
             write_frame(self.out / frame_file_name(k), frame.color, frame.albedo, frame.normal,
                         frame.depth)
-        self.done[k] = self.entry(k, seconds)
+        entry = self.entry(k, seconds, point)
+        if point is not None:
+            entry.extra["point"] = point
+        if crop is not None:
+            entry.extra["crop"] = [int(v) for v in crop]
+        self.done[k] = entry
         self.save_manifest()
         self.summary.rendered.append(k)
+        kill_after = int(os.environ.get(_KILL_AFTER, "0") or 0)
+        if kill_after and len(self.summary.rendered) >= kill_after:
+            os.kill(os.getpid(), signal.SIGKILL)
 
     def reference_passes(self) -> list[tuple[int, int, list[int]]]:
         """(frame index, samples, seeds) of each pass of the reference."""
@@ -285,7 +308,6 @@ def render_stack(
                     height=height, seed=seed, variant=variant, reference_spp=reference_spp,
                     log=log, threads=threads, renderer=renderer, pixel_filter=pixel_filter)
     rend = job.renderer
-    kill_after = int(os.environ.get(_KILL_AFTER, "0") or 0)
     bar = _progress(len(job.todo) + (len(job.reference_passes()) if job.ref_needed else 0),
                     progress)
 
@@ -312,8 +334,6 @@ def render_stack(
         bar.update(1)
         if on_frame is not None:
             stop = on_frame(job.out)
-        if kill_after and len(job.summary.rendered) >= kill_after:
-            os.kill(os.getpid(), signal.SIGKILL)
     if on_frame is None:
         reference()
     elif not job.todo and job.ref_needed:

@@ -34,7 +34,7 @@ import numpy as np
 from ...errors import DependencyError, RenderError
 from ...io.exr import read_all_channels
 from ...io.importers import detect_layout, layout_arrays
-from ..base import Frame, FrameOffset, check_pixel_filter, render_seed
+from ..base import Crop, Frame, FrameOffset, check_pixel_filter, render_seed
 
 __all__ = ["CyclesFrames", "CyclesRenderer", "bpy_python"]
 
@@ -84,6 +84,8 @@ class CyclesFrames:
     #: Cycles' camera shifts the whole image plane; Python cannot move each pixel's samples
     #: (an OSL camera, which could, runs only where OSL does).
     per_pixel_offsets = False
+    #: Cycles' render border is not driven yet: `render --until --tiles` needs Mitsuba.
+    crops = False
 
     def _render_file(self, shift: tuple[float, float], spp: int, seed: int, out: Path) -> None:
         raise NotImplementedError
@@ -107,7 +109,11 @@ class CyclesFrames:
         out.unlink()
         return fr
 
-    def render_frame(self, offset: FrameOffset, spp: int, seeds: list[int]) -> Frame:
+    def render_frame(self, offset: FrameOffset, spp: int, seeds: list[int],
+                     crop: Crop | None = None) -> Frame:
+        if crop is not None:
+            raise RenderError("Cycles renders whole frames here; cropped frames (render "
+                              "--until --tiles) need Mitsuba")
         fr = self._render(offset, spp, seeds[0])
         return Frame(**{k: np.ascontiguousarray(fr[k], np.float32)
                         for k in ("color", "albedo", "normal", "depth")})

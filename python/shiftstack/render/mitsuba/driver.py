@@ -11,13 +11,15 @@ camera ray), shading normal and albedo of the first hit.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ...errors import RenderError
-from ..base import Frame, FrameOffset, check_pixel_filter, render_seed
+from ..base import Crop, Frame, FrameOffset, check_pixel_filter, render_seed
 from .pixel_shift import pixel_shift_sensor
 from .scenes import BUILTIN_SCENES, box_filtered_dict, builtin_scene, load_box_filtered_xml
 from .variant import activate, choose_variant
@@ -49,6 +51,7 @@ class MitsubaRenderer:
 
     #: Per-pixel offsets through a sensor that moves each pixel's samples (`pixel_shift`).
     per_pixel_offsets = True
+    crops = True
 
     def __init__(self, scene: str | os.PathLike[str] | dict[str, Any] | Any, *,
                  width: int | None = None, height: int | None = None,
@@ -187,9 +190,42 @@ class MitsubaRenderer:
     def seeds(self, base: int, role: str, index: int, spp: int) -> list[int]:
         return [render_seed(base, role, index, c) for c in range(len(self._passes(spp)))]
 
-    def render_frame(self, offset: FrameOffset, spp: int, seeds: list[int]) -> Frame:
-        """One frame with its AOVs. `seeds` has one seed per pass (see `seeds`)."""
-        a = self._accumulate(self.aov, offset, spp, seeds)
+    @contextmanager
+    def _window(self, crop: Crop | None) -> Iterator[None]:
+        """The film renders only `crop` ([x0, y0, x1, y1]) meanwhile; the sensor and its
+        principal point stay those of the whole image."""
+        if crop is None:
+            yield
+            return
+        x0, y0, x1, y1 = (int(v) for v in crop)
+        if not (0 <= x0 < x1 <= self.width and 0 <= y0 < y1 <= self.height):
+            raise ValueError(f"crop [{x0}, {y0}, {x1}, {y1}] is empty or outside the "
+                             f"{self.width}x{self.height} image")
+        self.params["film.crop_offset"] = [x0, y0]
+        self.params["film.crop_size"] = [x1 - x0, y1 - y0]
+        self.params.update()
+        try:
+            yield
+        finally:
+            self.params["film.crop_offset"] = [0, 0]
+            self.params["film.crop_size"] = [self.width, self.height]
+            self.params.update()
+
+    def render_frame(self, offset: FrameOffset, spp: int, seeds: list[int],
+                     crop: Crop | None = None) -> Frame:
+        """One frame with its AOVs. `seeds` has one seed per pass (see `seeds`). `crop`:
+        render only that window [x0, y0, x1, y1] (a shared offset only); the frame is the
+        whole image's size, 0 outside the window."""
+        if crop is not None and np.shape(offset) != (2,):
+            raise ValueError("a cropped frame takes one offset for its pixels, not per-pixel ones")
+        with self._window(crop):
+            part = self._accumulate(self.aov, offset, spp, seeds)
+        if crop is None:
+            a = part
+        else:
+            x0, y0, x1, y1 = (int(v) for v in crop)
+            a = np.zeros((self.height, self.width, part.shape[2]), np.float32)
+            a[y0:y1, x0:x1] = part
         if a.shape[2] == 11:  # an RGBA film puts alpha after RGB
             a = np.delete(a, 3, axis=2)
         if a.shape[2] != 10:
