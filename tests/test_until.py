@@ -184,3 +184,22 @@ def test_tiles_render_windows_in_pairs_and_resume_after_a_kill(tmp_path):
     outside = np.ones((24, 24), bool)
     outside[y0:y1, x0:x1] = False
     assert (st.color[8][outside] == 0).all()
+
+
+def test_the_estimate_skips_ahead_to_where_the_target_may_be_reached(tmp_path):
+    from shiftstack.until import until_after_frame
+
+    logged: list[str] = []
+    cb = until_after_frame(Until(relmse=1e-9), log=logged.append, last=12)
+    d = tmp_path / "s"
+    for k in (4, 5, 11, 12):
+        shiftstack.save_stack(synthetic_stack(k=k, h=12, w=12, seed=k), d)
+        assert cb(d) is None
+    # estimated at 4 frames; the target is far, so next at the last frame, not at 5 or 11
+    assert [m.split(" ")[0] for m in logged] == ["4", "12"]
+    every: list[str] = []
+    cb = until_after_frame(Until(relmse=1e-9), log=every.append, skip_ahead=False)
+    for k in (4, 5):
+        shiftstack.save_stack(synthetic_stack(k=k, h=12, w=12, seed=k), d)
+        cb(d)
+    assert [m.split(" ")[0] for m in every] == ["4", "5"]

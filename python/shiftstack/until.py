@@ -1,10 +1,11 @@
 """`render --until`: render frames one by one until the stack's own estimate of the denoised
 image's error (docs/error.md) reaches a target, or a time budget is spent.
 
-After each frame (from `MIN_CHECK_FRAMES` on) the previews are rewritten with the error
-estimate (`preview.update_preview(error=True)`), and rendering stops once the estimated
-relMSE plus two of its standard errors (`core.error.upper_bound`) is at or below the
-target. The render's frame budget (`--max-frames`) bounds it.
+From `MIN_CHECK_FRAMES` frames on, the previews are rewritten with the error estimate
+(`preview.update_preview(error=True)`) at the frames where the target may have been reached
+(`until_after_frame`), and rendering stops once the estimated relMSE plus two of its
+standard errors (`core.error.upper_bound`) is at or below the target. The render's frame
+budget (`--max-frames`) bounds it.
 
 With tiles (`render_tiles`), after `BASE_FRAMES` whole frames the next frames cover only
 tiles whose estimated error is still above the target, those that gain most from more
@@ -93,23 +94,40 @@ def _render_seconds(out: Path) -> float:
     return float(sum(s for f in m.frames if isinstance(s := f.extra.get("seconds"), (int, float))))
 
 
-def until_after_frame(until: Until, log: Any = None,
-                      **params: Any) -> Callable[[Path], str | None]:
+#: After an estimate above the target, the next is made where the error, falling as 1 / K,
+#: would reach the target, less this margin.
+SKIP_MARGIN = 0.8
+
+
+def until_after_frame(until: Until, log: Any = None, *, skip_ahead: bool = True,
+                      last: int | None = None, **params: Any) -> Callable[[Path], str | None]:
     """An `on_frame` callback for `render_stack`: rewrites the previews (with the error
-    estimate where a relMSE target is set) and returns why to stop, or None to go on."""
+    estimate where a relMSE target is set) and returns why to stop, or None to go on.
+
+    `skip_ahead`: the estimate (three denoises) is not made after every frame: after one of
+    K frames whose upper bound b is above the target X, the next is at max(K + 1,
+    SKIP_MARGIN K b / X) frames (a stack's error falls about as 1 / K), and at `last` (the
+    most frames) at the latest; the previews are rewritten with it. Without a relMSE
+    target they are rewritten after every frame."""
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    due = {"at": 0}
 
     def on_frame(out: Path) -> str | None:
         frames = len(read_manifest(out).frames)
         check = until.relmse is not None and frames >= MIN_CHECK_FRAMES
-        rec = update_preview(out, error=check, **params)
-        est, bound = rec.get("estimated_relmse"), rec.get("estimated_relmse_bound")
-        if check and est is not None and bound is not None:
+        if until.relmse is None or (check and (not skip_ahead or frames >= due["at"])):
+            rec = update_preview(out, error=check, **params)
+            est, bound = rec.get("estimated_relmse"), rec.get("estimated_relmse_bound")
+        else:
+            est = bound = None
+        if check and until.relmse is not None and est is not None and bound is not None:
             log(f"{frames} frames: estimated relMSE {est:.5f}, upper bound {bound:.5f} "
                 f"(target {until.relmse:g})")
             if bound <= until.relmse:
                 return (f"estimated relMSE {est:.5f} (upper bound {bound:.5f}) <= "
                         f"{until.relmse:g} after {frames} frames")
+            ahead = max(frames + 1, int(SKIP_MARGIN * frames * bound / until.relmse))
+            due["at"] = ahead if last is None else min(ahead, last)
         if until.seconds is not None:
             spent = _render_seconds(out)
             if spent >= until.seconds:
@@ -202,7 +220,10 @@ def render_tiles(job: RenderJob, until: Until, tile: int, *, progress: bool = Tr
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     if until.relmse is None:
         raise ValueError("tiles need a relMSE target (--until relmse=X)")
-    check = until_after_frame(until, log, **params)
+    if job.frames < BASE_FRAMES + 2:
+        raise ValueError(f"tiles render {BASE_FRAMES} whole frames first, then pairs of "
+                         f"windows: {job.frames} frames are too few")
+    check = until_after_frame(until, log, skip_ahead=False, **params)
     out = job.out
     bar = tqdm(total=job.frames, initial=len(job.done), unit="frame", desc="render",
                disable=not progress, file=sys.stderr, dynamic_ncols=True)

@@ -67,9 +67,10 @@ def add_parser(sub: Any) -> None:
     add_cluster_args(r, "frames and reference passes")
     r.add_argument("--until", action="append", default=None, metavar="relmse=X|time=S",
                    help="render frames one by one and stop once the denoised image's "
-                        "estimated relMSE is at most X (checked after each frame from the "
-                        "4th; docs/error.md) or S seconds of rendering are spent; both may be "
-                        "given. Writes OUT/preview/ with the estimate after each frame")
+                        "estimated relMSE is at most X (estimated from the 4th frame on, at the "
+                        "frames where the target may have been reached; docs/error.md) or S "
+                        "seconds of rendering are spent; both may be given. Writes "
+                        "OUT/preview/ with the estimate")
     r.add_argument("--max-frames", type=positive_int, default=None,
                    help="with --until: the most frames to render (default: 64)")
     r.add_argument("--tiles", type=positive_int, default=None, metavar="PX",
@@ -142,7 +143,7 @@ def run(a: argparse.Namespace) -> int:
     else:
         on_frame: Callable[[Path], str | None] | None = None
         if until is not None:
-            on_frame = until_after_frame(until)
+            on_frame = until_after_frame(until, last=frames)
         elif a.preview:
             on_frame = preview_after_frame()
         if until is not None and a.tiles is not None:
