@@ -192,11 +192,11 @@ def test_the_estimate_skips_ahead_to_where_the_target_may_be_reached(tmp_path):
     logged: list[str] = []
     cb = until_after_frame(Until(relmse=1e-9), log=logged.append, last=12)
     d = tmp_path / "s"
-    for k in (4, 5, 11, 12):
+    for k in (4, 5, 6, 7, 8, 9, 12):
         shiftstack.save_stack(synthetic_stack(k=k, h=12, w=12, seed=k), d)
         assert cb(d) is None
-    # estimated at 4 frames; the target is far, so next at the last frame, not at 5 or 11
-    assert [m.split(" ")[0] for m in logged] == ["4", "12"]
+    # the target is far: each estimate at 1.5 times the frames of the last, and at the last
+    assert [m.split(" ")[0] for m in logged] == ["4", "6", "9", "12"]
     every: list[str] = []
     cb = until_after_frame(Until(relmse=1e-9), log=every.append, skip_ahead=False)
     for k in (4, 5):

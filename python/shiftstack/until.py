@@ -95,8 +95,10 @@ def _render_seconds(out: Path) -> float:
 
 
 #: After an estimate above the target, the next is made where the error, falling as 1 / K,
-#: would reach the target, less this margin.
+#: would reach the target, less this margin; and after at most SKIP_GROWTH times the frames
+#: (with few frames the estimate is too high, so the prediction is far).
 SKIP_MARGIN = 0.8
+SKIP_GROWTH = 1.5
 
 
 def until_after_frame(until: Until, log: Any = None, *, skip_ahead: bool = True,
@@ -106,8 +108,8 @@ def until_after_frame(until: Until, log: Any = None, *, skip_ahead: bool = True,
 
     `skip_ahead`: the estimate (three denoises) is not made after every frame: after one of
     K frames whose upper bound b is above the target X, the next is at max(K + 1,
-    SKIP_MARGIN K b / X) frames (a stack's error falls about as 1 / K), and at `last` (the
-    most frames) at the latest; the previews are rewritten with it. Without a relMSE
+    min(SKIP_GROWTH K, SKIP_MARGIN K b / X)) frames (a stack's error falls about as 1 / K),
+    and at `last` (the most frames) at the latest; the previews are rewritten with it. Without a relMSE
     target they are rewritten after every frame."""
     log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
     due = {"at": 0}
@@ -126,7 +128,8 @@ def until_after_frame(until: Until, log: Any = None, *, skip_ahead: bool = True,
             if bound <= until.relmse:
                 return (f"estimated relMSE {est:.5f} (upper bound {bound:.5f}) <= "
                         f"{until.relmse:g} after {frames} frames")
-            ahead = max(frames + 1, int(SKIP_MARGIN * frames * bound / until.relmse))
+            ahead = max(frames + 1, min(int(SKIP_GROWTH * frames),
+                                        int(SKIP_MARGIN * frames * bound / until.relmse)))
             due["at"] = ahead if last is None else min(ahead, last)
         if until.seconds is not None:
             spent = _render_seconds(out)
