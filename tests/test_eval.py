@@ -129,6 +129,24 @@ def test_report_has_crops_at_1_and_4_and_adaptive_against_oidn(study):
 
 
 @pytest.mark.render
+def test_the_report_sets_the_error_estimate_against_the_truth(study):
+    out, res = study
+    rows = [r for r in res["rows"] if "error_estimate" in r]
+    assert {r["method"] for r in rows} == {"adaptive"} and len(rows) == 4
+    for r in rows:
+        e = r["error_estimate"]
+        assert e["true_relmse"] == r["relmse"] and e["relmse"] > 0
+        assert e["ratio"] == pytest.approx(e["relmse"] / e["true_relmse"])
+        assert len(e["tiles_estimated"]) == len(e["tiles_true"]) == 64 and e["tile"] == 12
+        assert -1 <= e["tile_corr"] <= 1
+    md = (out / "results.md").read_text()
+    section = md.split("## Error estimate")[1].split("\n## ")[0]
+    assert sum(line.startswith(("| cornell |", "| grille |")) for line in section.splitlines()) == 4
+    for scene in ("cornell", "grille"):
+        assert (out / "images" / scene / "error_calibration.png").is_file()
+
+
+@pytest.mark.render
 def test_rerun_reuses_the_cache(study, tmp_path):
     from shiftstack.evaluation.runner import run_eval
 
