@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import _core
+from .error import halves
 from .stack import Stack
 
 __all__ = ["NforHalves", "nfor", "nfor_halves"]
@@ -42,22 +43,28 @@ def _features(stack: Stack) -> np.ndarray:
     return np.nan_to_num(feats, nan=0.0, posinf=0.0, neginf=0.0)
 
 
-def _halves(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _halves(values: np.ndarray, split: tuple[tuple[int, ...], tuple[int, ...]]
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     v = np.asarray(values, np.float64)
     k = v.shape[0]
     var = v.var(axis=0, ddof=1) / k
-    return (v[0::2].mean(axis=0).astype(np.float32), v[1::2].mean(axis=0).astype(np.float32),
-            var.astype(np.float32))
+    a, b = (v[list(h)].mean(axis=0).astype(np.float32) for h in split)
+    return a, b, var.astype(np.float32)
 
 
 def nfor_halves(stack: Stack) -> NforHalves:
-    """The two halves of `stack` (an even number of frames, at least 2)."""
+    """The two halves of `stack` (an even number of frames, at least 2): the frames split
+    with the same mean offset (`core.error.halves`; the even and odd frames of a Hammersley
+    set lie 0.25 px apart, which NFOR would take for a difference of the halves' noise)."""
     if stack.frames < 2 or stack.frames % 2:
         raise ValueError(f"NFOR needs an even number of frames, at least 2, to make two "
                          f"halves; the stack has {stack.frames}")
+    if stack.crops is not None:
+        raise ValueError("NFOR filters whole frames; this stack has frames over windows")
+    split = halves(stack.offsets)
     color = np.nan_to_num(stack.color, nan=0.0, posinf=0.0, neginf=0.0)
-    ca, cb, cv = _halves(color)
-    fa, fb, fv = _halves(_features(stack))
+    ca, cb, cv = _halves(color, split)
+    fa, fb, fv = _halves(_features(stack), split)
     return NforHalves(ca, cb, cv, fa, fb, fv)
 
 

@@ -184,8 +184,8 @@ def _nfor(inp: Inputs) -> Output | Skipped:
     def run():
         out = nfor(s)
         return tonemap(out), out
-    return _timed(run, _spp(s), note="Bitterli et al. 2016; halves of the even and odd "
-                                     "frames, normal + albedo + depth")
+    return _timed(run, _spp(s), note="Bitterli et al. 2016; halves of the frames with the "
+                                     "same mean offset, normal + albedo + depth")
 
 
 #: Non-local means parameters (Buades et al., scikit-image's fast mode): patch 5x5,
