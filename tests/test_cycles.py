@@ -94,3 +94,34 @@ def test_cycles_on_a_cluster_equals_a_local_cycles_render(tmp_path, blend):
     a, b = shiftstack.load_stack(tmp_path / "local"), shiftstack.load_stack(tmp_path / "cluster")
     for name in ("color", "albedo", "normal", "depth"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
+RENDER_WINDOW = textwrap.dedent("""
+    import sys, json, numpy as np
+    from shiftstack.render.cycles import CyclesRenderer
+    r = CyclesRenderer(sys.argv[1], threads=1)
+    whole = r.render_frame((0.0, 0.0), 16, [3])
+    part = r.render_frame((0.0, 0.0), 16, [3], crop=(10, 12, 27, 30))
+    again = r.render_frame((0.0, 0.0), 4, [3])
+    out = {"inside": part.color[12:30, 10:27].tolist(), "whole": whole.color[12:30, 10:27].tolist(),
+           "depth_inside": part.depth[12:30, 10:27].tolist(),
+           "outside": float(np.abs(part.color).sum() - np.abs(part.color[12:30, 10:27]).sum()),
+           "again_min_depth": float(again.depth.min())}
+    print(json.dumps(out))
+""")
+
+
+def test_a_window_renders_through_the_render_border(blend):
+    """Every pixel of the window is rendered (the quadrant's light where the whole frame has
+    it, the floor's depth everywhere), nothing outside it, and the next whole frame is whole
+    again."""
+    r = subprocess.run([sys.executable, "-c", RENDER_WINDOW, str(blend)], capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    v = json.loads(r.stdout.strip().splitlines()[-1])
+    inside, whole = np.array(v["inside"]), np.array(v["whole"])
+    assert (np.array(v["depth_inside"]) > 0).all()
+    lit = whole.mean(-1) > 0.5
+    assert lit.any() and (~lit).any()
+    np.testing.assert_array_equal(inside.mean(-1) > 0.5, lit)
+    assert v["outside"] == 0.0 and v["again_min_depth"] > 0

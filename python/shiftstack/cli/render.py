@@ -76,7 +76,7 @@ def add_parser(sub: Any) -> None:
     r.add_argument("--tiles", type=positive_int, default=None, metavar="PX",
                    help="with --until relmse=X: after 8 whole frames, render further frames "
                         "only over the rows of PX-pixel tiles whose estimated error is above X "
-                        "(Mitsuba; docs/error.md)")
+                        "(Mitsuba's film crop, Cycles' render border; docs/error.md)")
     r.add_argument("--preview", action="store_true",
                    help="after each frame, update OUT/preview/ (average and filtered image "
                         "so far, progress.json with metrics against a reference)")

@@ -194,7 +194,7 @@ class RenderJob:
         `point` instead of point k (the frames of one window take their own run of points)."""
         if crop is not None and not getattr(self.renderer, "crops", False):
             raise RenderError(f"{self.renderer_name} cannot render a window of the image; "
-                              "cropped frames need Mitsuba")
+                              "cropped frames need Mitsuba or `shiftstack render` with Cycles")
         t = time.perf_counter()
         at = self.frame_offset(k if point is None else point)
         if crop is None:

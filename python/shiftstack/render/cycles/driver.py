@@ -84,16 +84,18 @@ class CyclesFrames:
     #: Cycles' camera shifts the whole image plane; Python cannot move each pixel's samples
     #: (an OSL camera, which could, runs only where OSL does).
     per_pixel_offsets = False
-    #: Cycles' render border is not driven yet: `render --until --tiles` needs Mitsuba.
+    #: Whether it renders windows (Blender's render border); the worker does.
     crops = False
 
-    def _render_file(self, shift: tuple[float, float], spp: int, seed: int, out: Path) -> None:
+    def _render_file(self, shift: tuple[float, float], spp: int, seed: int, out: Path,
+                     border: Crop | None = None) -> None:
         raise NotImplementedError
 
     def seeds(self, base: int, role: str, index: int, spp: int) -> list[int]:
         return [render_seed(base, role, index)]
 
-    def _render(self, offset: FrameOffset, spp: int, seed: int) -> dict[str, np.ndarray]:
+    def _render(self, offset: FrameOffset, spp: int, seed: int,
+                crop: Crop | None = None) -> dict[str, np.ndarray]:
         if np.shape(offset) != (2,):
             raise RenderError(f"{self.scene_info['name']}: Cycles cannot shift each pixel's "
                               "samples on its own (per-pixel offsets need Mitsuba)")
@@ -101,7 +103,7 @@ class CyclesFrames:
         side = max(self.width, self.height)
         out = self._tmp / "frame.exr"
         self._render_file((float(offset[0]) / side, -float(offset[1]) / side), int(spp),
-                          int(seed), out)
+                          int(seed), out, crop)
         if not out.is_file():
             raise RenderError(f"{self.scene_info['name']}: Cycles wrote no {out.name}")
         ch, _ = read_all_channels(out, (self.width, self.height))
@@ -112,11 +114,22 @@ class CyclesFrames:
     def render_frame(self, offset: FrameOffset, spp: int, seeds: list[int],
                      crop: Crop | None = None) -> Frame:
         if crop is not None:
-            raise RenderError("Cycles renders whole frames here; cropped frames (render "
-                              "--until --tiles) need Mitsuba")
-        fr = self._render(offset, spp, seeds[0])
-        return Frame(**{k: np.ascontiguousarray(fr[k], np.float32)
-                        for k in ("color", "albedo", "normal", "depth")})
+            if not self.crops:
+                raise RenderError("this Cycles renders whole frames; cropped frames (render "
+                                  "--until --tiles) need the worker or Mitsuba")
+            x0, y0, x1, y1 = (int(v) for v in crop)
+            if not (0 <= x0 < x1 <= self.width and 0 <= y0 < y1 <= self.height):
+                raise ValueError(f"crop [{x0}, {y0}, {x1}, {y1}] is empty or outside the "
+                                 f"{self.width}x{self.height} image")
+        fr = self._render(offset, spp, seeds[0], crop)
+        frame = Frame(**{k: np.ascontiguousarray(fr[k], np.float32)
+                         for k in ("color", "albedo", "normal", "depth")})
+        if crop is not None:  # exactly the window: nothing of Blender's rounding outside it
+            outside = np.ones((self.height, self.width), bool)
+            outside[y0:y1, x0:x1] = False
+            for a in (frame.color, frame.albedo, frame.normal, frame.depth):
+                a[outside] = 0.0
+        return frame
 
     def render_color(self, offset: FrameOffset, spp: int, seeds: list[int]) -> np.ndarray:
         return np.ascontiguousarray(self._render(offset, spp, seeds[0])["color"], np.float32)
@@ -130,6 +143,8 @@ class CyclesFrames:
 class CyclesRenderer(CyclesFrames):
     """One .blend scene, ready to render frames at any offset with Cycles on the CPU, in a
     worker process of the Python that has `bpy`."""
+
+    crops = True
 
     def __init__(self, scene: str | os.PathLike[str], *, width: int | None = None,
                  height: int | None = None, variant: str = "auto",
@@ -178,9 +193,11 @@ class CyclesRenderer(CyclesFrames):
             raise RenderError(f"{what}: {reply.get('error')}")
         return reply
 
-    def _render_file(self, shift: tuple[float, float], spp: int, seed: int, out: Path) -> None:
+    def _render_file(self, shift: tuple[float, float], spp: int, seed: int, out: Path,
+                     border: Crop | None = None) -> None:
         self._ask({"cmd": "render", "shift": list(shift), "spp": spp, "seed": seed,
-                   "out": str(out)}, f"{self.scene_info['name']}: Cycles failed")
+                   "out": str(out), "border": None if border is None else list(border)},
+                  f"{self.scene_info['name']}: Cycles failed")
 
     def close(self) -> None:
         proc = getattr(self, "_proc", None)

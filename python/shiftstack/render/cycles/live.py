@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from ...errors import RenderError
+from ..base import Crop
 from . import worker
 from .driver import Choice, CyclesFrames
 
@@ -33,6 +34,8 @@ _TOUCHED = (
     ("cycles", "samples"), ("cycles", "seed"),
     ("view_layer", "use_pass_z"), ("view_layer_cycles", "denoising_store_passes"),
     ("camera", "shift_x"), ("camera", "shift_y"),
+    ("render", "use_border"), ("render", "use_crop_to_border"), ("render", "border_min_x"),
+    ("render", "border_max_x"), ("render", "border_min_y"), ("render", "border_max_y"),
 )
 
 
@@ -94,11 +97,12 @@ class LiveCyclesRenderer(CyclesFrames):
         self.choice = Choice("cycles-cpu", "Blender Cycles on the CPU, in this Blender")
         self._tmp = Path(tempfile.mkdtemp(prefix="shiftstack-live-"))
 
-    def _render_file(self, shift: tuple[float, float], spp: int, seed: int, out: Path) -> None:
+    def _render_file(self, shift: tuple[float, float], spp: int, seed: int, out: Path,
+                     border: Crop | None = None) -> None:
         bpy = self.bpy
         with kept_settings(bpy):
             worker.configure(bpy, *self._size, self.threads)
-            worker.render_to(bpy, shift, spp, seed, self._base, os.fspath(out))
+            worker.render_to(bpy, shift, spp, seed, self._base, os.fspath(out), border)
 
     def close(self) -> None:
         shutil.rmtree(getattr(self, "_tmp", ""), ignore_errors=True)

@@ -66,14 +66,25 @@ def configure(bpy, width=None, height=None, threads=None, pixel_filter="scene"):
             "pixel_filter": f"{sc.cycles.pixel_filter_type} {sc.cycles.filter_width:g} px"}
 
 
-def render_to(bpy, shift, spp, seed, base, out):
+def render_to(bpy, shift, spp, seed, base, out, border=None):
     """Renders one frame of the configured scene into the EXR `out`: the camera's shift is
     its own (`base`) plus `shift` (in units of the larger image side, Blender's), with `spp`
-    samples and the Cycles seed `seed`."""
+    samples and the Cycles seed `seed`. `border`: only the window [x0, y0, x1, y1] (pixels,
+    y down) through Blender's render border, the image kept whole; None renders all of it,
+    whatever border the .blend file sets."""
     sc = bpy.context.scene
     cam = sc.camera.data
     cam.shift_x = base[0] + float(shift[0])
     cam.shift_y = base[1] + float(shift[1])
+    r = sc.render
+    r.use_border = border is not None
+    if border is not None:
+        w, h = r.resolution_x, r.resolution_y
+        x0, y0, x1, y1 = (int(v) for v in border)
+        r.use_crop_to_border = False
+        # Blender's border is in fractions of the image, y up
+        r.border_min_x, r.border_max_x = x0 / w, x1 / w
+        r.border_min_y, r.border_max_y = 1.0 - y1 / h, 1.0 - y0 / h
     sc.cycles.samples = int(spp)
     sc.cycles.seed = int(seed)
     sc.render.filepath = out
@@ -87,7 +98,7 @@ def _open(bpy, msg):
 
 
 def _render(bpy, msg, base):
-    render_to(bpy, msg["shift"], msg["spp"], msg["seed"], base, msg["out"])
+    render_to(bpy, msg["shift"], msg["spp"], msg["seed"], base, msg["out"], msg.get("border"))
     return {}
 
 
