@@ -137,11 +137,14 @@ def sobol_offsets(seed, points, width, height):
 
 def reference_denoise(color, albedo, normal, depth, offsets, *, mode="shift", radius=3,
                       sigma=None, k_tex=0.002, k_col=0.1, z_max=0.1, n_max=0.1, k_s=0.1,
-                      tonemap_op="srgb", exposure=1.0, color_space="hdr"):
+                      tonemap_op="srgb", exposure=1.0, color_space="hdr", crops=None):
+    """`crops` (mode noshift): each frame's window; a pixel averages the frames that cover
+    it, and its spread is over their pairs."""
     K, H, W, _ = np.shape(color)
     r = radius
     sigma = (2 * r + 1) / 4 if sigma is None else sigma
-    c, alb, nrm, z, nonfinite, aux_bad = _prepare(color, albedo, normal, depth, z_max)
+    mask = None if crops is None else crop_mask(crops, K, H, W)
+    c, alb, nrm, z, nonfinite, aux_bad = _prepare(color, albedo, normal, depth, z_max, mask)
     guide = c if color_space == "hdr" else tonemap(c, tonemap_op, exposure)
     o = np.asarray(offsets, np.float64)
     # Per-pixel offsets (K, H, W, 2): o_k(p) and o_j(q) are the pixels' own.
@@ -176,12 +179,17 @@ def reference_denoise(color, albedo, normal, depth, offsets, *, mode="shift", ra
         return {"frames": F, "hdr": F.mean(axis=0), "ldr": ldr, "nonfinite": nonfinite,
                 "nonfinite_aux": aux_bad}
     # mode "noshift": 2D filter of the frame average with the spread weight
-    ca, aa, na, za = c.mean(0), alb.mean(0), nrm.mean(0), z.mean(0)
+    if mask is None:
+        ca, aa, na, za = c.mean(0), alb.mean(0), nrm.mean(0), z.mean(0)
+    else:
+        ca, aa, na = (_mean_and_variance(x, mask)[0] for x in (c, alb, nrm))
+        za = _mean_and_variance(z[..., None], mask)[0][..., 0]
     ga = ca if color_space == "hdr" else tonemap(ca, tonemap_op, exposure)
     s = np.zeros((H, W))
     for i in range(K):
         for j in range(i + 1, K):
-            s = np.maximum(s, ((guide[i] - guide[j]) ** 2).sum(-1))
+            both = True if mask is None else mask[i] & mask[j]
+            s = np.maximum(s, np.where(both, ((guide[i] - guide[j]) ** 2).sum(-1), 0.0))
     mu_s = np.exp(-s / (2 * k_s**2))
     num = np.zeros((H, W, 3))
     den = np.zeros((H, W))

@@ -16,7 +16,7 @@ from shiftstack.core.stack import progressive
 from shiftstack.outofcore import denoise_stack_dir
 
 from conftest import synthetic_stack
-from reference import reference_adaptive
+from reference import reference_adaptive, reference_denoise
 
 
 def _cropped(h=22, w=20, seed=3):
@@ -134,10 +134,26 @@ def test_bad_crops_are_refused():
         _core.denoise(*args, crops=[(0, 0, 3, 10), (3, 0, 10, 4)], **shiftstack.DEFAULTS)
 
 
-@pytest.mark.parametrize("mode", ["shift", "noshift"])
-def test_modes_that_filter_whole_frames_refuse_crops(mode):
-    with pytest.raises(ValueError, match=f"mode {mode} needs frames that cover the whole"):
-        shiftstack.denoise(_cropped(), mode=mode)
+def test_mode_shift_refuses_crops():
+    with pytest.raises(ValueError, match="mode shift needs frames that cover the whole"):
+        shiftstack.denoise(_cropped(), mode="shift")
+
+
+@pytest.mark.parametrize("color_space", ["hdr", "tonemapped"])
+def test_cropped_noshift_matches_the_reference(color_space):
+    st = _cropped()
+    got = shiftstack.denoise(st, mode="noshift", radius=2, color_space=color_space)
+    off = np.zeros((st.frames, 2))
+    want = reference_denoise(st.color, st.albedo, st.normal, st.depth, off, mode="noshift",
+                             radius=2, color_space=color_space, crops=st.crops.tolist())
+    assert got.nonfinite == want["nonfinite"] == 0
+    np.testing.assert_allclose(got.hdr, want["hdr"], rtol=1e-4, atol=1e-5)
+    # whole windows take the vectorised path: bitwise no crops
+    base = synthetic_stack(k=4, h=14, w=12, seed=1)
+    full = shiftstack.Stack(base.color, base.albedo, base.normal, base.depth, base.offsets,
+                            crops=np.array([[0, 0, 12, 14]] * 4))
+    np.testing.assert_array_equal(shiftstack.denoise(full, mode="noshift").hdr,
+                                  shiftstack.denoise(base, mode="noshift").hdr)
 
 
 def test_a_bad_crop_in_a_manifest_names_the_frame(tmp_path):

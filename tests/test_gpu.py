@@ -54,11 +54,14 @@ def test_the_gpu_equals_the_cpu(k, h, w):
 
 @needs_adapter
 def test_a_stack_with_windows_on_the_gpu_equals_the_cpu():
-    """Per-pixel frame counts are the CPU's preparation; the card sums the same planes."""
+    """Per-pixel frame counts are the CPU's preparation; the card filters the same planes
+    (modes adaptive and noshift)."""
     s = synthetic_stack(k=6, h=18, w=20, seed=5)
     crops = np.array([[0, 0, 20, 18]] * 4 + [[3, 2, 14, 12]] * 2)
     s = shiftstack.Stack(s.color, s.albedo, s.normal, s.depth, s.offsets, crops=crops)
     _close(shiftstack.denoise(s, device="cpu"), shiftstack.denoise(s, device="gpu"))
+    cpu, gpu = (shiftstack.denoise(s, mode="noshift", device=d) for d in ("cpu", "gpu"))
+    np.testing.assert_allclose(gpu.hdr, cpu.hdr, rtol=1e-4, atol=1e-6)
 
 
 @needs_adapter

@@ -186,7 +186,7 @@ fn average<'py>(
 /// The dict has `frames` (or None), `hdr`, `ldr`, `nonfinite`, `nonfinite_aux`, `depth_scale`.
 /// `keep_frames=False`: `frames` is None in mode shift too, and the K filtered frames are
 /// never held (the images are the same bits). `crops`: per frame its window [x0, y0, x1, y1]
-/// of the image (mode adaptive only; every pixel must be covered).
+/// of the image (modes adaptive and noshift; every pixel must be covered).
 ///
 /// Out of core: with `strip = (first_row, image_height, out_start, out_end, depth_scale)` the
 /// arrays hold rows first_row.. of an image of image_height rows, and only image rows

@@ -217,7 +217,8 @@ class Stack:
     `crops`: per frame the window of the image it covers, (K, 4) integers [x0, y0, x1, y1]
     (half-open; `render --until` renders more frames where the image needs them), or None:
     every frame covers the whole image. Outside its window a frame's values are not read;
-    every pixel must be covered by some frame. Only mode adaptive filters cropped stacks.
+    every pixel must be covered by some frame. Modes adaptive and noshift filter cropped
+    stacks; mode shift refuses them.
     """
 
     __slots__ = ("color", "albedo", "normal", "depth", "offsets", "metadata", "crops")

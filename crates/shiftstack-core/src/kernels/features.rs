@@ -480,6 +480,9 @@ pub(crate) fn fill_average_isa<S: AverageSink>(
 ) {
     #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
     use crate::util::simd::Isa;
+    if stack.cropped() {
+        return fill_average_cropped(sink, stack, params, scale, rows, counted);
+    }
     match isa {
         // SAFETY: `Isa::available` only offers instruction sets this CPU has.
         #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
@@ -532,7 +535,6 @@ fn fill_average<S: AverageSink>(
     counted: std::ops::Range<usize>,
 ) {
     let (k, w) = (stack.frames, stack.width);
-    let inv_2ks2 = 1.0 / (2.0 * params.k_s * params.k_s);
     let inv_k = 1.0 / k as f32;
     let tonemapped = params.color_space == ColorSpace::Tonemapped;
     // One row's sums (colour planes, albedo and normal interleaved, depth), and each
@@ -585,29 +587,110 @@ fn fill_average<S: AverageSink>(
         // channel slices of exact length and a plain comparison (the guides hold no NaN)
         // let the loop vectorise without bounds checks or NaN-aware max sequences.
         spread_row(&guides, k, &mut spread);
-        // The averages, plane by plane; the guide is the colour's plane unless tone-mapped.
-        for (p, ch) in [(CR, 0), (CG, 1), (CB, 2)] {
-            for (d, &v) in sink.row_mut(p, y).iter_mut().zip(&sums[ch * w..(ch + 1) * w]) {
-                *d = v * inv_k;
-            }
-            if tonemapped {
-                let (src, dst) = sink.rows_mut(p, GR + ch, y);
-                params.tonemap.map_slice(src, dst);
+        write_average_row(sink, params, y, &sums, &spread, inv_k);
+    }
+}
+
+/// Row y of the average's planes from one row's sums (colour as planes, albedo and normal
+/// interleaved, depth; see `fill_average`) times `inv_k`, and of the spread penalty; the
+/// guide is the colour's plane unless tone-mapped.
+#[inline(always)]
+fn write_average_row<S: AverageSink>(
+    sink: &mut S,
+    params: &FilterParams,
+    y: usize,
+    sums: &[f32],
+    spread: &[f32],
+    inv_k: f32,
+) {
+    let w = spread.len();
+    let inv_2ks2 = 1.0 / (2.0 * params.k_s * params.k_s);
+    for (p, ch) in [(CR, 0), (CG, 1), (CB, 2)] {
+        for (d, &v) in sink.row_mut(p, y).iter_mut().zip(&sums[ch * w..(ch + 1) * w]) {
+            *d = v * inv_k;
+        }
+        if params.color_space == ColorSpace::Tonemapped {
+            let (src, dst) = sink.rows_mut(p, GR + ch, y);
+            params.tonemap.map_slice(src, dst);
+        }
+    }
+    for (first, base) in [(AR, 3 * w), (NX, 6 * w)] {
+        for ch in 0..3 {
+            for (x, d) in sink.row_mut(first + ch, y).iter_mut().enumerate() {
+                *d = sums[base + 3 * x + ch] * inv_k;
             }
         }
-        for (first, base) in [(AR, 3 * w), (NX, 6 * w)] {
+    }
+    for (d, &v) in sink.row_mut(Z, y).iter_mut().zip(&sums[9 * w..10 * w]) {
+        *d = v * inv_k;
+    }
+    for (d, &v) in sink.row_mut(PEN, y).iter_mut().zip(spread) {
+        *d = v * inv_2ks2;
+    }
+}
+
+/// [`fill_average`] for a stack whose frames cover windows of the image: each pixel's
+/// averages over the frames that cover it and its spread over their pairs (0 with one),
+/// with the same replacement rules, one pixel at a time (a stack rendered where the image
+/// needed more samples; the whole-frame path stays vectorised).
+fn fill_average_cropped<S: AverageSink>(
+    sink: &mut S,
+    stack: &StackView,
+    params: &FilterParams,
+    scale: f32,
+    rows: std::ops::Range<usize>,
+    counted: std::ops::Range<usize>,
+) {
+    let w = stack.width;
+    sink.reset_average(params, w, rows.start, rows.len());
+    // one row's averages in `write_average_row`'s layout, and its spread
+    let mut sums = vec![0.0_f32; 10 * w];
+    let mut spread = vec![0.0_f32; w];
+    let mut guides: Vec<[f32; 3]> = Vec::with_capacity(stack.frames);
+    for y in rows {
+        let (mut bad, mut bad_aux) = (0, 0);
+        for x in 0..w {
+            let mut px = [0.0_f32; 10]; // colour, albedo, normal, depth
+            guides.clear();
+            for j in (0..stack.frames).filter(|&j| stack.covers(j, x, y)) {
+                let i = stack.pixel(j, x, y);
+                let c = &stack.color[3 * i..3 * i + 3];
+                let ok = c.iter().all(|v| usable(*v));
+                bad += usize::from(!ok);
+                let mut g = if ok { [c[0], c[1], c[2]] } else { [0.0; 3] };
+                for ch in 0..3 {
+                    px[ch] += g[ch];
+                    for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
+                        let v = buf[3 * i + ch];
+                        bad_aux += usize::from(!v.is_finite());
+                        px[3 + 3 * f + ch] += if v.is_finite() { v } else { 0.0 };
+                    }
+                }
+                px[9] += normalise_depth(stack.depth[i], scale, params.z_max);
+                if params.color_space == ColorSpace::Tonemapped {
+                    params.tonemap.map_slice_in_place(&mut g);
+                }
+                guides.push(g);
+            }
+            let inv_n = 1.0 / guides.len().max(1) as f32;
             for ch in 0..3 {
-                for (x, d) in sink.row_mut(first + ch, y).iter_mut().enumerate() {
-                    *d = sums[base + 3 * x + ch] * inv_k;
+                sums[ch * w + x] = px[ch] * inv_n;
+                sums[3 * w + 3 * x + ch] = px[3 + ch] * inv_n;
+                sums[6 * w + 3 * x + ch] = px[6 + ch] * inv_n;
+            }
+            sums[9 * w + x] = px[9] * inv_n;
+            spread[x] = 0.0;
+            for (a, ga) in guides.iter().enumerate() {
+                for gb in &guides[a + 1..] {
+                    let d: f32 = (0..3).map(|ch| (ga[ch] - gb[ch]) * (ga[ch] - gb[ch])).sum();
+                    spread[x] = spread[x].max(d);
                 }
             }
         }
-        for (d, &v) in sink.row_mut(Z, y).iter_mut().zip(&sums[9 * w..10 * w]) {
-            *d = v * inv_k;
+        if counted.contains(&y) {
+            sink.count(bad, bad_aux);
         }
-        for (d, &v) in sink.row_mut(PEN, y).iter_mut().zip(&spread) {
-            *d = v * inv_2ks2;
-        }
+        write_average_row(sink, params, y, &sums, &spread, 1.0);
     }
 }
 

@@ -131,12 +131,12 @@ pub fn average(stack: &StackView) -> (Vec<f32>, usize) {
     (img, bad)
 }
 
-/// Modes shift and noshift filter whole frames: a stack with cropped frames is refused.
+/// Mode shift filters whole frames: a stack with cropped frames is refused there.
 pub fn refuse_crops(stack: &StackView, mode: Mode) -> Result<()> {
-    if mode != Mode::Adaptive && stack.cropped() {
+    if mode == Mode::Shift && stack.cropped() {
         return Err(crate::error::Error::Crop(format!(
             "mode {} needs frames that cover the whole image; this stack has cropped frames \
-             (render --until with tiles): use mode adaptive",
+             (render --until with tiles): use mode adaptive or noshift",
             mode.name()
         )));
     }
