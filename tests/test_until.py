@@ -75,6 +75,9 @@ def test_until_stops_at_the_target_resumes_and_survives_a_kill(tmp_path):
     m = json.loads((out / "stack.json").read_text())
     assert m["stopped"]["frames"] == 4 and m["render"]["offsets"] == "progressive"
     assert json.loads((out / "preview" / "progress.json").read_text())["estimated_relmse"] > 0
+    info = subprocess.run([sys.executable, "-m", "shiftstack", "info", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert "stopped early: estimated relMSE" in info.stdout and "8 spp per pixel" in info.stdout
 
     # a target it cannot reach: killed after two more frames, then resumed to the bound
     env = dict(os.environ, SHIFTSTACK_TEST_KILL_AFTER_FRAMES="2")
@@ -170,6 +173,10 @@ def test_tiles_render_windows_in_pairs_and_resume_after_a_kill(tmp_path):
                                                           frames[10]["point"] // 2 * 2 + 1}
     crops = [tuple(f["crop"]) for f in frames[8:]]
     assert all(crops.count(c) % 2 == 0 for c in crops)
+    info = subprocess.run([sys.executable, "-m", "shiftstack", "info", str(out), "--json"],
+                          capture_output=True, text=True, timeout=300)
+    data = json.loads(info.stdout)
+    assert data["crops"][8] == frames[8]["crop"] and 16 < data["samples_per_pixel"] < 2 * 20
     windowed = frames[8:]
     assert all("crop" in f and "point" in f for f in windowed)
     # two frames of each window, with two successive points of the offsets

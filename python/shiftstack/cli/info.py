@@ -8,6 +8,7 @@ from typing import Any
 
 from ..core.stack import SobolOffsets
 from ..io.stackdir import frame_path, load_frame, read_manifest, stack_dir
+from ..until import samples_per_pixel
 from .common import EXIT_OK
 
 
@@ -24,6 +25,7 @@ def run(a: argparse.Namespace) -> int:
         load_frame(frame_path(d, f.file), m.width, m.height)
     offs = m.offsets()
     sobol = offs if isinstance(offs, SobolOffsets) else None
+    crops = m.crops(str(d / "stack.json"))
     info: dict[str, Any] = {
         "path": str(d),
         "width": m.width,
@@ -37,13 +39,22 @@ def run(a: argparse.Namespace) -> int:
         "renderer": m.extra.get("renderer"),
         "scene": m.extra.get("scene"),
         "reference": m.extra.get("reference"),
+        "crops": None if crops is None else crops.tolist(),
+        "samples_per_pixel": samples_per_pixel(d),
+        "stopped": m.extra.get("stopped"),
     }
     if a.json:
         print(json.dumps(info, indent=2))
         return EXIT_OK
     spp = [s for s in info["spp"] if s is not None]
     print(f"{d}: {m.width}x{m.height}, {len(m.frames)} of {info['frames_planned']} frames"
-          + (f", {sum(spp)} spp in total" if spp else ""))
+          + (f", {info['samples_per_pixel']:g} spp per pixel in total" if spp else ""))
+    if crops is not None:
+        whole = sum(1 for c in info["crops"] if c == [0, 0, m.width, m.height])
+        print(f"  windows: {len(m.frames) - whole} frames cover windows of the image, "
+              f"{whole} the whole of it")
+    if info["stopped"]:
+        print(f"  stopped early: {info['stopped'].get('reason')}")
     if info["renderer"]:
         r = info["renderer"]
         print(f"  renderer: {r.get('name')} {r.get('version', '')} {r.get('variant', '')}")
@@ -58,5 +69,6 @@ def run(a: argparse.Namespace) -> int:
         where = (f"Sobol point {f.offset}" if isinstance(f.offset, int)
                  else f"offset ({f.offset[0]:+.4f}, {f.offset[1]:+.4f})")
         print(f"  {f.file}  {where}"
-              + (f"  {f.extra['spp']} spp" if "spp" in f.extra else ""))
+              + (f"  {f.extra['spp']} spp" if "spp" in f.extra else "")
+              + (f"  window {f.extra['crop']}" if "crop" in f.extra else ""))
     return EXIT_OK
