@@ -210,3 +210,18 @@ def test_the_estimate_skips_ahead_to_where_the_target_may_be_reached(tmp_path):
         shiftstack.save_stack(synthetic_stack(k=k, h=12, w=12, seed=k), d)
         cb(d)
     assert [m.split(" ")[0] for m in every] == ["4", "5"]
+
+
+def test_watch_takes_a_stopped_render_as_complete(tmp_path):
+    """A render `--until` stopped before its planned frames is finished: `watch` returns
+    after its update instead of waiting for frames that will not come."""
+    import time
+
+    from shiftstack.preview import watch
+
+    st = synthetic_stack(k=4, h=12, w=12)
+    st.metadata.update({"frames_planned": 40, "stopped": {"reason": "target", "frames": 4}})
+    shiftstack.save_stack(st, tmp_path / "s")
+    t0 = time.monotonic()
+    assert watch(tmp_path / "s", interval=0.05, timeout=60, log=lambda m: None) == 1
+    assert time.monotonic() - t0 < 30
