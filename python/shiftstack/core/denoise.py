@@ -14,7 +14,7 @@ from tqdm import tqdm
 from .. import _core
 from ..errors import DeviceError
 from .device import notice, place
-from .error import ErrorEstimate, halves, relative_error
+from .error import ErrorEstimate, estimate_from_halves, halves
 from .params import DEFAULTS, check_kernel, nonneg_int, validate_params
 from .stack import Stack, core_offsets, depth_max_in_crops
 
@@ -156,17 +156,11 @@ def _estimate(stack: Stack, out: dict[str, Any], split: tuple[tuple[int, ...], t
     """Each half denoised alone, with the whole stack's depth normalisation (so a half's
     features are those of the whole), and the estimate from them."""
     h = stack.height
-    strip = (0, h, 0, h, float(out["depth_scale"]))
-    results, averages = [], []
-    for frames in split:
-        half = stack.subset(list(frames))
-        offsets, sobol = core_offsets(half.offsets)
-        res = _core.denoise(half.color, half.albedo, half.normal, half.depth, offsets,
-                            **{**kw, "gpu": gpu, "strip": strip, "sobol": sobol,
-                               "keep_frames": False, "crops": half.core_crops()})
-        results.append(res["hdr"])
-        averages.append(_core.average(half.color, crops=half.core_crops())[0])
-    rel = relative_error(out["hdr"], (results[0], results[1]), (averages[0], averages[1]))
+    core_kw = {k: v for k, v in kw.items()
+               if k not in ("keep_frames", "sobol", "crops", "strip")} | {"gpu": gpu}
+    rel = estimate_from_halves(out["hdr"], (stack.color, stack.albedo, stack.normal, stack.depth),
+                               stack.offsets, stack.crops, split,
+                               (0, h, 0, h, float(out["depth_scale"])), core_kw)
     return ErrorEstimate(rel, float(np.mean(rel, dtype=np.float64)), split)
 
 

@@ -21,13 +21,15 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from .stack import Offsets, SobolOffsets
+from .. import _core
+from .stack import Offsets, SobolOffsets, core_crops, core_offsets
 
 __all__ = ["ErrorEstimate", "MIN_FRAMES", "REL_EPS", "BOUND_TILE", "error_heat_map", "halves",
-           "relative_error", "tile_means", "upper_bound"]
+           "estimate_from_halves", "relative_error", "tile_means", "upper_bound"]
 
 #: The relMSE normaliser's epsilon, as the evaluation's: error / (radiance^2 + REL_EPS).
 REL_EPS = 1e-2
@@ -154,6 +156,34 @@ def relative_error(result: np.ndarray, half_results: tuple[np.ndarray, np.ndarra
                          f"{da.shape} {db.shape}, averages {ya.shape} {yb.shape}")
     squared = (da - ya) * (db - yb) + 0.25 * (da - db) ** 2
     return (squared / (np.maximum(d, 0.0) ** 2 + REL_EPS)).astype(np.float32)
+
+
+def estimate_from_halves(result: np.ndarray, arrays: tuple[np.ndarray, ...], offsets: Offsets,
+                         crops: np.ndarray | None, split: tuple[tuple[int, ...], ...],
+                         strip: tuple[int, int, int, int, float],
+                         core_kw: dict[str, Any]) -> np.ndarray:
+    """`relative_error` of `result`, the core's output for rows strip[2]..strip[3] of arrays
+    (color, albedo, normal, depth) holding image rows strip[0].. (the core's `strip=`
+    argument, whose depth normalisation the halves share): each half of `split` denoised
+    alone with the same geometry and `core_kw` (threads, kernel, gpu, filter parameters),
+    and its plain average over the output rows. In memory and strip by strip alike, so the
+    two give the same bits."""
+    color, albedo, normal, depth = arrays
+    first, image_height, o0, o1, _ = strip
+    results, averages = [], []
+    for frames in split:
+        idx = list(frames)
+        sub = offsets[idx] if isinstance(offsets, SobolOffsets) else np.asarray(offsets)[idx]
+        windows = None if crops is None else core_crops(crops[idx])
+        shared, sobol = core_offsets(sub)
+        half = _core.denoise(color[idx], albedo[idx], normal[idx], depth[idx], shared,
+                             strip=strip, keep_frames=False, sobol=sobol, crops=windows,
+                             **core_kw)
+        results.append(half["hdr"])
+        averages.append(_core.average(np.ascontiguousarray(color[idx, o0 - first:o1 - first]),
+                                      crops=windows, first_row=o0,
+                                      image_height=image_height)[0])
+    return relative_error(result, (results[0], results[1]), (averages[0], averages[1]))
 
 
 def tile_means(relative: np.ndarray, tile: int) -> np.ndarray:

@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 
 from .. import _core
-from ..core.error import halves, relative_error
-from ..core.stack import Offsets, SobolOffsets, core_crops, core_offsets, depth_max_in_crops
+from ..core.error import estimate_from_halves, halves
+from ..core.stack import Offsets, core_crops, core_offsets, depth_max_in_crops
 from ..io.exr import RowReader
 from ..io.stackdir import FRAME_CHANNELS, Manifest, frame_path, read_manifest, stack_dir
 
@@ -109,31 +109,16 @@ def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, dept
     res = _core.denoise(color, albedo, normal, depth, shared, threads=threads, kernel=kernel,
                         strip=strip.core_args(), keep_frames=keep_frames, sobol=sobol,
                         gpu=gpu, crops=core_crops(crops), **params)
-    i0, o0, o1 = strip.in_start, strip.out_start, strip.out_end
-
-    def mean_of(frames: Any, windows: np.ndarray | None) -> np.ndarray:
-        return _core.average(np.ascontiguousarray(color[frames, o0 - i0:o1 - i0]),
-                             crops=core_crops(windows), first_row=o0,
-                             image_height=strip.image_height)[0]
-
     if average:
-        res["average"] = mean_of(slice(None), crops)
+        i0, o0, o1 = strip.in_start, strip.out_start, strip.out_end
+        res["average"] = _core.average(np.ascontiguousarray(color[:, o0 - i0:o1 - i0]),
+                                       crops=core_crops(crops), first_row=o0,
+                                       image_height=strip.image_height)[0]
     if error:
-        results, averages = [], []
-        for frames in halves(offsets, crops):
-            idx = list(frames)
-            sub = (offsets[idx] if isinstance(offsets, SobolOffsets)
-                   else np.asarray(offsets)[idx])
-            sub_crops = None if crops is None else crops[idx]
-            shared_h, sobol_h = core_offsets(sub)
-            half = _core.denoise(color[idx], albedo[idx], normal[idx], depth[idx], shared_h,
-                                 threads=threads, kernel=kernel, strip=strip.core_args(),
-                                 keep_frames=False, sobol=sobol_h, gpu=gpu,
-                                 crops=core_crops(sub_crops), **params)
-            results.append(half["hdr"])
-            averages.append(mean_of(idx, sub_crops))
-        res["error"] = relative_error(res["hdr"], (results[0], results[1]),
-                                      (averages[0], averages[1]))
+        core_kw = dict(threads=threads, kernel=kernel, gpu=gpu, **params)
+        res["error"] = estimate_from_halves(res["hdr"], (color, albedo, normal, depth), offsets,
+                                            crops, halves(offsets, crops), strip.core_args(),
+                                            core_kw)
     return res
 
 

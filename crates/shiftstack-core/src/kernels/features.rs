@@ -631,7 +631,7 @@ fn write_average_row<S: AverageSink>(
 
 /// [`fill_average`] for a stack whose frames cover windows of the image: each pixel's
 /// averages over the frames that cover it and its spread over their pairs (0 with one),
-/// with the same replacement rules, one pixel at a time (a stack rendered where the image
+/// with the replacement rules of [`sample`], one pixel at a time (a stack rendered where the image
 /// needed more samples; the whole-frame path stays vectorised).
 fn fill_average_cropped<S: AverageSink>(
     sink: &mut S,
@@ -653,24 +653,15 @@ fn fill_average_cropped<S: AverageSink>(
             let mut px = [0.0_f32; 10]; // colour, albedo, normal, depth
             guides.clear();
             for j in (0..stack.frames).filter(|&j| stack.covers(j, x, y)) {
-                let i = stack.pixel(j, x, y);
-                let c = &stack.color[3 * i..3 * i + 3];
-                let ok = c.iter().all(|v| usable(*v));
-                bad += usize::from(!ok);
-                let mut g = if ok { [c[0], c[1], c[2]] } else { [0.0; 3] };
+                let (smp, not_finite) = sample(stack, stack.pixel(j, x, y), scale, params, &mut bad_aux);
+                bad += usize::from(not_finite);
                 for ch in 0..3 {
-                    px[ch] += g[ch];
-                    for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
-                        let v = buf[3 * i + ch];
-                        bad_aux += usize::from(!v.is_finite());
-                        px[3 + 3 * f + ch] += if v.is_finite() { v } else { 0.0 };
-                    }
+                    px[ch] += smp.color[ch];
+                    px[3 + ch] += smp.albedo[ch];
+                    px[6 + ch] += smp.normal[ch];
                 }
-                px[9] += normalise_depth(stack.depth[i], scale, params.z_max);
-                if params.color_space == ColorSpace::Tonemapped {
-                    params.tonemap.map_slice_in_place(&mut g);
-                }
-                guides.push(g);
+                px[9] += smp.depth;
+                guides.push(smp.guide);
             }
             let inv_n = 1.0 / guides.len().max(1) as f32;
             for ch in 0..3 {
