@@ -17,7 +17,6 @@ import pytest
 
 import shiftstack
 from shiftstack.core.device import DEVICE_ENV, adapters, place
-from shiftstack.errors import DeviceError
 from shiftstack.io.exr import read_channels
 
 from conftest import synthetic_stack
@@ -104,10 +103,9 @@ def test_the_environment_sets_the_default(monkeypatch):
         shiftstack.denoise(synthetic_stack(k=2), device="tpu")
 
 
-def test_what_the_gpu_does_not_run_is_refused_there():
-    with pytest.raises(DeviceError, match="per-pixel .Sobol. offsets runs on the CPU only"):
-        place("gpu", "shift", per_pixel=True)
-    assert place("auto", "shift", per_pixel=True).gpu is None
+def test_an_unknown_mode_is_refused_before_any_device_is_opened():
+    with pytest.raises(ValueError, match="mode must be one of adaptive, shift, noshift"):
+        place("gpu", "nlm")
 
 
 @needs_adapter
@@ -121,10 +119,22 @@ def test_the_papers_modes_on_the_gpu_equal_the_cpu(mode, k):
         np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6)
     if mode == "shift":
         np.testing.assert_allclose(gpu.frames, cpu.frames, rtol=1e-4, atol=1e-6)
-    sobol = synthetic_stack(k=4, h=9, w=11, offsets="sobol")
-    with pytest.raises(DeviceError, match="per-pixel"):
-        shiftstack.denoise(sobol, mode="shift", device="gpu")
-    assert shiftstack.denoise(sobol, mode="shift").device == "cpu"
+
+
+@needs_adapter
+@pytest.mark.parametrize("k", [1, 4, 16])
+def test_mode_shift_with_per_pixel_offsets_on_the_gpu_equals_the_cpu(k):
+    s = synthetic_stack(k=k, h=13, w=15, seed=3 * k, offsets="sobol")
+    cpu = shiftstack.denoise(s, mode="shift", radius=2, device="cpu")
+    gpu = shiftstack.denoise(s, mode="shift", radius=2, device="gpu")
+    assert gpu.device.startswith("gpu: ")
+    for a, b in ((cpu.hdr, gpu.hdr), (cpu.ldr, gpu.ldr), (cpu.frames, gpu.frames)):
+        np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6)
+    # The per-pixel offsets matter: the same frames with their shared offsets differ.
+    shared = shiftstack.denoise(synthetic_stack(k=k, h=13, w=15, seed=3 * k), mode="shift", radius=2,
+                                device="cpu")
+    if k > 1:
+        assert np.abs(shared.hdr - cpu.hdr).max() > 1e-3
 
 
 def test_no_adapter_is_exit_2_and_writes_nothing(tmp_path):

@@ -32,9 +32,6 @@ pub enum GpuError {
     /// The card ran out of memory.
     #[error("out of memory on the GPU: {0} (fewer rows per strip: --tile-rows)")]
     OutOfMemory(String),
-    /// What runs on the CPU only.
-    #[error("{0}")]
-    Unsupported(String),
     /// What the CPU core refused (shapes, parameters).
     #[error(transparent)]
     Core(#[from] shiftstack_core::Error),

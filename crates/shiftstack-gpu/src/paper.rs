@@ -3,12 +3,13 @@
 
 use std::ops::Range;
 
+use shiftstack_core::offsets::sobol_point_bits;
 use shiftstack_core::paper::{self, Planes, EXPONENT_MAX, PLANES};
 use shiftstack_core::{FilterParams, Mode, Offsets, StackView, WEIGHT_MIN};
 
 use std::time::Instant;
 
-use crate::{Gpu, GpuError, Result, Steps, Timing};
+use crate::{Gpu, Result, Steps, Timing};
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -29,6 +30,21 @@ struct Params {
     n_max: f32,
     exponent_max: f32,
     weight_min: f32,
+    per_pixel: u32,
+    seed: u32,
+    inv_2sigma2: f32,
+    pad: u32,
+}
+
+/// How the shader finds the frames' offsets: a table of spatial exponents for shared
+/// offsets, or each pixel's Sobol points to scramble (docs/method.md section 1).
+pub(crate) enum Spatial {
+    Table(Vec<f32>),
+    /// The stack's seed and each frame's point as its two unscrambled 32-bit fractions.
+    Sobol {
+        seed: u32,
+        bits: Vec<u32>,
+    },
 }
 
 /// What the paper's modes give on the GPU for rows `out`: the filtered frames where asked
@@ -44,10 +60,10 @@ pub struct PaperOut {
 
 impl Gpu {
     /// The filtered frames F_k (frames x rows of `out` x W x 3) of `planes`.
-    pub fn paper_frames(
+    pub(crate) fn paper_frames(
         &self,
         planes: &Planes,
-        spatial: &[f32],
+        spatial: &Spatial,
         params: &FilterParams,
         height: usize,
         out: &Range<usize>,
@@ -62,6 +78,11 @@ impl Gpu {
                 data.extend_from_slice(&planes.plane(p)[..plane_len]);
             }
         }
+        let (table, bits, seed): (&[f32], &[u32], _) = match spatial {
+            Spatial::Table(t) => (t, &[0, 0], None),
+            Spatial::Sobol { seed, bits } => (&[0.0], bits, Some(*seed)),
+        };
+        let sigma = params.sigma();
         let prm = Params {
             width: w as u32,
             image_height: height as u32,
@@ -79,11 +100,19 @@ impl Gpu {
             n_max: params.n_max,
             exponent_max: EXPONENT_MAX,
             weight_min: WEIGHT_MIN,
+            per_pixel: u32::from(seed.is_some()),
+            seed: seed.unwrap_or(0),
+            inv_2sigma2: 1.0 / (2.0 * sigma * sigma),
+            pad: 0,
         };
         self.guarded(|| {
             self.run_kernel(
                 &self.paper,
-                &[("the prepared features", &data), ("the spatial table", spatial)],
+                &[
+                    ("the prepared features", bytemuck::cast_slice(&data)),
+                    ("the spatial table", bytemuck::cast_slice(table)),
+                    ("the Sobol points", bytemuck::cast_slice(bits)),
+                ],
                 bytemuck::bytes_of(&prm),
                 k * out.len() * w * 3,
                 [(w as u32).div_ceil(64), out.len() as u32, k as u32],
@@ -93,8 +122,7 @@ impl Gpu {
 }
 
 /// Image rows `out` of a strip in mode shift or noshift, the filter on `gpu`: as
-/// `shiftstack_core::denoise_rows` to float rounding. Per-pixel (Sobol) offsets run on the
-/// CPU only.
+/// `shiftstack_core::denoise_rows` to float rounding, per-pixel (Sobol) offsets included.
 pub fn denoise_paper_rows(
     gpu: &Gpu,
     stack: &StackView,
@@ -104,18 +132,15 @@ pub fn denoise_paper_rows(
     out: Range<usize>,
     keep_frames: bool,
 ) -> Result<PaperOut> {
-    let offsets = match (mode, stack.offsets) {
-        (Mode::NoShift, _) => vec![[0.0, 0.0]],
-        (_, Offsets::Frames(o)) => o.to_vec(),
-        _ => {
-            return Err(GpuError::Unsupported(
-                "per-pixel (Sobol) offsets in mode shift run on the CPU only".into(),
-            ))
+    let t = Instant::now();
+    let spatial = match (mode, stack.offsets) {
+        (Mode::NoShift, _) => Spatial::Table(paper::spatial_table(&[[0.0, 0.0]], params)),
+        (_, Offsets::Frames(o)) => Spatial::Table(paper::spatial_table(o, params)),
+        (_, Offsets::Sobol { seed, points }) => {
+            Spatial::Sobol { seed, bits: points.iter().flat_map(|&i| sobol_point_bits(i)).collect() }
         }
     };
-    let t = Instant::now();
     let planes = paper::planes(stack, mode, params, depth_scale, out.clone())?;
-    let spatial = paper::spatial_table(&offsets, params);
     let prepare = t.elapsed().as_secs_f64();
     let (frames, card) = gpu.paper_frames(&planes, &spatial, params, stack.image_height, &out)?;
     let t = Instant::now();

@@ -34,13 +34,13 @@ impl Gpu {
         Ok(())
     }
 
-    /// Runs `pipeline` with `inputs` (read-only storage, bindings 0..), then its output
-    /// (`out_len` floats, the next binding) and `uniform` (the last), dispatched over
-    /// `groups`; returns the output.
+    /// Runs `pipeline` with `inputs` (read-only storage as bytes, bindings 0..), then its
+    /// output (`out_len` floats, the next binding) and `uniform` (the last), dispatched
+    /// over `groups`; returns the output.
     pub(crate) fn run_kernel(
         &self,
         pipeline: &wgpu::ComputePipeline,
-        inputs: &[(&'static str, &[f32])],
+        inputs: &[(&'static str, &[u8])],
         uniform: &[u8],
         out_len: usize,
         groups: [u32; 3],
@@ -48,7 +48,7 @@ impl Gpu {
         let mut timing = Timing::default();
         let out_bytes = (out_len * 4) as u64;
         for (what, data) in inputs {
-            self.check_size(what, (data.len() * 4) as u64)?;
+            self.check_size(what, data.len() as u64)?;
         }
         self.check_size("the output", out_bytes)?;
         let dev = &self.device;
@@ -58,11 +58,11 @@ impl Gpu {
             .map(|(what, data)| {
                 let b = dev.create_buffer(&wgpu::BufferDescriptor {
                     label: Some(what),
-                    size: ((data.len() * 4) as u64).max(4),
+                    size: (data.len() as u64).max(4),
                     usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
                     mapped_at_creation: false,
                 });
-                self.queue.write_buffer(&b, 0, bytemuck::cast_slice(data));
+                self.queue.write_buffer(&b, 0, data);
                 b
             })
             .collect();

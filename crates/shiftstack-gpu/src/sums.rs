@@ -73,7 +73,7 @@ impl Gpu {
         };
         self.run_kernel(
             &self.sums,
-            &[("the prepared planes", planes.data())],
+            &[("the prepared planes", bytemuck::cast_slice(planes.data()))],
             bytemuck::bytes_of(&prm),
             n,
             [(w as u32).div_ceil(WORKGROUP), region.len() as u32, 1],

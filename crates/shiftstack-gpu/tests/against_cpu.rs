@@ -1,4 +1,4 @@
-//! The GPU's mode adaptive against the CPU core's, on synthetic stacks with edges, misses,
+//! The GPU's kernels against the CPU core's, on synthetic stacks with edges, misses,
 //! a firefly and non-finite samples, at K = 1, 4 and 16 and sizes that cut the window at
 //! every border. Tolerance: window sums within 1e-4 of their size (relative), the same
 //! per-pixel candidate on at least 99% of pixels, and the result within 1e-4 (relative,
@@ -179,18 +179,27 @@ fn a_strip_over_the_cards_limit_is_refused_with_its_size() {
 #[test]
 fn the_papers_modes_equal_the_cpu() {
     let Some(g) = gpu() else { return };
-    for (mode, k, r) in
-        [(Mode::Shift, 1, 2), (Mode::Shift, 4, 3), (Mode::Shift, 16, 1), (Mode::NoShift, 4, 3)]
-    {
+    // (mode, K, r, per-pixel Sobol offsets)
+    for (mode, k, r, sobol) in [
+        (Mode::Shift, 1, 2, false),
+        (Mode::Shift, 4, 3, false),
+        (Mode::Shift, 16, 1, false),
+        (Mode::NoShift, 4, 3, false),
+        (Mode::Shift, 1, 1, true),
+        (Mode::Shift, 4, 3, true),
+        (Mode::Shift, 16, 2, true),
+    ] {
         for (h, w) in [(13, 9), (24, 17)] {
             let st = stack(k, h, w, (k + r + h) as u64);
-            let view = st.view();
+            // Points that are not 0..K, so that a frame's point is really looked up.
+            let points: Vec<u32> = (0..k as u32).map(|j| 3 * j + 5).collect();
+            let view = if sobol { st.view().with_sobol(11, &points).unwrap() } else { st.view() };
             let params = FilterParams { radius: r, ..FilterParams::default() };
             let cpu = denoise(&view, mode, &params, &Exec::SERIAL).unwrap();
             let scale = shiftstack_core::depth_scale(&st.depth);
             let out =
                 shiftstack_gpu::denoise_paper_rows(&g, &view, mode, &params, scale, 0..h, true).unwrap();
-            let what = format!("{mode:?} K = {k}, r = {r}, {w} x {h}");
+            let what = format!("{mode:?} K = {k}, r = {r}, {w} x {h}, per-pixel offsets {sobol}");
             for (name, a, b) in [("hdr", &cpu.hdr, &out.hdr), ("ldr", &cpu.ldr, &out.ldr)] {
                 for (i, (x, y)) in a.iter().zip(b.iter()).enumerate() {
                     assert!(
@@ -209,22 +218,4 @@ fn the_papers_modes_equal_the_cpu() {
             assert_eq!((cpu.nonfinite, cpu.nonfinite_aux), (out.nonfinite, out.nonfinite_aux), "{what}");
         }
     }
-}
-
-#[test]
-fn per_pixel_offsets_stay_on_the_cpu() {
-    let Some(g) = gpu() else { return };
-    let st = stack(4, 9, 11, 1);
-    let points: Vec<u32> = (0..4).collect();
-    let view = st.view().with_sobol(7, &points).unwrap();
-    let e = shiftstack_gpu::denoise_paper_rows(
-        &g,
-        &view,
-        Mode::Shift,
-        &FilterParams::default(),
-        3.2,
-        0..9,
-        false,
-    );
-    assert!(matches!(e, Err(shiftstack_gpu::GpuError::Unsupported(_))));
 }

@@ -105,7 +105,7 @@ def denoise(
         if not isinstance(flag, bool):
             raise ValueError(f"{name} must be True or False, got {flag!r}")
     split = halves(stack.offsets, stack.crops) if error else None
-    where = place(device, params["mode"], stack.offset_kind == "sobol")
+    where = place(device, params["mode"])
     t0 = time.perf_counter()
     offsets, sobol = core_offsets(stack.offsets)
     args = (stack.color, stack.albedo, stack.normal, stack.depth, offsets)

@@ -2,9 +2,8 @@
 
 `auto` (the default, or $SHIFTSTACK_DEVICE) takes a graphics card where one is found and
 the work runs there, else the CPU; it never takes a software adapter (lavapipe) by itself.
-`gpu` takes the best adapter, software ones included, and fails where there is none or
-the work does not run there (mode shift with per-pixel offsets). `cpu` is the core's CPU
-kernels.
+`gpu` takes the best adapter, software ones included, and fails where there is none.
+`cpu` is the core's CPU kernels.
 """
 
 from __future__ import annotations
@@ -24,7 +23,7 @@ __all__ = ["DEVICES", "DEVICE_ENV", "GPU_MODES", "Placement", "place", "adapters
 DEVICES = ("auto", "cpu", "gpu")
 #: The environment variable that sets the default device.
 DEVICE_ENV = "SHIFTSTACK_DEVICE"
-#: The modes that run on a GPU.
+#: The modes that run on a GPU: every one.
 GPU_MODES = ("adaptive", "shift", "noshift")
 
 
@@ -71,31 +70,19 @@ def notice(msg: str) -> None:
     print(f"shiftstack: {msg}", file=sys.stderr)
 
 
-def _cpu_only(mode: str, per_pixel: bool) -> str | None:
-    if mode not in GPU_MODES:
-        return f"mode {mode} runs on the CPU only"
-    if per_pixel and mode == "shift":
-        return "mode shift with per-pixel (Sobol) offsets runs on the CPU only"
-    return None
-
-
-def place(device: str | None, mode: str, per_pixel: bool = False) -> Placement:
-    """Resolves `device` (None: $SHIFTSTACK_DEVICE, else auto) for a denoise in `mode` of a
-    stack with per-pixel offsets or not."""
+def place(device: str | None, mode: str) -> Placement:
+    """Resolves `device` (None: $SHIFTSTACK_DEVICE, else auto) for a denoise in `mode`."""
     name = _requested(device)
     if name == "cpu":
         return Placement(None)
-    why = _cpu_only(mode, per_pixel)
+    if mode not in GPU_MODES:
+        raise ValueError(f"mode must be one of {', '.join(GPU_MODES)}, got {mode!r}")
     if name == "gpu":
-        if why is not None:
-            raise DeviceError(f"--device gpu: {why}")
         try:
             _open(True)
         except RuntimeError as e:
             raise DeviceError(f"--device gpu: {e}") from None
         return Placement(True)
-    if why is not None:
-        return Placement(None)
     try:
         _open(False)
     except RuntimeError as e:

@@ -32,7 +32,6 @@ from ..core.error import halves
 from ..core.images import tonemap
 from ..core.metrics import StripErrors
 from ..core.params import check_kernel, nonneg_int, validate_params
-from ..core.stack import SobolOffsets
 from ..io.atomic import remove_stale_temporaries
 from ..io.exr import RowReader, RowWriter
 from ..io.png import PngRowWriter
@@ -167,8 +166,7 @@ def denoise_stack_dir(
     if error_out is not None:
         halves(files.offsets, files.crops)  # refuses a stack too small to split, up front
     if runner is None:
-        per_pixel = isinstance(files.offsets, SobolOffsets)
-        runner = LocalStrips(threads, kernel, place(device, p["mode"], per_pixel).gpu)
+        runner = LocalStrips(threads, kernel, place(device, p["mode"]).gpu)
     elif device not in (None, "auto", "cpu"):
         raise ValueError(f"device {device!r}: a cluster's strips run on its workers' CPUs")
     return _run(files, plan, ref, p, progress, t0, paths, runner)

@@ -2,7 +2,10 @@
 // invocation per pixel and filtered frame k: the weighted mean of the colour over the
 // (2r + 1)^2 window in every frame j. The planes are the CPU's
 // (`shiftstack_core::paper::planes`), logical plane p at p * plane_len, sample of frame j
-// at pixel (x, y) at ((y - first_row) * width + x) * frames + j.
+// at pixel (x, y) at ((y - first_row) * width + x) * frames + j. With per-pixel offsets
+// (per_pixel = 1) each pair's spatial exponent comes from the two pixels' own scrambled
+// Sobol points, computed here exactly as the core's `offsets::sobol_offset` (integer
+// arithmetic, then a conversion exact in f32).
 
 struct Params {
     width: u32,
@@ -21,14 +24,55 @@ struct Params {
     n_max: f32,
     exponent_max: f32,
     weight_min: f32,
+    per_pixel: u32,
+    seed: u32,
+    inv_2sigma2: f32,
+    pad: u32,
 };
 
 // GR, AR, NX, Z, CR and PEN (the planes' order) are the core's, prepended by device.rs.
 
 @group(0) @binding(0) var<storage, read> planes: array<f32>;
 @group(0) @binding(1) var<storage, read> spatial: array<f32>;
-@group(0) @binding(2) var<storage, read_write> frames_out: array<f32>;
-@group(0) @binding(3) var<uniform> prm: Params;
+// Per frame j, its Sobol point's two unscrambled fractions at 2j and 2j + 1.
+@group(0) @binding(2) var<storage, read> points: array<u32>;
+@group(0) @binding(3) var<storage, read_write> frames_out: array<f32>;
+@group(0) @binding(4) var<uniform> prm: Params;
+
+// The finaliser of MurmurHash3 (the core's `mix32`); u32 products wrap in WGSL.
+fn mix32(h0: u32) -> u32 {
+    var h = h0;
+    h ^= h >> 16u;
+    h *= 0x85ebca6bu;
+    h ^= h >> 13u;
+    h *= 0xc2b2ae35u;
+    return h ^ (h >> 16u);
+}
+
+// Owen scrambling of a 32-bit fraction (the core's `owen_scramble`).
+fn owen(x: u32, seed: u32) -> u32 {
+    var v = reverseBits(x) + seed;
+    v ^= v * 0x6c50b47cu;
+    v ^= v * 0xb82f1e52u;
+    v ^= v * 0xc7afe638u;
+    v ^= v * 0x8d22f6e6u;
+    return reverseBits(v);
+}
+
+// The scrambling seeds of pixel (x, y)'s two dimensions (the core's `pixel_seeds`).
+fn pixel_seeds(x: u32, y: u32) -> vec2<u32> {
+    let h = mix32(prm.seed ^ mix32((x * 0x8da6b343u) ^ mix32(y * 0xd8163841u)));
+    return vec2<u32>(mix32(h ^ 0x68e31da4u), mix32(h ^ 0xb5297a4du));
+}
+
+fn centred(bits: u32) -> f32 {
+    return f32(bits >> 8u) * (1.0 / 16777216.0) - 0.5;
+}
+
+// Frame j's offset at the pixel of `seeds`.
+fn sobol_offset(j: u32, seeds: vec2<u32>) -> vec2<f32> {
+    return vec2<f32>(centred(owen(points[2u * j], seeds.x)), centred(owen(points[2u * j + 1u], seeds.y)));
+}
 
 fn at(p: u32, i: u32) -> f32 {
     return planes[p * prm.plane_len + i];
@@ -66,15 +110,30 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     let gc = rgb(GR, c);
     let nc = rgb(NX, c);
     let zc = at(Z, c);
+    var ok = vec2<f32>(0.0, 0.0);
+    if (prm.per_pixel != 0u) {
+        ok = sobol_offset(k, pixel_seeds(x, y));
+    }
     var num = vec3<f32>(0.0, 0.0, 0.0);
     var den = 0.0;
     for (var qy = y0; qy <= y1; qy++) {
         let iy = qy + r - y;
         for (var qx = x0; qx <= x1; qx++) {
             let ix = qx + r - x;
+            var seeds = vec2<u32>(0u, 0u);
+            if (prm.per_pixel != 0u) {
+                seeds = pixel_seeds(qx, qy);
+            }
             for (var j = 0u; j < prm.frames; j++) {
                 let q = index(qx, qy, j);
-                var e = spatial[((k * d + iy) * d + ix) * prm.frames + j]
+                var spatial_e: f32;
+                if (prm.per_pixel != 0u) {
+                    let o = vec2<f32>(f32(ix) - f32(r), f32(iy) - f32(r)) + sobol_offset(j, seeds) - ok;
+                    spatial_e = dot(o, o) * prm.inv_2sigma2;
+                } else {
+                    spatial_e = spatial[((k * d + iy) * d + ix) * prm.frames + j];
+                }
+                var e = spatial_e
                     + prm.inv_2ktex2 * dist2(ac, rgb(AR, q))
                     + prm.inv_2kcol2 * dist2(gc, rgb(GR, q));
                 if (prm.penalty != 0u) {
