@@ -189,6 +189,7 @@ def test_the_gpu_bench_times_every_row(tmp_path):
     for row in res["rows"]:
         assert "error" not in row, row
         assert set(row["steps"]) == {"prepare", "upload", "kernel", "readback", "finish"}
+        assert row["bands"] == 1  # images this small fit one band
         assert row["seconds"] > 0 and row["cpu_seconds"] > 0
         assert sum(row["steps"].values()) <= row["seconds"] * 1.05
 
@@ -218,3 +219,4 @@ def test_watch_and_eval_take_the_device(tmp_path):
     assert "; on gpu: " in out.note, out.note
     with pytest.raises(ValueError, match="device must be one of"):
         EvalConfig(device="tpu").validate()
+

@@ -36,9 +36,10 @@ pub use util::simd::{Isa, KernelPath};
 /// window sums itself. [`denoise`] runs all three on the CPU.
 pub mod adaptive {
     pub use crate::kernels::adaptive::{
-        adaptive_finish as finish, adaptive_prepare as prepare, adaptive_sums as sums, AdaptiveOut,
-        AdaptivePlanes, CANDIDATES, COLOUR_VAR_EPS, DIST_MAX, PLANES, PLANE_E, PLANE_FEAT, PLANE_FV,
-        PLANE_INV, PLANE_VE, SUM_PLANES,
+        adaptive_finish as finish, adaptive_finish_chosen as finish_chosen, adaptive_prepare as prepare,
+        adaptive_sums as sums, AdaptiveOut, AdaptivePlanes, CANDIDATES, CHOICE_REL_EPS, COLOUR_VAR_EPS,
+        DIST_MAX, PLANES, PLANE_E, PLANE_FEAT, PLANE_FV, PLANE_INV, PLANE_MU, PLANE_S, PLANE_V, PLANE_VE,
+        SUM_PLANES,
     };
 }
 

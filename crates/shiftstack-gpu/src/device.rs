@@ -76,6 +76,17 @@ const ADAPTIVE_LAYOUT: [(&str, usize); 7] = {
         ("SUMS", a::SUM_PLANES),
     ]
 };
+const CHOICE_LAYOUT: [(&str, usize); 6] = {
+    use shiftstack_core::adaptive as a;
+    [
+        ("PLANES", a::PLANES),
+        ("MU", a::PLANE_MU),
+        ("V", a::PLANE_V),
+        ("S", a::PLANE_S),
+        ("SUMS", a::SUM_PLANES),
+        ("CANDIDATES", a::CANDIDATES),
+    ]
+};
 const PAPER_LAYOUT: [(&str, usize); 6] = {
     use shiftstack_core::paper as p;
     [("GR", p::GR), ("AR", p::AR), ("NX", p::NX), ("Z", p::Z), ("CR", p::CR), ("PEN", p::PEN)]
@@ -93,8 +104,14 @@ pub struct Gpu {
     pub(crate) queue: wgpu::Queue,
     pub(crate) limits: wgpu::Limits,
     pub(crate) sums: wgpu::ComputePipeline,
+    /// Mode adaptive's choice: each region pixel's candidate scores, then each output
+    /// pixel's pick.
+    pub(crate) scores: wgpu::ComputePipeline,
+    pub(crate) pick: wgpu::ComputePipeline,
     pub(crate) paper: wgpu::ComputePipeline,
     info: GpuInfo,
+    /// Rows per band where set (tests), else from the band's bytes.
+    pub(crate) band_rows: Option<usize>,
     /// Why the device was lost, or an error no scope caught (wgpu would panic otherwise).
     trouble: Arc<Mutex<Option<String>>>,
 }
@@ -133,25 +150,35 @@ impl Gpu {
         .map_err(|e| GpuError::Device(format!("{}: {e}", info.name)))?;
         // Validation errors come back here, not through wgpu's default handler (a panic).
         device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let pipeline = |name: &str, source: &str| {
-            let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        let module = |name: &str, source: &str| {
+            device.create_shader_module(wgpu::ShaderModuleDescriptor {
                 label: Some(name),
                 source: wgpu::ShaderSource::Wgsl(source.into()),
-            });
+            })
+        };
+        let pipeline = |module: &wgpu::ShaderModule, entry: &str| {
             device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(name),
+                label: Some(entry),
                 layout: None,
-                module: &module,
-                entry_point: Some("main"),
+                module,
+                entry_point: Some(entry),
                 compilation_options: Default::default(),
                 cache: None,
             })
         };
-        let sums = pipeline(
+        let sums_module = module(
             "adaptive_sums",
             &with_layout(&ADAPTIVE_LAYOUT, include_str!("shaders/adaptive_sums.wgsl")),
         );
-        let paper = pipeline("paper", &with_layout(&PAPER_LAYOUT, include_str!("shaders/paper.wgsl")));
+        let choose_module = module(
+            "adaptive_choose",
+            &with_layout(&CHOICE_LAYOUT, include_str!("shaders/adaptive_choose.wgsl")),
+        );
+        let paper_module = module("paper", &with_layout(&PAPER_LAYOUT, include_str!("shaders/paper.wgsl")));
+        let sums = pipeline(&sums_module, "main");
+        let scores = pipeline(&choose_module, "scores_main");
+        let pick = pipeline(&choose_module, "pick_main");
+        let paper = pipeline(&paper_module, "main");
         if let Some(e) = pollster::block_on(device.pop_error_scope()) {
             return Err(GpuError::Device(format!("{}: the kernels do not compile: {e}", info.name)));
         }
@@ -164,7 +191,7 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
             uncaught.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert_with(|| e.to_string());
         }));
-        Ok(Self { device, queue, limits, sums, paper, info, trouble })
+        Ok(Self { device, queue, limits, sums, scores, pick, paper, info, band_rows: None, trouble })
     }
 
     pub fn info(&self) -> &GpuInfo {
@@ -178,6 +205,12 @@ impl Gpu {
         self.limits.max_buffer_size = self.limits.max_buffer_size.min(bytes);
         let binding = u64::from(self.limits.max_storage_buffer_binding_size).min(bytes);
         self.limits.max_storage_buffer_binding_size = binding as u32;
+    }
+
+    /// Cuts output rows into bands of `rows` rows (None: about
+    /// [`crate::BAND_BYTES`] each); results are the same for any band height.
+    pub fn set_band_rows(&mut self, rows: Option<usize>) {
+        self.band_rows = rows;
     }
 
     /// Runs `work` with out-of-memory and validation errors caught, and fails where the

@@ -3,19 +3,21 @@
 //! Vulkan driver (Mesa's lavapipe) for testing. The CPU core (`shiftstack-core`) stays the
 //! reference: every kernel here is compared with it (docs/gpu.md).
 //!
-//! Mode adaptive: the core prepares the planes and makes the per-pixel choice; the card
-//! computes the window sums in between, which is where the time goes (225 offsets, three
-//! candidates, a 3x3 patch per offset).
+//! Mode adaptive: the core prepares the planes; the card computes the window sums, which
+//! is where the time goes (225 offsets, three candidates, a 3x3 patch per offset), and the
+//! per-pixel choice from them, so that only the result comes back.
 
+mod bands;
 mod device;
 mod paper;
 mod run;
 mod sums;
 
+pub use bands::{BAND_BYTES, MIN_BAND_ROWS};
 pub use device::{adapters, AdapterKind, Gpu, GpuInfo};
 pub use paper::{denoise_paper_rows, PaperOut};
 pub use run::{Steps, Timing};
-pub use sums::{denoise_adaptive, denoise_adaptive_rows};
+pub use sums::{denoise_adaptive, denoise_adaptive_rows, Chosen};
 
 /// Why the GPU path was refused or failed.
 #[derive(Debug, thiserror::Error)]

@@ -7,9 +7,8 @@ use shiftstack_core::offsets::sobol_point_bits;
 use shiftstack_core::paper::{self, Planes, EXPONENT_MAX, PLANES};
 use shiftstack_core::{FilterParams, Mode, Offsets, StackView, WEIGHT_MIN};
 
-use std::time::Instant;
-
-use crate::{Gpu, Result, Steps, Timing};
+use crate::run::{InFlight, Job, Pass};
+use crate::{Gpu, GpuError, Result, Steps};
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -59,15 +58,16 @@ pub struct PaperOut {
 }
 
 impl Gpu {
-    /// The filtered frames F_k (frames x rows of `out` x W x 3) of `planes`.
-    pub(crate) fn paper_frames(
+    /// Submits the filtered frames F_k (frames x rows of `out` x W x 3) of `planes`.
+    fn submit_paper(
         &self,
         planes: &Planes,
         spatial: &Spatial,
         params: &FilterParams,
         height: usize,
         out: &Range<usize>,
-    ) -> Result<(Vec<f32>, Timing)> {
+        timed: bool,
+    ) -> Result<InFlight> {
         let (w, k) = (planes.width, planes.frames);
         let plane_len = planes.rows * w * k;
         let mut data = Vec::with_capacity(PLANES * plane_len);
@@ -105,24 +105,29 @@ impl Gpu {
             inv_2sigma2: 1.0 / (2.0 * sigma * sigma),
             pad: 0,
         };
-        self.guarded(|| {
-            self.run_kernel(
-                &self.paper,
-                &[
-                    ("the prepared features", bytemuck::cast_slice(&data)),
-                    ("the spatial table", bytemuck::cast_slice(table)),
-                    ("the Sobol points", bytemuck::cast_slice(bits)),
-                ],
-                bytemuck::bytes_of(&prm),
-                k * out.len() * w * 3,
-                [(w as u32).div_ceil(64), out.len() as u32, k as u32],
-            )
-        })
+        let inputs = [
+            ("the prepared features", bytemuck::cast_slice(&data)),
+            ("the spatial table", bytemuck::cast_slice(table)),
+            ("the Sobol points", bytemuck::cast_slice(bits)),
+        ];
+        let job = Job {
+            inputs: &inputs,
+            scratch: &[],
+            uniforms: &[bytemuck::bytes_of(&prm)],
+            out_len: k * out.len() * w * 3,
+        };
+        let pass = Pass {
+            pipeline: &self.paper,
+            bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 4)],
+            groups: [(w as u32).div_ceil(64), out.len() as u32, k as u32],
+        };
+        self.submit_passes(&job, &[pass], timed)
     }
 }
 
 /// Image rows `out` of a strip in mode shift or noshift, the filter on `gpu`: as
-/// `shiftstack_core::denoise_rows` to float rounding, per-pixel (Sobol) offsets included.
+/// `shiftstack_core::denoise_rows` to float rounding, per-pixel (Sobol) offsets included;
+/// in bands (the CPU prepares the next band while the card filters one).
 pub fn denoise_paper_rows(
     gpu: &Gpu,
     stack: &StackView,
@@ -132,7 +137,7 @@ pub fn denoise_paper_rows(
     out: Range<usize>,
     keep_frames: bool,
 ) -> Result<PaperOut> {
-    let t = Instant::now();
+    params.validate()?;
     let spatial = match (mode, stack.offsets) {
         (Mode::NoShift, _) => Spatial::Table(paper::spatial_table(&[[0.0, 0.0]], params)),
         (_, Offsets::Frames(o)) => Spatial::Table(paper::spatial_table(o, params)),
@@ -140,12 +145,58 @@ pub fn denoise_paper_rows(
             Spatial::Sobol { seed, bits: points.iter().flat_map(|&i| sobol_point_bits(i)).collect() }
         }
     };
-    let planes = paper::planes(stack, mode, params, depth_scale, out.clone())?;
-    let prepare = t.elapsed().as_secs_f64();
-    let (frames, card) = gpu.paper_frames(&planes, &spatial, params, stack.image_height, &out)?;
-    let t = Instant::now();
+    let k = if mode == Mode::NoShift { 1 } else { stack.frames };
+    // a row's features of every frame and its filtered frames
+    let row_bytes = 4 * k * stack.width * (PLANES + 3);
+    let bands = gpu.bands(&out, row_bytes);
+    let (parts, steps) = gpu.guarded(|| {
+        gpu.pipelined(
+            &bands,
+            |band| Ok((paper::planes(stack, mode, params, depth_scale, band.clone())?, band)),
+            |(planes, band), timed| {
+                gpu.submit_paper(planes, &spatial, params, stack.image_height, band, timed).map(Some)
+            },
+            |(planes, band), frames| {
+                let frames = frames.ok_or_else(|| GpuError::Device("no filtered frames came back".into()))?;
+                Ok(average(&planes, band.len() * stack.width * 3, frames, params))
+            },
+        )
+    })?;
+    let mut all =
+        PaperOut { frames: None, hdr: Vec::new(), ldr: Vec::new(), nonfinite: 0, nonfinite_aux: 0, steps };
+    let mut frames = Vec::new();
+    if keep_frames && mode == Mode::Shift {
+        // frame-major: each frame's rows, band after band
+        for j in 0..k {
+            for part in &parts {
+                let n = part.frames.len() / k;
+                frames.extend_from_slice(&part.frames[j * n..(j + 1) * n]);
+            }
+        }
+        all.frames = Some(frames);
+    }
+    for part in parts {
+        all.hdr.extend(part.hdr);
+        all.ldr.extend(part.ldr);
+        all.nonfinite += part.nonfinite;
+        all.nonfinite_aux += part.nonfinite_aux;
+    }
+    Ok(all)
+}
+
+/// A band's filtered frames and their HDR and LDR means.
+struct Band {
+    frames: Vec<f32>,
+    hdr: Vec<f32>,
+    ldr: Vec<f32>,
+    nonfinite: usize,
+    nonfinite_aux: usize,
+}
+
+/// The means over the K filtered frames (`n` values each) of a band, in HDR and
+/// tone-mapped, in float64.
+fn average(planes: &Planes, n: usize, frames: Vec<f32>, params: &FilterParams) -> Band {
     let k = planes.frames;
-    let n = out.len() * stack.width * 3;
     let mut hdr = vec![0.0_f64; n];
     let mut ldr = vec![0.0_f64; n];
     let mut mapped = vec![0.0_f32; n];
@@ -157,14 +208,11 @@ pub fn denoise_paper_rows(
         }
     }
     let inv = 1.0 / k as f64;
-    let hdr = hdr.into_iter().map(|v| (v * inv) as f32).collect();
-    let ldr = ldr.into_iter().map(|v| (v * inv) as f32).collect();
-    Ok(PaperOut {
-        frames: (keep_frames && mode == Mode::Shift).then_some(frames),
-        hdr,
-        ldr,
+    Band {
+        hdr: hdr.into_iter().map(|v| (v * inv) as f32).collect(),
+        ldr: ldr.into_iter().map(|v| (v * inv) as f32).collect(),
+        frames,
         nonfinite: planes.nonfinite,
         nonfinite_aux: planes.nonfinite_aux,
-        steps: Steps { prepare, card, finish: t.elapsed().as_secs_f64() },
-    })
+    }
 }

@@ -1,14 +1,18 @@
-//! One kernel run: storage inputs uploaded, the pipeline dispatched, the output read back,
-//! each part waited for and timed.
+//! One run on the card: storage inputs uploaded, the passes dispatched, the output read
+//! back. Timed apart, each part is waited for; submitted for a pipeline, nothing is waited
+//! for until the output is collected.
 
+use std::sync::mpsc::Receiver;
 use std::time::Instant;
 
 use wgpu::util::DeviceExt;
 
 use crate::{Gpu, GpuError, Result};
 
-/// Seconds of one kernel run on the card: the inputs' upload, the kernel, the output's
-/// read-back (each waited for, so they add up to the whole).
+/// Seconds of a run on the card: the inputs' upload, the kernels, the output's read-back.
+/// Timed apart they are each waited for and add up to the whole; in a pipeline of bands
+/// (several at once on the card) `upload` is the host's copying of the inputs, `kernel`
+/// the time the host waited for the card, `readback` the copying of the output.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Timing {
     pub upload: f64,
@@ -16,13 +20,52 @@ pub struct Timing {
     pub readback: f64,
 }
 
+impl Timing {
+    pub(crate) fn add(&mut self, other: Timing) {
+        self.upload += other.upload;
+        self.kernel += other.kernel;
+        self.readback += other.readback;
+    }
+}
+
 /// Seconds of the steps of a denoise with the card: the CPU's preparation, the card's
-/// parts, and the CPU's finish (the choice of mode adaptive; the averaging of the paper's).
+/// parts, and the CPU's finish (tone-mapping in mode adaptive; the averaging of the
+/// paper's modes); `bands`: how many bands the rows were cut into.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Steps {
     pub prepare: f64,
     pub card: Timing,
     pub finish: f64,
+    pub bands: usize,
+}
+
+/// The buffers of a run: read-only `inputs` (uploaded), `scratch` buffers of the given
+/// sizes in bytes (written and read on the card only), the output of `out_len` floats,
+/// then `uniforms`; a [`Pass`] names them by index in that order.
+pub(crate) struct Job<'a> {
+    pub inputs: &'a [(&'static str, &'a [u8])],
+    pub scratch: &'a [(&'static str, u64)],
+    pub uniforms: &'a [&'a [u8]],
+    pub out_len: usize,
+}
+
+/// One dispatch: (binding, index of the job's buffer) for each binding its entry point
+/// uses.
+pub(crate) struct Pass<'a> {
+    pub pipeline: &'a wgpu::ComputePipeline,
+    pub bindings: &'a [(u32, usize)],
+    pub groups: [u32; 3],
+}
+
+/// A submitted run whose output is on its way back.
+pub(crate) struct InFlight {
+    readback: wgpu::Buffer,
+    bytes: u64,
+    index: wgpu::SubmissionIndex,
+    mapped: Receiver<std::result::Result<(), wgpu::BufferAsyncError>>,
+    timing: Timing,
+    /// Whether the wait is the read-back alone (timed apart) or the card's whole work.
+    timed: bool,
 }
 
 impl Gpu {
@@ -36,7 +79,7 @@ impl Gpu {
 
     /// Runs `pipeline` with `inputs` (read-only storage as bytes, bindings 0..), then its
     /// output (`out_len` floats, the next binding) and `uniform` (the last), dispatched
-    /// over `groups`; returns the output.
+    /// over `groups`; returns the output, its parts timed apart.
     pub(crate) fn run_kernel(
         &self,
         pipeline: &wgpu::ComputePipeline,
@@ -45,94 +88,138 @@ impl Gpu {
         out_len: usize,
         groups: [u32; 3],
     ) -> Result<(Vec<f32>, Timing)> {
+        let n = inputs.len();
+        let bindings: Vec<(u32, usize)> = (0..n + 2).map(|i| (i as u32, i)).collect();
+        let job = Job { inputs, scratch: &[], uniforms: &[uniform], out_len };
+        self.run_passes(&job, &[Pass { pipeline, bindings: &bindings, groups }])
+    }
+
+    /// Runs `passes` in order over `job`'s buffers (the card keeps the scratch buffers
+    /// between passes) and returns the output, its parts timed apart.
+    pub(crate) fn run_passes(&self, job: &Job, passes: &[Pass]) -> Result<(Vec<f32>, Timing)> {
+        let run = self.submit_passes(job, passes, true)?;
+        self.collect(run)
+    }
+
+    /// Uploads `job`'s inputs and submits `passes` and the output's copy for reading back;
+    /// `timed`: waits for the upload and for the kernels, timing each.
+    pub(crate) fn submit_passes(&self, job: &Job, passes: &[Pass], timed: bool) -> Result<InFlight> {
         let mut timing = Timing::default();
-        let out_bytes = (out_len * 4) as u64;
-        for (what, data) in inputs {
+        let out_bytes = (job.out_len * 4) as u64;
+        for (what, data) in job.inputs {
             self.check_size(what, data.len() as u64)?;
+        }
+        for (what, bytes) in job.scratch {
+            self.check_size(what, *bytes)?;
         }
         self.check_size("the output", out_bytes)?;
         let dev = &self.device;
+        let storage = |what: &str, bytes: u64, usage: wgpu::BufferUsages| {
+            dev.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(what),
+                size: bytes.max(4),
+                usage: wgpu::BufferUsages::STORAGE | usage,
+                mapped_at_creation: false,
+            })
+        };
         let t = Instant::now();
-        let buffers: Vec<wgpu::Buffer> = inputs
+        let mut buffers: Vec<wgpu::Buffer> = job
+            .inputs
             .iter()
             .map(|(what, data)| {
-                let b = dev.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some(what),
-                    size: (data.len() as u64).max(4),
-                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
-                    mapped_at_creation: false,
-                });
+                let b = storage(what, data.len() as u64, wgpu::BufferUsages::COPY_DST);
                 self.queue.write_buffer(&b, 0, data);
                 b
             })
             .collect();
-        let params = dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("params"),
-            contents: uniform,
-            usage: wgpu::BufferUsages::UNIFORM,
-        });
-        self.queue.submit([]);
-        self.wait()?;
+        if timed {
+            self.queue.submit([]);
+            self.wait()?;
+        }
         timing.upload = t.elapsed().as_secs_f64();
-        let output = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("output"),
-            size: out_bytes,
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-            mapped_at_creation: false,
-        });
+        buffers.extend(
+            job.scratch.iter().map(|(what, bytes)| storage(what, *bytes, wgpu::BufferUsages::empty())),
+        );
+        buffers.push(storage("output", out_bytes, wgpu::BufferUsages::COPY_SRC));
+        buffers.extend(job.uniforms.iter().map(|u| {
+            dev.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("params"),
+                contents: u,
+                usage: wgpu::BufferUsages::UNIFORM,
+            })
+        }));
+        let output = &buffers[job.inputs.len() + job.scratch.len()];
         let readback = dev.create_buffer(&wgpu::BufferDescriptor {
             label: Some("read back"),
-            size: out_bytes,
+            size: out_bytes.max(4),
             usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        let mut entries: Vec<wgpu::BindGroupEntry> = buffers
+        let binds: Vec<wgpu::BindGroup> = passes
             .iter()
-            .enumerate()
-            .map(|(i, b)| wgpu::BindGroupEntry { binding: i as u32, resource: b.as_entire_binding() })
+            .map(|pass| {
+                let entries: Vec<wgpu::BindGroupEntry> = pass
+                    .bindings
+                    .iter()
+                    .map(|&(binding, b)| wgpu::BindGroupEntry {
+                        binding,
+                        resource: buffers[b].as_entire_binding(),
+                    })
+                    .collect();
+                dev.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: None,
+                    layout: &pass.pipeline.get_bind_group_layout(0),
+                    entries: &entries,
+                })
+            })
             .collect();
-        entries.push(wgpu::BindGroupEntry {
-            binding: buffers.len() as u32,
-            resource: output.as_entire_binding(),
-        });
-        entries.push(wgpu::BindGroupEntry {
-            binding: buffers.len() as u32 + 1,
-            resource: params.as_entire_binding(),
-        });
-        let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: None,
-            layout: &pipeline.get_bind_group_layout(0),
-            entries: &entries,
-        });
         let t = Instant::now();
         let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("kernel") });
-        {
-            let mut pass =
+        for (pass, bind) in passes.iter().zip(&binds) {
+            // One compute pass each: wgpu orders a pass's writes before the next pass's reads.
+            let mut cp =
                 enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
-            pass.set_pipeline(pipeline);
-            pass.set_bind_group(0, &bind, &[]);
-            pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+            cp.set_pipeline(pass.pipeline);
+            cp.set_bind_group(0, bind, &[]);
+            cp.dispatch_workgroups(pass.groups[0], pass.groups[1], pass.groups[2]);
         }
-        self.queue.submit([enc.finish()]);
-        self.wait()?;
-        timing.kernel = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let mut enc =
-            dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("read back") });
-        enc.copy_buffer_to_buffer(&output, 0, &readback, 0, out_bytes);
-        self.queue.submit([enc.finish()]);
-        let slice = readback.slice(..);
-        let (tx, rx) = std::sync::mpsc::channel();
-        slice.map_async(wgpu::MapMode::Read, move |r| {
+        if timed {
+            self.queue.submit([enc.finish()]);
+            self.wait()?;
+            timing.kernel = t.elapsed().as_secs_f64();
+            enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("read back") });
+        }
+        enc.copy_buffer_to_buffer(output, 0, &readback, 0, out_bytes);
+        let index = self.queue.submit([enc.finish()]);
+        let (tx, mapped) = std::sync::mpsc::channel();
+        readback.slice(..out_bytes).map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
-        self.wait()?;
-        rx.recv()
+        Ok(InFlight { readback, bytes: out_bytes, index, mapped, timing, timed })
+    }
+
+    /// Waits for a submitted run and reads its output back.
+    pub(crate) fn collect(&self, run: InFlight) -> Result<(Vec<f32>, Timing)> {
+        let mut timing = run.timing;
+        let t = Instant::now();
+        self.device
+            .poll(wgpu::PollType::Wait { submission_index: Some(run.index), timeout: None })
+            .map_err(|e| GpuError::Device(e.to_string()))?;
+        run.mapped
+            .recv()
             .map_err(|e| GpuError::Device(e.to_string()))?
             .map_err(|e| GpuError::Device(format!("reading the output back: {e}")))?;
+        let waited = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let slice = run.readback.slice(..run.bytes);
         let out = bytemuck::cast_slice::<u8, f32>(&slice.get_mapped_range()).to_vec();
-        readback.unmap();
-        timing.readback = t.elapsed().as_secs_f64();
+        run.readback.unmap();
+        if run.timed {
+            timing.readback = waited + t.elapsed().as_secs_f64();
+        } else {
+            timing.kernel = waited;
+            timing.readback = t.elapsed().as_secs_f64();
+        }
         Ok((out, timing))
     }
 

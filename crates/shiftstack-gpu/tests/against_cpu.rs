@@ -120,6 +120,44 @@ fn window_sums_equal_the_cpu() {
     }
 }
 
+/// The choice kernels alone: fed the CPU's window sums, over whole images and over output
+/// rows inside the image (the region then starts and ends away from its borders).
+#[test]
+fn the_choice_from_the_cpus_sums_equals_the_cpu() {
+    let Some(g) = gpu() else { return };
+    let params = FilterParams::default();
+    let p = &params.adaptive;
+    for (k, h, w) in SIZES {
+        let st = stack(k, h, w, (k * 31 + h) as u64);
+        let view = st.view();
+        let scale = shiftstack_core::depth_scale(&st.depth);
+        for out in [0..h, h / 3..h - h / 3] {
+            if out.is_empty() {
+                continue;
+            }
+            let what = format!("K = {k}, {w} x {h}, rows {out:?}");
+            let planes =
+                adaptive::prepare(&view, p, params.z_max, scale, out.clone(), &Exec::SERIAL).unwrap();
+            let sums = adaptive::sums(&planes, p, &Exec::SERIAL).unwrap();
+            let cpu = adaptive::finish(&planes, p, &params.tonemap, &sums, &Exec::SERIAL).unwrap();
+            let Some(got) = g.adaptive_choice(&planes, p, &sums).unwrap() else {
+                assert!(k < 2, "{what}: no choice made on the card");
+                continue;
+            };
+            assert_eq!(got.choice.len(), cpu.choice.len(), "{what}");
+            let same = cpu.choice.iter().zip(&got.choice).filter(|(a, b)| a == b).count();
+            assert!(same * 100 >= 99 * cpu.choice.len(), "{what}: {same} of {} the same", cpu.choice.len());
+            for (px, (a, b)) in cpu.choice.iter().zip(&got.choice).enumerate() {
+                for ch in 0..3 {
+                    let (x, y) = (cpu.hdr[px * 3 + ch], got.hdr[px * 3 + ch]);
+                    let ok = a != b || (x - y).abs() <= 1e-4 * x.abs().max(1e-2);
+                    assert!(ok, "{what}, pixel {px}: CPU {x}, GPU {y}");
+                }
+            }
+        }
+    }
+}
+
 #[test]
 fn the_result_equals_the_cpu() {
     let Some(g) = gpu() else { return };
@@ -216,6 +254,47 @@ fn the_papers_modes_equal_the_cpu() {
                 }
             }
             assert_eq!((cpu.nonfinite, cpu.nonfinite_aux), (out.nonfinite, out.nonfinite_aux), "{what}");
+        }
+    }
+}
+
+/// Bands of any height give the one band's result bit for bit (each pixel's values come
+/// from the same planes in the same order), with their halo rows and sanitising counts.
+#[test]
+fn bands_give_the_same_bits_as_one_band() {
+    let Some(mut g) = gpu() else { return };
+    let (k, h, w) = (4, 23, 13);
+    let st = stack(k, h, w, 77);
+    let points: Vec<u32> = (0..k as u32).collect();
+    let params = FilterParams { radius: 2, ..FilterParams::default() };
+    let scale = shiftstack_core::depth_scale(&st.depth);
+    let adaptive = |g: &Gpu| {
+        let (a, steps) =
+            shiftstack_gpu::denoise_adaptive_rows(g, &st.view(), &params, scale, 1..h, &Exec::SERIAL)
+                .unwrap();
+        (a.hdr, a.ldr, a.choice, a.nonfinite, a.nonfinite_aux, steps.bands)
+    };
+    let shift = |g: &Gpu, sobol: bool| {
+        let view = if sobol { st.view().with_sobol(3, &points).unwrap() } else { st.view() };
+        let r =
+            shiftstack_gpu::denoise_paper_rows(g, &view, Mode::Shift, &params, scale, 1..h, true).unwrap();
+        (r.frames.unwrap(), r.hdr, r.ldr, r.nonfinite, r.nonfinite_aux, r.steps.bands)
+    };
+    g.set_band_rows(Some(h));
+    let (one_a, one_s, one_sobol) = (adaptive(&g), shift(&g, false), shift(&g, true));
+    assert_eq!((one_a.5, one_s.5), (1, 1));
+    assert!(one_a.3 > 0, "the test stack has non-finite samples in the rows");
+    for rows in [1, 4, 7] {
+        g.set_band_rows(Some(rows));
+        let bands = (h - 1).div_ceil(rows);
+        let (a, s, sobol) = (adaptive(&g), shift(&g, false), shift(&g, true));
+        assert_eq!(a.5, bands, "{rows} rows a band");
+        assert!(a.0 == one_a.0 && a.1 == one_a.1 && a.2 == one_a.2, "adaptive, {rows} rows a band");
+        assert_eq!((a.3, a.4), (one_a.3, one_a.4), "adaptive's counts, {rows} rows a band");
+        for (got, one, what) in [(&s, &one_s, "shift"), (&sobol, &one_sobol, "shift with Sobol offsets")] {
+            assert_eq!(got.5, bands, "{what}, {rows} rows a band");
+            assert!(got.0 == one.0 && got.1 == one.1 && got.2 == one.2, "{what}, {rows} rows a band");
+            assert_eq!((got.3, got.4), (one.3, one.4), "{what}'s counts, {rows} rows a band");
         }
     }
 }

@@ -349,6 +349,7 @@ fn denoise<'py>(
         t.set_item("readback", st.card.readback)?;
         t.set_item("finish", st.finish)?;
         out.set_item("gpu_seconds", t)?;
+        out.set_item("gpu_bands", st.bands)?;
     }
     Ok(out)
 }

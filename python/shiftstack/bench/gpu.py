@@ -1,10 +1,10 @@
 """`shiftstack bench --device gpu`: every mode on the GPU (adaptive; shift and noshift with
 r = 3), next to Open Image Denoise on the same image and (where its CUDA device is there)
-the same card, in one run. Each row gives the whole denoise's time, megapixels per second, its steps apart
-(the CPU's preparation and choice, the planes' upload, the kernel, the read-back) and the
-ratio to OIDN's execute (quality high, HDR, albedo + normal; its upload and read-back
-apart too). Best of `repeats` after a warm-up run; the stacks are `bench.filter`'s.
-"""
+the same card, in one run. Each row gives the whole denoise's time, megapixels per second,
+its steps apart (the CPU's preparation, the planes' upload, the kernels, the read-back, the
+CPU's finish) and the ratio to OIDN's execute (quality high, HDR, albedo + normal; its
+upload and read-back apart too). Best of `repeats` after a warm-up run; the stacks are
+`bench.filter`'s."""
 
 from __future__ import annotations
 
@@ -114,16 +114,17 @@ def _denoise(stack: Stack, gpu: bool | None, mode: str, radius: int) -> dict[str
 
 
 def _best_run(stack: Stack, gpu: bool | None, repeats: int, mode: str = "adaptive",
-              radius: int = 3) -> tuple[float, dict[str, float]]:
+              radius: int = 3) -> tuple[float, dict[str, float], int]:
+    """The best time of `repeats`, its steps' seconds and how many bands the card took."""
     _denoise(stack, gpu, mode, radius)  # warm-up: the device, the pipeline, the pages
-    best, parts = np.inf, {}
+    best, parts, bands = np.inf, {}, 0
     for _ in range(repeats):
         t = time.perf_counter()
         out = _denoise(stack, gpu, mode, radius)
         dt = time.perf_counter() - t
         if dt < best:
-            best, parts = dt, dict(out.get("gpu_seconds") or {})
-    return best, parts
+            best, parts, bands = dt, dict(out.get("gpu_seconds") or {}), int(out.get("gpu_bands") or 0)
+    return best, parts, bands
 
 
 def run_gpu_bench(cfg: GpuBenchConfig, device: str = "gpu", log: Any = print) -> GpuBenchResult:
@@ -161,12 +162,12 @@ def _row(stack: Stack, gpu: bool, mode: str, cfg: GpuBenchConfig,
                            "radius": None if mode == "adaptive" else cfg.radius}
     what = f"  {mode:8s} {w}x{h} K={k:<2d}"
     try:
-        seconds, parts = _best_run(stack, gpu, cfg.repeats, mode, cfg.radius)
+        seconds, parts, bands = _best_run(stack, gpu, cfg.repeats, mode, cfg.radius)
     except RuntimeError as e:  # over the card's limits in one piece: out of core runs it
         row["error"] = str(e)
         log(f"{what}: {e}")
         return row
-    row.update(seconds=seconds, mpix_per_s=w * h / seconds / 1e6, steps=parts)
+    row.update(seconds=seconds, mpix_per_s=w * h / seconds / 1e6, steps=parts, bands=bands)
     if cfg.cpu:
         row["cpu_seconds"] = _best_run(stack, None, cfg.repeats, mode, cfg.radius)[0]
     if oidn is not None:
@@ -177,7 +178,7 @@ def _row(stack: Stack, gpu: bool, mode: str, cfg: GpuBenchConfig,
              if oidn is not None else "")
     if "cpu_seconds" in row:
         extra += f", CPU {row['cpu_seconds']:.3f} s"
-    log(f"{what}: {seconds:7.3f} s, {row['mpix_per_s']:7.2f} MP/s ({steps}){extra}")
+    log(f"{what}: {seconds:7.3f} s, {row['mpix_per_s']:7.2f} MP/s ({steps}; {bands} bands){extra}")
     return row
 
 

@@ -632,6 +632,13 @@ pub const PLANE_VE: usize = VE;
 pub const PLANE_FEAT: usize = FEAT;
 pub const PLANE_FV: usize = FV;
 pub const PLANE_INV: usize = INV;
+/// First plane of the mean colour (3), its variance (3) and the demodulation scale (3):
+/// what the choice reads.
+pub const PLANE_MU: usize = MU;
+pub const PLANE_V: usize = V;
+pub const PLANE_S: usize = S;
+/// The choice's relative-error normaliser: (luminance^2 + this).
+pub const CHOICE_REL_EPS: f32 = REL_EPS;
 /// Colour distances below this variance sum use it instead; distances are clamped here
 /// before exp.
 pub const COLOUR_VAR_EPS: f32 = VAR_EPS;
@@ -655,6 +662,10 @@ impl AdaptivePlanes {
     }
     pub fn image_height(&self) -> usize {
         self.image_height
+    }
+    /// Image rows of the result.
+    pub fn out(&self) -> Range<usize> {
+        self.out.clone()
     }
     /// Image rows whose window sums [`adaptive_finish`] needs (the output rows and the
     /// choice's window around them); empty with fewer than two frames.
@@ -758,6 +769,28 @@ pub fn adaptive_finish(
         }
     } else {
         select(pr, p, &region, &out, sums, &mut hdr, &mut choice, exec)?;
+    }
+    adaptive_finish_chosen(planes, tonemap, hdr, choice)
+}
+
+/// The result from each output pixel's chosen value (HDR, RGB) and candidate, made
+/// elsewhere (a GPU kernel): the tone-mapped copy and the planes' sanitising counts added.
+pub fn adaptive_finish_chosen(
+    planes: &AdaptivePlanes,
+    tonemap: &Tonemap,
+    hdr: Vec<f32>,
+    choice: Vec<u8>,
+) -> Result<AdaptiveOut> {
+    let pixels = planes.out.len() * planes.width();
+    for (buffer, actual, expected) in [("hdr", hdr.len(), pixels * 3), ("choice", choice.len(), pixels)] {
+        if actual != expected {
+            return Err(crate::error::Error::BufferSize {
+                buffer,
+                actual,
+                expected,
+                shape: format!("{} x {}", planes.out.len(), planes.width()),
+            });
+        }
     }
     let mut ldr = vec![0.0_f32; hdr.len()];
     tonemap.map_slice(&hdr, &mut ldr);
