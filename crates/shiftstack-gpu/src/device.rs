@@ -112,6 +112,8 @@ pub struct Gpu {
     info: GpuInfo,
     /// Rows per band where set (tests), else from the band's bytes.
     pub(crate) band_rows: Option<usize>,
+    /// Whether the device writes timestamps around compute passes.
+    pub(crate) timestamps: bool,
     /// Why the device was lost, or an error no scope caught (wgpu would panic otherwise).
     trouble: Arc<Mutex<Option<String>>>,
 }
@@ -141,9 +143,15 @@ impl Gpu {
             })?;
         let info = GpuInfo::of(&adapter.get_info());
         let limits = adapter.limits();
+        // The card's own clock for the kernels where it has one (not a requirement).
+        let timestamps = adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("shiftstack"),
-            required_features: wgpu::Features::empty(),
+            required_features: if timestamps {
+                wgpu::Features::TIMESTAMP_QUERY
+            } else {
+                wgpu::Features::empty()
+            },
             required_limits: limits.clone(),
             ..Default::default()
         }))
@@ -191,11 +199,28 @@ impl Gpu {
         device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
             uncaught.lock().unwrap_or_else(|p| p.into_inner()).get_or_insert_with(|| e.to_string());
         }));
-        Ok(Self { device, queue, limits, sums, scores, pick, paper, info, band_rows: None, trouble })
+        Ok(Self {
+            device,
+            queue,
+            limits,
+            sums,
+            scores,
+            pick,
+            paper,
+            info,
+            band_rows: None,
+            timestamps,
+            trouble,
+        })
     }
 
     pub fn info(&self) -> &GpuInfo {
         &self.info
+    }
+
+    /// Whether the kernels are timed by the card's own clock too ([`crate::Timing::on_card`]).
+    pub fn has_timestamps(&self) -> bool {
+        self.timestamps
     }
 
     /// Keeps every buffer at or below `bytes` (a share of a card other work uses too):

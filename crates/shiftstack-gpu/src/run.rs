@@ -13,11 +13,14 @@ use crate::{Gpu, GpuError, Result};
 /// Timed apart they are each waited for and add up to the whole; in a pipeline of bands
 /// (several at once on the card) `upload` is the host's copying of the inputs, `kernel`
 /// the time the host waited for the card, `readback` the copying of the output.
+/// `on_card`: the kernels' seconds by the card's own clock (timestamps around each
+/// pass), overlapped or not; None where the device has no timestamps.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Timing {
     pub upload: f64,
     pub kernel: f64,
     pub readback: f64,
+    pub on_card: Option<f64>,
 }
 
 impl Timing {
@@ -25,7 +28,18 @@ impl Timing {
         self.upload += other.upload;
         self.kernel += other.kernel;
         self.readback += other.readback;
+        self.on_card = match (self.on_card, other.on_card) {
+            (Some(a), Some(b)) => Some(a + b),
+            (a, b) => a.or(b),
+        };
     }
+}
+
+/// The timestamps of a run's passes on their way back.
+struct Stamps {
+    readback: wgpu::Buffer,
+    passes: u32,
+    mapped: Receiver<std::result::Result<(), wgpu::BufferAsyncError>>,
 }
 
 /// Seconds of the steps of a denoise with the card: the CPU's preparation, the card's
@@ -66,6 +80,7 @@ pub(crate) struct InFlight {
     timing: Timing,
     /// Whether the wait is the read-back alone (timed apart) or the card's whole work.
     timed: bool,
+    stamps: Option<Stamps>,
 }
 
 impl Gpu {
@@ -173,12 +188,24 @@ impl Gpu {
                 })
             })
             .collect();
+        let queries = self.timestamps.then(|| {
+            dev.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("pass timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2 * passes.len() as u32,
+            })
+        });
         let t = Instant::now();
         let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("kernel") });
-        for (pass, bind) in passes.iter().zip(&binds) {
+        for (i, (pass, bind)) in passes.iter().zip(&binds).enumerate() {
+            let timestamp_writes = queries.as_ref().map(|q| wgpu::ComputePassTimestampWrites {
+                query_set: q,
+                beginning_of_pass_write_index: Some(2 * i as u32),
+                end_of_pass_write_index: Some(2 * i as u32 + 1),
+            });
             // One compute pass each: wgpu orders a pass's writes before the next pass's reads.
             let mut cp =
-                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes: None });
+                enc.begin_compute_pass(&wgpu::ComputePassDescriptor { label: None, timestamp_writes });
             cp.set_pipeline(pass.pipeline);
             cp.set_bind_group(0, bind, &[]);
             cp.dispatch_workgroups(pass.groups[0], pass.groups[1], pass.groups[2]);
@@ -190,12 +217,37 @@ impl Gpu {
             enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("read back") });
         }
         enc.copy_buffer_to_buffer(output, 0, &readback, 0, out_bytes);
+        let stamps = queries.map(|q| {
+            let bytes = 16 * passes.len() as u64;
+            let resolved = dev.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamps"),
+                size: bytes,
+                usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                mapped_at_creation: false,
+            });
+            let readback = dev.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("timestamps read back"),
+                size: bytes,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            enc.resolve_query_set(&q, 0..2 * passes.len() as u32, &resolved, 0);
+            enc.copy_buffer_to_buffer(&resolved, 0, &readback, 0, bytes);
+            (readback, passes.len() as u32)
+        });
         let index = self.queue.submit([enc.finish()]);
         let (tx, mapped) = std::sync::mpsc::channel();
         readback.slice(..out_bytes).map_async(wgpu::MapMode::Read, move |r| {
             let _ = tx.send(r);
         });
-        Ok(InFlight { readback, bytes: out_bytes, index, mapped, timing, timed })
+        let stamps = stamps.map(|(readback, passes)| {
+            let (tx, mapped) = std::sync::mpsc::channel();
+            readback.slice(..).map_async(wgpu::MapMode::Read, move |r| {
+                let _ = tx.send(r);
+            });
+            Stamps { readback, passes, mapped }
+        });
+        Ok(InFlight { readback, bytes: out_bytes, index, mapped, timing, timed, stamps })
     }
 
     /// Waits for a submitted run and reads its output back.
@@ -220,7 +272,24 @@ impl Gpu {
             timing.kernel = waited;
             timing.readback = t.elapsed().as_secs_f64();
         }
+        timing.on_card = run.stamps.map(|s| self.pass_seconds(s)).transpose()?;
         Ok((out, timing))
+    }
+
+    /// The seconds between each pass's two timestamps, summed.
+    fn pass_seconds(&self, stamps: Stamps) -> Result<f64> {
+        stamps
+            .mapped
+            .recv()
+            .map_err(|e| GpuError::Device(e.to_string()))?
+            .map_err(|e| GpuError::Device(format!("reading the timestamps back: {e}")))?;
+        let ticks: Vec<u64> =
+            bytemuck::cast_slice::<u8, u64>(&stamps.readback.slice(..).get_mapped_range()).to_vec();
+        stamps.readback.unmap();
+        let ns_per_tick = f64::from(self.queue.get_timestamp_period());
+        let ticks: u64 =
+            (0..stamps.passes as usize).map(|i| ticks[2 * i + 1].saturating_sub(ticks[2 * i])).sum();
+        Ok(ticks as f64 * ns_per_tick * 1e-9)
     }
 
     /// Waits for everything submitted; a lost device is an error.

@@ -298,3 +298,26 @@ fn bands_give_the_same_bits_as_one_band() {
         }
     }
 }
+
+/// Where the device has timestamps the card's clock times the kernels: more than nothing,
+/// less than the whole call (and summed over bands); elsewhere there is no such figure.
+#[test]
+fn the_cards_clock_times_the_kernels_where_it_has_one() {
+    let Some(mut g) = gpu() else { return };
+    let st = stack(4, 21, 17, 5);
+    let params = FilterParams::default();
+    let scale = shiftstack_core::depth_scale(&st.depth);
+    for rows in [None, Some(5)] {
+        g.set_band_rows(rows);
+        let t = std::time::Instant::now();
+        let (_, steps) =
+            shiftstack_gpu::denoise_adaptive_rows(&g, &st.view(), &params, scale, 0..21, &Exec::SERIAL)
+                .unwrap();
+        let wall = t.elapsed().as_secs_f64();
+        eprintln!("{} bands: {:?}, {wall} s in all", steps.bands, steps.card);
+        match steps.card.on_card {
+            Some(s) => assert!(s > 0.0 && s <= wall, "{s} s on the card in a call of {wall} s"),
+            None => assert!(!g.has_timestamps(), "the device has timestamps but no kernel was timed"),
+        }
+    }
+}

@@ -350,6 +350,7 @@ fn denoise<'py>(
         t.set_item("finish", st.finish)?;
         out.set_item("gpu_seconds", t)?;
         out.set_item("gpu_bands", st.bands)?;
+        out.set_item("gpu_on_card", st.card.on_card)?;
     }
     Ok(out)
 }

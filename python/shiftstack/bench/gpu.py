@@ -18,12 +18,12 @@ import numpy as np
 
 from .. import _core
 from ..core.device import adapters, place
-from ..core.params import validate_params
+from ..core.params import DEFAULTS, validate_params
 from ..core.stack import Stack, core_offsets
 from ..io.atomic import write_text_atomic
 from .filter import synthetic_stack
 
-__all__ = ["GpuBenchConfig", "run_gpu_bench", "oidn_timed", "main_gpu_bench"]
+__all__ = ["GpuBenchConfig", "run_gpu_bench", "oidn_timed", "main_gpu_bench", "weights"]
 
 #: The sizes the issue's targets name: 1080p and 4K.
 SIZES = ((1920, 1080), (3840, 2160))
@@ -114,17 +114,19 @@ def _denoise(stack: Stack, gpu: bool | None, mode: str, radius: int) -> dict[str
 
 
 def _best_run(stack: Stack, gpu: bool | None, repeats: int, mode: str = "adaptive",
-              radius: int = 3) -> tuple[float, dict[str, float], int]:
-    """The best time of `repeats`, its steps' seconds and how many bands the card took."""
+              radius: int = 3) -> tuple[float, dict[str, float], dict[str, Any]]:
+    """The best time of `repeats`, its steps' seconds, and how many bands the card took
+    with the kernels' seconds by the card's clock (None without timestamps)."""
     _denoise(stack, gpu, mode, radius)  # warm-up: the device, the pipeline, the pages
-    best, parts, bands = np.inf, {}, 0
+    best, parts, card = np.inf, {}, {}
     for _ in range(repeats):
         t = time.perf_counter()
         out = _denoise(stack, gpu, mode, radius)
         dt = time.perf_counter() - t
         if dt < best:
-            best, parts, bands = dt, dict(out.get("gpu_seconds") or {}), int(out.get("gpu_bands") or 0)
-    return best, parts, bands
+            best, parts = dt, dict(out.get("gpu_seconds") or {})
+            card = {"bands": out.get("gpu_bands"), "on_card": out.get("gpu_on_card")}
+    return best, parts, card
 
 
 def run_gpu_bench(cfg: GpuBenchConfig, device: str = "gpu", log: Any = print) -> GpuBenchResult:
@@ -155,6 +157,19 @@ def run_gpu_bench(cfg: GpuBenchConfig, device: str = "gpu", log: Any = print) ->
     return res
 
 
+def weights(mode: str, w: int, h: int, k: int, radius: int) -> int:
+    """The filter weights the card computes for a W x H image (borders counted as inside):
+    mode adaptive's three candidates over its (2R + 1)^2 window, each from a 3 x 3 patch of
+    colour terms; the paper's filter's (2r + 1)^2 x K neighbours of each of K frames (one
+    averaged frame in mode noshift). Divided by the card's kernel seconds, the rate to hold
+    against its peak."""
+    if mode == "adaptive":
+        r = DEFAULTS["search_radius"]
+        return 3 * (2 * r + 1) ** 2 * w * h
+    frames = 1 if mode == "noshift" else k
+    return (2 * radius + 1) ** 2 * frames * frames * w * h
+
+
 def _row(stack: Stack, gpu: bool, mode: str, cfg: GpuBenchConfig,
          oidn: dict[str, float] | None, log: Any) -> dict[str, Any]:
     k, h, w = stack.frames, stack.height, stack.width
@@ -162,12 +177,14 @@ def _row(stack: Stack, gpu: bool, mode: str, cfg: GpuBenchConfig,
                            "radius": None if mode == "adaptive" else cfg.radius}
     what = f"  {mode:8s} {w}x{h} K={k:<2d}"
     try:
-        seconds, parts, bands = _best_run(stack, gpu, cfg.repeats, mode, cfg.radius)
+        seconds, parts, card = _best_run(stack, gpu, cfg.repeats, mode, cfg.radius)
     except RuntimeError as e:  # over the card's limits in one piece: out of core runs it
         row["error"] = str(e)
         log(f"{what}: {e}")
         return row
-    row.update(seconds=seconds, mpix_per_s=w * h / seconds / 1e6, steps=parts, bands=bands)
+    row.update(seconds=seconds, mpix_per_s=w * h / seconds / 1e6, steps=parts, **card)
+    if card["on_card"]:
+        row["weights_per_s_on_card"] = weights(mode, w, h, k, cfg.radius) / card["on_card"]
     if cfg.cpu:
         row["cpu_seconds"] = _best_run(stack, None, cfg.repeats, mode, cfg.radius)[0]
     if oidn is not None:
@@ -178,7 +195,9 @@ def _row(stack: Stack, gpu: bool, mode: str, cfg: GpuBenchConfig,
              if oidn is not None else "")
     if "cpu_seconds" in row:
         extra += f", CPU {row['cpu_seconds']:.3f} s"
-    log(f"{what}: {seconds:7.3f} s, {row['mpix_per_s']:7.2f} MP/s ({steps}; {bands} bands){extra}")
+    on_card = f", kernels {card['on_card']:.4f} s by the card's clock" if card["on_card"] else ""
+    log(f"{what}: {seconds:7.3f} s, {row['mpix_per_s']:7.2f} MP/s ({steps}; {card['bands']} bands"
+        f"{on_card}){extra}")
     return row
 
 
