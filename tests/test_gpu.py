@@ -19,7 +19,7 @@ import shiftstack
 from shiftstack.core.device import DEVICE_ENV, adapters, place
 from shiftstack.io.exr import read_channels
 
-from conftest import synthetic_stack
+from conftest import shipped_scenes, synthetic_stack
 
 
 def _have_adapter() -> bool:
@@ -222,3 +222,25 @@ def test_watch_and_eval_take_the_device(tmp_path):
     with pytest.raises(ValueError, match="device must be one of"):
         EvalConfig(device="tpu").validate()
 
+
+@needs_adapter
+@pytest.mark.render
+@pytest.mark.parametrize("scene,offsets", [("cornell-box", "sobol"), ("staircase2", "hammersley")])
+def test_rendered_stacks_of_shipped_scenes_on_the_gpu_equal_the_cpu(tmp_path, scene, offsets):
+    """Stacks the synthetic tests did not make: a third-party scene rendered with Mitsuba,
+    every mode, on the card and on the CPU."""
+    from shiftstack.render import render_stack
+
+    scenes = shipped_scenes()
+    if scenes is None or not (scenes / scene / "scene.xml").is_file():
+        pytest.skip(f"scenes/{scene} not present (set SHIFTSTACK_SCENES)")
+    render_stack(str(scenes / scene / "scene.xml"), tmp_path / "s", frames=4, spp=2, width=32,
+                 seed=3, offsets=offsets, progress=False, log=lambda m: None)
+    s = shiftstack.load_stack(tmp_path / "s")
+    assert s.offset_kind == ("sobol" if offsets == "sobol" else "frames")
+    _close(shiftstack.denoise(s, device="cpu"), shiftstack.denoise(s, device="gpu"))
+    for mode in ("shift", "noshift"):
+        cpu = shiftstack.denoise(s, mode=mode, radius=3, device="cpu")
+        gpu = shiftstack.denoise(s, mode=mode, radius=3, device="gpu")
+        for a, b in ((cpu.hdr, gpu.hdr), (cpu.ldr, gpu.ldr)):
+            np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6, err_msg=f"{scene}, mode {mode}")
