@@ -38,8 +38,8 @@ pub mod adaptive {
     pub use crate::kernels::adaptive::{
         adaptive_finish as finish, adaptive_finish_chosen as finish_chosen, adaptive_prepare as prepare,
         adaptive_sums as sums, AdaptiveOut, AdaptivePlanes, CANDIDATES, CHOICE_REL_EPS, COLOUR_VAR_EPS,
-        DIST_MAX, PLANES, PLANE_E, PLANE_FEAT, PLANE_FV, PLANE_INV, PLANE_MU, PLANE_S, PLANE_V, PLANE_VE,
-        SUM_PLANES,
+        DIST_MAX, MAX_SMALL_RADIUS, PLANES, PLANE_E, PLANE_FEAT, PLANE_FV, PLANE_INV, PLANE_MU, PLANE_S,
+        PLANE_V, PLANE_VE, SUM_PLANES,
     };
 }
 

@@ -64,9 +64,10 @@ fn rank(info: &wgpu::AdapterInfo) -> (u8, GpuInfo) {
 
 /// The core's plane layout of mode adaptive and of the paper's modes, as the shaders name it:
 /// they read the planes the core prepares, so their indices come from the core.
-const ADAPTIVE_LAYOUT: [(&str, usize); 7] = {
+const ADAPTIVE_LAYOUT: [(&str, usize); 8] = {
     use shiftstack_core::adaptive as a;
     [
+        ("MAX_PATCH", a::MAX_SMALL_RADIUS),
         ("PLANES", a::PLANES),
         ("E", a::PLANE_E),
         ("VE", a::PLANE_VE),

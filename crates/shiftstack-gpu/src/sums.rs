@@ -49,7 +49,15 @@ struct ChoiceParams {
     infinity: f32,
 }
 
+/// Invocations of a row of the choice's kernels' workgroups.
 const WORKGROUP: u32 = 64;
+/// Side of the window sums' square workgroups (the shader's TILE).
+const SUMS_TILE: u32 = 8;
+
+/// The window sums' workgroups over `rows` rows of `w` pixels.
+fn sums_groups(w: usize, rows: usize) -> [u32; 3] {
+    [(w as u32).div_ceil(SUMS_TILE), (rows as u32).div_ceil(SUMS_TILE), 1]
+}
 
 /// Each output pixel's chosen value (HDR, RGB) and candidate.
 pub struct Chosen {
@@ -135,7 +143,7 @@ impl Gpu {
             &[("the prepared planes", bytemuck::cast_slice(planes.data()))],
             bytemuck::bytes_of(&sums_params(planes, p)),
             n,
-            [(w as u32).div_ceil(WORKGROUP), region.len() as u32, 1],
+            sums_groups(w, region.len()),
         )
     }
 
@@ -184,8 +192,11 @@ impl Gpu {
         scratch.push(("the candidates' scores", scores_bytes));
         let uniforms = [bytemuck::bytes_of(&cp), bytemuck::bytes_of(&sp)];
         let job = Job { inputs: &inputs, scratch: &scratch, uniforms: &uniforms, out_len };
-        let sums =
-            Pass { pipeline: &self.sums, bindings: &[(0, 0), (1, 1), (2, 5)], groups: groups(region.len()) };
+        let sums = Pass {
+            pipeline: &self.sums,
+            bindings: &[(0, 0), (1, 1), (2, 5)],
+            groups: sums_groups(w, region.len()),
+        };
         let scores = Pass {
             pipeline: &self.scores,
             bindings: &[(0, 0), (1, 1), (2, 2), (4, 4)],

@@ -22,8 +22,8 @@ struct Params {
     var_eps: f32,
 };
 
-// PLANES, E, VE, FEAT, FV, INV (the planes' layout) and SUMS are the core's, prepended
-// by device.rs.
+// PLANES, E, VE, FEAT, FV, INV (the planes' layout), SUMS and MAX_PATCH (the largest
+// patch radius) are the core's, prepended by device.rs.
 
 @group(0) @binding(0) var<storage, read> planes: array<f32>;
 @group(0) @binding(1) var<storage, read_write> sums: array<f32>;
@@ -76,61 +76,86 @@ fn kept(w: f32) -> f32 {
     return select(0.0, w, w >= prm.weight_min);
 }
 
-@compute @workgroup_size(64, 1, 1)
-fn main(@builtin(global_invocation_id) id: vec3<u32>) {
+// A workgroup is a TILE x TILE block of pixels. For each offset it first computes the
+// colour terms of the block and its apron of f pixels (clamped to the image, as the
+// patch's pixels are) into workgroup memory, once each, then every pixel sums its patch
+// from there: (TILE + 2f)^2 colour terms per offset instead of (2f + 1)^2 per pixel
+// (100 against 576 for the block at f = 1). The sums are the per-pixel loop's, in its
+// order.
+const TILE: u32 = 8u;
+const SIDE_MAX: u32 = TILE + 2u * MAX_PATCH;
+var<workgroup> terms: array<f32, SIDE_MAX * SIDE_MAX>;
+
+@compute @workgroup_size(8, 8, 1)
+fn main(
+    @builtin(global_invocation_id) id: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+    @builtin(workgroup_id) group: vec3<u32>,
+) {
     let x = id.x;
-    if (x >= prm.width || id.y >= prm.region_rows) {
-        return;
-    }
+    // Invocations past the image or the region still fill their share of the block's
+    // terms: every invocation reaches every barrier.
+    let live = x < prm.width && id.y < prm.region_rows;
     let y = prm.region_start + id.y;
     let w = i32(prm.width);
     let h = i32(prm.image_height);
     let f = prm.patch_radius;
+    let side = TILE + 2u * u32(f);
+    // The block's first pixel, and the rows its apron may read (those the patches of the
+    // region's pixels read, within the image).
+    let bx = i32(group.x * TILE) - f;
+    let by = i32(prm.region_start + group.y * TILE) - f;
+    let row_lo = max(i32(prm.region_start) - f, 0);
+    let row_hi = min(i32(prm.region_start + prm.region_rows) - 1 + f, h - 1);
+    let me = lid.y * TILE + lid.x;
     var acc: array<f32, SUMS>;
     for (var i = 0u; i < SUMS; i++) {
         acc[i] = 0.0;
     }
     for (var dy = -prm.radius; dy <= prm.radius; dy++) {
-        let yqi = i32(y) + dy;
-        if (yqi < 0 || yqi >= h) {
-            continue;
-        }
-        let yq = u32(yqi);
         for (var dx = -prm.radius; dx <= prm.radius; dx++) {
+            for (var i = me; i < side * side; i += TILE * TILE) {
+                let tx = u32(clamp(bx + i32(i % side), 0, w - 1));
+                let ty = u32(clamp(by + i32(i / side), row_lo, row_hi));
+                terms[i] = colour_term(tx, ty, dx, dy);
+            }
+            workgroupBarrier();
+            let yqi = i32(y) + dy;
             let xqi = i32(x) + dx;
-            if (xqi < 0 || xqi >= w) {
-                continue;
-            }
-            // patch mean of the colour terms: rows y-f..y+f, each a sum over columns
-            var dist = 0.0;
-            for (var n = -f; n <= f; n++) {
-                let ty = u32(clamp(i32(y) + n, 0, h - 1));
-                var hsum = 0.0;
-                for (var m = 0; m <= 2 * f; m++) {
-                    let tx = u32(clamp(i32(x) + m - f, 0, w - 1));
-                    let t = colour_term(tx, ty, dx, dy);
-                    hsum = select(hsum + t, t, m == 0);
+            if (live && yqi >= 0 && yqi < h && xqi >= 0 && xqi < w) {
+                let yq = u32(yqi);
+                // patch mean of the colour terms: rows y-f..y+f, each a sum over columns
+                var dist = 0.0;
+                for (var n = 0u; n <= 2u * u32(f); n++) {
+                    var hsum = 0.0;
+                    for (var m = 0u; m <= 2u * u32(f); m++) {
+                        let t = terms[(lid.y + n) * side + lid.x + m];
+                        hsum = select(hsum + t, t, m == 0u);
+                    }
+                    dist = select(dist + hsum, hsum, n == 0u);
                 }
-                dist = select(dist + hsum, hsum, n == -f);
+                dist *= prm.patch_norm;
+                let phi = feature_distance(x, y, dx, yq);
+                let wts = array<f32, 3>(
+                    kept(exp(-min(max(dist * prm.inv_k2_0, phi), prm.dist_max))),
+                    kept(exp(-min(max(dist * prm.inv_k2_1, phi), prm.dist_max))),
+                    kept(exp(-min(phi, prm.dist_max))),
+                );
+                let xq = u32(i32(prm.pad + x) + dx);
+                let e = vec3<f32>(plane(E, yq, xq), plane(E + 1u, yq, xq), plane(E + 2u, yq, xq));
+                for (var c = 0u; c < 3u; c++) {
+                    acc[4u * c] += wts[c] * e.x;
+                    acc[4u * c + 1u] += wts[c] * e.y;
+                    acc[4u * c + 2u] += wts[c] * e.z;
+                    acc[4u * c + 3u] += wts[c];
+                }
             }
-            dist *= prm.patch_norm;
-            let phi = feature_distance(x, y, dx, yq);
-            let wts = array<f32, 3>(
-                kept(exp(-min(max(dist * prm.inv_k2_0, phi), prm.dist_max))),
-                kept(exp(-min(max(dist * prm.inv_k2_1, phi), prm.dist_max))),
-                kept(exp(-min(phi, prm.dist_max))),
-            );
-            let xq = u32(i32(prm.pad + x) + dx);
-            let e = vec3<f32>(plane(E, yq, xq), plane(E + 1u, yq, xq), plane(E + 2u, yq, xq));
-            for (var c = 0u; c < 3u; c++) {
-                acc[4u * c] += wts[c] * e.x;
-                acc[4u * c + 1u] += wts[c] * e.y;
-                acc[4u * c + 2u] += wts[c] * e.z;
-                acc[4u * c + 3u] += wts[c];
-            }
+            workgroupBarrier();
         }
     }
-    for (var s = 0u; s < SUMS; s++) {
-        sums[(id.y * SUMS + s) * prm.width + x] = acc[s];
+    if (live) {
+        for (var s = 0u; s < SUMS; s++) {
+            sums[(id.y * SUMS + s) * prm.width + x] = acc[s];
+        }
     }
 }
