@@ -110,6 +110,8 @@ pub struct Gpu {
     pub(crate) scores: wgpu::ComputePipeline,
     pub(crate) pick: wgpu::ComputePipeline,
     pub(crate) paper: wgpu::ComputePipeline,
+    /// The paper's modes' means over the filtered frames, on the card.
+    pub(crate) paper_mean: wgpu::ComputePipeline,
     info: GpuInfo,
     /// Rows per band where set (tests), else from the band's bytes.
     pub(crate) band_rows: Option<usize>,
@@ -188,6 +190,7 @@ impl Gpu {
         let scores = pipeline(&choose_module, "scores_main");
         let pick = pipeline(&choose_module, "pick_main");
         let paper = pipeline(&paper_module, "main");
+        let paper_mean = pipeline(&paper_module, "mean_main");
         if let Some(e) = pollster::block_on(device.pop_error_scope()) {
             return Err(GpuError::Device(format!("{}: the kernels do not compile: {e}", info.name)));
         }
@@ -208,6 +211,7 @@ impl Gpu {
             scores,
             pick,
             paper,
+            paper_mean,
             info,
             band_rows: None,
             timestamps,

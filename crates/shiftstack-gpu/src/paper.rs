@@ -5,7 +5,7 @@ use std::ops::Range;
 
 use shiftstack_core::offsets::sobol_point_bits;
 use shiftstack_core::paper::{self, Planes, EXPONENT_MAX, PLANES};
-use shiftstack_core::{FilterParams, Mode, Offsets, StackView, WEIGHT_MIN};
+use shiftstack_core::{FilterParams, Mode, Offsets, Operator, StackView, WEIGHT_MIN};
 
 use crate::run::{InFlight, Job, Pass};
 use crate::{Gpu, GpuError, Result, Steps};
@@ -32,7 +32,10 @@ struct Params {
     per_pixel: u32,
     seed: u32,
     inv_2sigma2: f32,
-    pad: u32,
+    curve: u32,
+    exposure: f32,
+    pad0: u32,
+    pad1: u32,
 }
 
 /// How the shader finds the frames' offsets: a table of spatial exponents for shared
@@ -58,7 +61,10 @@ pub struct PaperOut {
 }
 
 impl Gpu {
-    /// Submits the filtered frames F_k (frames x rows of `out` x W x 3) of `planes`.
+    /// Submits the filtered frames F_k of `planes`: with `keep`, the frames come back
+    /// (frames x rows of `out` x W x 3); else they stay on the card and their means come
+    /// back (rows x W x (HDR RGB, LDR RGB)).
+    #[allow(clippy::too_many_arguments)]
     fn submit_paper(
         &self,
         planes: &Planes,
@@ -66,6 +72,7 @@ impl Gpu {
         params: &FilterParams,
         height: usize,
         out: &Range<usize>,
+        keep: bool,
         timed: bool,
     ) -> Result<InFlight> {
         let (w, k) = (planes.width, planes.frames);
@@ -103,25 +110,40 @@ impl Gpu {
             per_pixel: u32::from(seed.is_some()),
             seed: seed.unwrap_or(0),
             inv_2sigma2: 1.0 / (2.0 * sigma * sigma),
-            pad: 0,
+            curve: match params.tonemap.operator {
+                Operator::Srgb => 0,
+                Operator::Reinhard => 1,
+                Operator::Aces => 2,
+            },
+            exposure: params.tonemap.exposure,
+            pad0: 0,
+            pad1: 0,
         };
         let inputs = [
             ("the prepared features", bytemuck::cast_slice(&data)),
             ("the spatial table", bytemuck::cast_slice(table)),
             ("the Sobol points", bytemuck::cast_slice(bits)),
         ];
-        let job = Job {
-            inputs: &inputs,
-            scratch: &[],
-            uniforms: &[bytemuck::bytes_of(&prm)],
-            out_len: k * out.len() * w * 3,
+        let frames_len = k * out.len() * w * 3;
+        let uniforms = [bytemuck::bytes_of(&prm)];
+        let groups = [(w as u32).div_ceil(64), out.len() as u32, k as u32];
+        if keep {
+            let job = Job { inputs: &inputs, scratch: &[], uniforms: &uniforms, out_len: frames_len };
+            let pass =
+                Pass { pipeline: &self.paper, bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 4)], groups };
+            return self.submit_passes(&job, &[pass], timed);
+        }
+        // Buffers by index: the inputs 0..2, the frames 3, the means 4 (the output), the uniform 5.
+        let scratch = [("the filtered frames", (frames_len * 4) as u64)];
+        let job = Job { inputs: &inputs, scratch: &scratch, uniforms: &uniforms, out_len: out.len() * w * 6 };
+        let filter =
+            Pass { pipeline: &self.paper, bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 5)], groups };
+        let mean = Pass {
+            pipeline: &self.paper_mean,
+            bindings: &[(3, 3), (4, 5), (5, 4)],
+            groups: [(w as u32).div_ceil(64), out.len() as u32, 1],
         };
-        let pass = Pass {
-            pipeline: &self.paper,
-            bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 4)],
-            groups: [(w as u32).div_ceil(64), out.len() as u32, k as u32],
-        };
-        self.submit_passes(&job, &[pass], timed)
+        self.submit_passes(&job, &[filter, mean], timed)
     }
 }
 
@@ -146,6 +168,7 @@ pub fn denoise_paper_rows(
         }
     };
     let k = if mode == Mode::NoShift { 1 } else { stack.frames };
+    let keep = keep_frames && mode == Mode::Shift;
     // a row's features of every frame and its filtered frames
     let row_bytes = 4 * k * stack.width * (PLANES + 3);
     let bands = gpu.bands(&out, row_bytes);
@@ -154,18 +177,22 @@ pub fn denoise_paper_rows(
             &bands,
             |band| Ok((paper::planes(stack, mode, params, depth_scale, band.clone())?, band)),
             |(planes, band), timed| {
-                gpu.submit_paper(planes, &spatial, params, stack.image_height, band, timed).map(Some)
+                gpu.submit_paper(planes, &spatial, params, stack.image_height, band, keep, timed).map(Some)
             },
-            |(planes, band), frames| {
-                let frames = frames.ok_or_else(|| GpuError::Device("no filtered frames came back".into()))?;
-                Ok(average(&planes, band.len() * stack.width * 3, frames, params))
+            |(planes, band), out| {
+                let out = out.ok_or_else(|| GpuError::Device("no filtered frames came back".into()))?;
+                Ok(if keep {
+                    average(&planes, band.len() * stack.width * 3, out, params)
+                } else {
+                    unpack(&planes, &out)
+                })
             },
         )
     })?;
     let mut all =
         PaperOut { frames: None, hdr: Vec::new(), ldr: Vec::new(), nonfinite: 0, nonfinite_aux: 0, steps };
     let mut frames = Vec::new();
-    if keep_frames && mode == Mode::Shift {
+    if keep {
         // frame-major: each frame's rows, band after band
         for j in 0..k {
             for part in &parts {
@@ -184,7 +211,19 @@ pub fn denoise_paper_rows(
     Ok(all)
 }
 
-/// A band's filtered frames and their HDR and LDR means.
+/// A band's means as the card made them (6 floats per pixel: HDR, then LDR).
+fn unpack(planes: &Planes, means: &[f32]) -> Band {
+    Band {
+        frames: Vec::new(),
+        hdr: means.chunks_exact(6).flat_map(|m| [m[0], m[1], m[2]]).collect(),
+        ldr: means.chunks_exact(6).flat_map(|m| [m[3], m[4], m[5]]).collect(),
+        nonfinite: planes.nonfinite,
+        nonfinite_aux: planes.nonfinite_aux,
+    }
+}
+
+/// A band's filtered frames (empty where they stayed on the card) and their HDR and LDR
+/// means.
 struct Band {
     frames: Vec<f32>,
     hdr: Vec<f32>,

@@ -9,7 +9,7 @@
 //! `make test` sets it once it has installed lavapipe), where they fail.
 
 use shiftstack_core::adaptive;
-use shiftstack_core::{denoise, Exec, FilterParams, Mode, StackView};
+use shiftstack_core::{denoise, Exec, FilterParams, Mode, Operator, StackView, Tonemap};
 use shiftstack_gpu::{denoise_adaptive, Gpu};
 
 struct Owned {
@@ -232,13 +232,27 @@ fn the_papers_modes_equal_the_cpu() {
             // Points that are not 0..K, so that a frame's point is really looked up.
             let points: Vec<u32> = (0..k as u32).map(|j| 3 * j + 5).collect();
             let view = if sobol { st.view().with_sobol(11, &points).unwrap() } else { st.view() };
-            let params = FilterParams { radius: r, ..FilterParams::default() };
+            // Each operator once, with an exposure, for the means made on the card.
+            let operator = Operator::ALL[(k + r + h) % 3];
+            let tonemap = Tonemap::new(operator, [1.0, 2.5, 0.4][(k + h) % 3]).unwrap();
+            let params = FilterParams { radius: r, tonemap, ..FilterParams::default() };
             let cpu = denoise(&view, mode, &params, &Exec::SERIAL).unwrap();
             let scale = shiftstack_core::depth_scale(&st.depth);
             let out =
                 shiftstack_gpu::denoise_paper_rows(&g, &view, mode, &params, scale, 0..h, true).unwrap();
-            let what = format!("{mode:?} K = {k}, r = {r}, {w} x {h}, per-pixel offsets {sobol}");
-            for (name, a, b) in [("hdr", &cpu.hdr, &out.hdr), ("ldr", &cpu.ldr, &out.ldr)] {
+            // Without the frames, their means are made on the card.
+            let means =
+                shiftstack_gpu::denoise_paper_rows(&g, &view, mode, &params, scale, 0..h, false).unwrap();
+            assert!(means.frames.is_none());
+            let what =
+                format!("{mode:?} K = {k}, r = {r}, {w} x {h}, per-pixel offsets {sobol}, {tonemap:?}");
+            for (name, a, b) in [
+                ("hdr", &cpu.hdr, &out.hdr),
+                ("ldr", &cpu.ldr, &out.ldr),
+                ("hdr, means on the card", &cpu.hdr, &means.hdr),
+                ("ldr, means on the card", &cpu.ldr, &means.ldr),
+            ] {
+                assert_eq!(a.len(), b.len(), "{what}: {name}");
                 for (i, (x, y)) in a.iter().zip(b.iter()).enumerate() {
                     assert!(
                         (x - y).abs() <= 1e-4 * x.abs().max(1e-2),
@@ -246,6 +260,7 @@ fn the_papers_modes_equal_the_cpu() {
                     );
                 }
             }
+            assert_eq!((cpu.nonfinite, cpu.nonfinite_aux), (means.nonfinite, means.nonfinite_aux), "{what}");
             if mode == Mode::Shift {
                 let (a, b) = (cpu.frames.unwrap(), out.frames.unwrap());
                 assert_eq!(a.len(), b.len());

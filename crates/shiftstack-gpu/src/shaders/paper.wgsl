@@ -27,7 +27,11 @@ struct Params {
     per_pixel: u32,
     seed: u32,
     inv_2sigma2: f32,
-    pad: u32,
+    // the tone-mapping curve (0 srgb, 1 reinhard, 2 aces) and exposure, for `mean_main`
+    curve: u32,
+    exposure: f32,
+    pad0: u32,
+    pad1: u32,
 };
 
 // GR, AR, NX, Z, CR and PEN (the planes' order) are the core's, prepended by device.rs.
@@ -38,6 +42,9 @@ struct Params {
 @group(0) @binding(2) var<storage, read> points: array<u32>;
 @group(0) @binding(3) var<storage, read_write> frames_out: array<f32>;
 @group(0) @binding(4) var<uniform> prm: Params;
+// Per output pixel, the mean over the frames of F_k (HDR, RGB) and of its tone-mapped
+// values (RGB), written by `mean_main`.
+@group(0) @binding(5) var<storage, read_write> means: array<f32>;
 
 // The finaliser of MurmurHash3 (the core's `mix32`); u32 products wrap in WGSL.
 fn mix32(h0: u32) -> u32 {
@@ -167,4 +174,51 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     frames_out[o] = v.x;
     frames_out[o + 1u] = v.y;
     frames_out[o + 2u] = v.z;
+}
+
+// The core's `Tonemap::channel` for a finite value: the exposure, the operator's curve to
+// [0, 1], then the sRGB transfer curve (here with the built-in pow; the CPU's series is
+// within 4e-7 of it).
+fn tonemap(c: f32) -> f32 {
+    let x = max(c * prm.exposure, 0.0);
+    var lin = min(x, 1.0);
+    if (prm.curve == 1u) {
+        lin = x / (1.0 + x);
+    } else if (prm.curve == 2u) {
+        let a = min(x, 1e4);
+        lin = clamp((a * (2.51 * a + 0.03)) / (a * (2.43 * a + 0.59) + 0.14), 0.0, 1.0);
+    }
+    if (lin >= 1.0) {
+        return 1.0;
+    }
+    if (lin <= 0.0031308) {
+        return 12.92 * lin;
+    }
+    return 1.055 * pow(lin, 1.0 / 2.4) - 0.055;
+}
+
+// The means over the K filtered frames of each output pixel, so that 6 floats come back
+// instead of 3 K (the frames stay on the card when they are not asked for).
+@compute @workgroup_size(64, 1, 1)
+fn mean_main(@builtin(global_invocation_id) id: vec3<u32>) {
+    let x = id.x;
+    if (x >= prm.width || id.y >= prm.out_rows) {
+        return;
+    }
+    var hdr = vec3<f32>(0.0, 0.0, 0.0);
+    var ldr = vec3<f32>(0.0, 0.0, 0.0);
+    for (var k = 0u; k < prm.frames; k++) {
+        let o = ((k * prm.out_rows + id.y) * prm.width + x) * 3u;
+        let v = vec3<f32>(frames_out[o], frames_out[o + 1u], frames_out[o + 2u]);
+        hdr += v;
+        ldr += vec3<f32>(tonemap(v.x), tonemap(v.y), tonemap(v.z));
+    }
+    let inv = 1.0 / f32(prm.frames);
+    let o = (id.y * prm.width + x) * 6u;
+    means[o] = hdr.x * inv;
+    means[o + 1u] = hdr.y * inv;
+    means[o + 2u] = hdr.z * inv;
+    means[o + 3u] = ldr.x * inv;
+    means[o + 4u] = ldr.y * inv;
+    means[o + 5u] = ldr.z * inv;
 }
