@@ -12,13 +12,17 @@ use crate::{Gpu, Result, Steps};
 pub const BAND_BYTES: usize = 256 << 20;
 /// Rows of a band at least: fewer would spend a large share on the halo each repeats.
 pub const MIN_BAND_ROWS: usize = 64;
+/// Rows of a band at most: a kernel dispatches a workgroup row per image row, and a card
+/// may take no more than 65535 in a dimension.
+pub const MAX_BAND_ROWS: usize = 16384;
 
 impl Gpu {
     /// Cuts `out` into bands of rows for a kernel that needs `row_bytes` on the card per
-    /// row: [`BAND_BYTES`] each (at least [`MIN_BAND_ROWS`] rows), or the rows
-    /// [`Gpu::set_band_rows`] set.
+    /// row: [`BAND_BYTES`] each (from [`MIN_BAND_ROWS`] to [`MAX_BAND_ROWS`] rows), or the
+    /// rows [`Gpu::set_band_rows`] set.
     pub(crate) fn bands(&self, out: &Range<usize>, row_bytes: usize) -> Vec<Range<usize>> {
-        let rows = self.band_rows.unwrap_or((BAND_BYTES / row_bytes.max(1)).max(MIN_BAND_ROWS)).max(1);
+        let auto = (BAND_BYTES / row_bytes.max(1)).clamp(MIN_BAND_ROWS, MAX_BAND_ROWS);
+        let rows = self.band_rows.unwrap_or(auto).clamp(1, MAX_BAND_ROWS);
         out.clone().step_by(rows).map(|y| y..(y + rows).min(out.end)).collect()
     }
 

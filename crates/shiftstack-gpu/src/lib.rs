@@ -13,7 +13,7 @@ mod paper;
 mod run;
 mod sums;
 
-pub use bands::{BAND_BYTES, MIN_BAND_ROWS};
+pub use bands::{BAND_BYTES, MAX_BAND_ROWS, MIN_BAND_ROWS};
 pub use device::{adapters, AdapterKind, Gpu, GpuInfo};
 pub use paper::{denoise_paper_rows, PaperOut};
 pub use run::{Steps, Timing};

@@ -336,3 +336,21 @@ fn the_cards_clock_times_the_kernels_where_it_has_one() {
         }
     }
 }
+
+/// A tall, narrow image takes more than one band however few bytes its rows need, so
+/// that no dispatch passes the card's 65535 workgroups a dimension.
+#[test]
+fn tall_images_are_cut_under_the_dispatch_limit() {
+    let Some(g) = gpu() else { return };
+    let h = shiftstack_gpu::MAX_BAND_ROWS + 5;
+    let st = stack(2, h, 1, 9);
+    let params = FilterParams { radius: 1, ..FilterParams::default() };
+    let scale = shiftstack_core::depth_scale(&st.depth);
+    let cpu = denoise(&st.view(), Mode::NoShift, &params, &Exec::SERIAL).unwrap();
+    let out = shiftstack_gpu::denoise_paper_rows(&g, &st.view(), Mode::NoShift, &params, scale, 0..h, false)
+        .unwrap();
+    assert_eq!(out.steps.bands, 2);
+    for (x, y) in cpu.hdr.iter().zip(&out.hdr) {
+        assert!((x - y).abs() <= 1e-4 * x.abs().max(1e-2), "CPU {x}, GPU {y}");
+    }
+}
