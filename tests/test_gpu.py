@@ -244,3 +244,26 @@ def test_rendered_stacks_of_shipped_scenes_on_the_gpu_equal_the_cpu(tmp_path, sc
         gpu = shiftstack.denoise(s, mode=mode, radius=3, device="gpu")
         for a, b in ((cpu.hdr, gpu.hdr), (cpu.ldr, gpu.ldr)):
             np.testing.assert_allclose(b, a, rtol=1e-4, atol=1e-6, err_msg=f"{scene}, mode {mode}")
+
+
+def test_devices_says_what_each_device_would_take():
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "devices", "--json"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    info = json.loads(r.stdout)
+    assert info["cpu"]["auto"] in info["cpu"]["kernels"]
+    if not any(a["kind"] == "hardware" for a in info["adapters"]):
+        assert info["auto"] == "cpu" and info["auto_why"]  # auto never takes a software adapter
+    if info["adapters"]:
+        assert info["gpu"].startswith("gpu: ") and info["gpu_why"] is None
+    else:
+        assert info["gpu"] is None and "no GPU adapter" in info["gpu_why"]
+    # No Metal on Linux (nor Vulkan on macOS): wgpu then finds no adapter at all.
+    env = dict(os.environ, WGPU_BACKEND="vulkan" if sys.platform == "darwin" else "metal")
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "devices"], env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "GPU adapter: none" in r.stdout and "--device auto: cpu (" in r.stdout
+    assert "--device gpu:  unavailable (" in r.stdout

@@ -13,14 +13,15 @@ import os
 import sys
 
 from ..errors import ShiftstackError
-from . import batch, bench, denoise, evaluate, imports, info, render, view, watch
+from . import batch, bench, denoise, devices, evaluate, imports, info, render, view, watch
 from .common import EXIT_INTERNAL, EXIT_USAGE, UsageError
 
 __all__ = ["main", "build_parser"]
 
 #: Each subcommand's module (`add_parser`, `run`), in the order of the help.
 COMMANDS = {"render": render, "denoise": denoise, "bench": bench, "eval": evaluate,
-            "import": imports, "batch": batch, "watch": watch, "view": view, "info": info}
+            "import": imports, "batch": batch, "watch": watch, "view": view, "info": info,
+            "devices": devices}
 
 
 def build_parser() -> argparse.ArgumentParser:

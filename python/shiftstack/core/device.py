@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from .. import _core
 from ..errors import DeviceError
 
-__all__ = ["DEVICES", "DEVICE_ENV", "GPU_MODES", "Placement", "place", "adapters"]
+__all__ = ["DEVICES", "DEVICE_ENV", "GPU_MODES", "Placement", "place", "adapters", "describe"]
 
 DEVICES = ("auto", "cpu", "gpu")
 #: The environment variable that sets the default device.
@@ -56,6 +56,15 @@ def adapters() -> list[tuple[str, str, str]]:
 def _open(allow_software: bool) -> str:
     _quiet_mesa()
     return _core.gpu_device(allow_software)
+
+
+def describe(allow_software: bool) -> tuple[str | None, str | None]:
+    """The device a denoise would open (hardware only, or software adapters too), as the
+    result names it, or None and why not."""
+    try:
+        return _open(allow_software), None
+    except RuntimeError as e:
+        return None, str(e)
 
 
 def _requested(device: str | None) -> str:
