@@ -254,6 +254,8 @@ def test_devices_says_what_each_device_would_take():
 
     info = json.loads(r.stdout)
     assert info["cpu"]["auto"] in info["cpu"]["kernels"]
+    assert info["mitsuba_variant"]["variant"] in ("cuda_ad_rgb", "llvm_ad_rgb", "scalar_rgb")
+    assert info["mitsuba_variant"]["reason"]
     if not any(a["kind"] == "hardware" for a in info["adapters"]):
         assert info["auto"] == "cpu" and info["auto_why"]  # auto never takes a software adapter
     if info["adapters"]:
@@ -266,4 +268,4 @@ def test_devices_says_what_each_device_would_take():
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "GPU adapter: none" in r.stdout and "--device auto: cpu (" in r.stdout
-    assert "--device gpu:  unavailable (" in r.stdout
+    assert "--device gpu:  unavailable (" in r.stdout and "render --variant auto: " in r.stdout
