@@ -88,9 +88,17 @@ const CHOICE_LAYOUT: [(&str, usize); 6] = {
         ("CANDIDATES", a::CANDIDATES),
     ]
 };
-const PAPER_LAYOUT: [(&str, usize); 6] = {
+const PAPER_LAYOUT: [(&str, usize); 7] = {
     use shiftstack_core::paper as p;
-    [("GR", p::GR), ("AR", p::AR), ("NX", p::NX), ("Z", p::Z), ("CR", p::CR), ("PEN", p::PEN)]
+    [
+        ("GR", p::GR),
+        ("AR", p::AR),
+        ("NX", p::NX),
+        ("Z", p::Z),
+        ("CR", p::CR),
+        ("PEN", p::PEN),
+        ("TILED_RADIUS", crate::paper::TILED_RADIUS),
+    ]
 };
 
 /// `source` with a WGSL constant for each (name, value) before it.
@@ -110,6 +118,8 @@ pub struct Gpu {
     pub(crate) scores: wgpu::ComputePipeline,
     pub(crate) pick: wgpu::ComputePipeline,
     pub(crate) paper: wgpu::ComputePipeline,
+    /// The paper's filter in 8 x 8 blocks, for radii up to [`crate::paper::TILED_RADIUS`].
+    pub(crate) paper_tiled: wgpu::ComputePipeline,
     /// The paper's modes' means over the filtered frames, on the card.
     pub(crate) paper_mean: wgpu::ComputePipeline,
     info: GpuInfo,
@@ -190,6 +200,7 @@ impl Gpu {
         let scores = pipeline(&choose_module, "scores_main");
         let pick = pipeline(&choose_module, "pick_main");
         let paper = pipeline(&paper_module, "main");
+        let paper_tiled = pipeline(&paper_module, "tiled_main");
         let paper_mean = pipeline(&paper_module, "mean_main");
         if let Some(e) = pollster::block_on(device.pop_error_scope()) {
             return Err(GpuError::Device(format!("{}: the kernels do not compile: {e}", info.name)));
@@ -211,6 +222,7 @@ impl Gpu {
             scores,
             pick,
             paper,
+            paper_tiled,
             paper_mean,
             info,
             band_rows: None,

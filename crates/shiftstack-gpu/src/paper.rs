@@ -60,6 +60,11 @@ pub struct PaperOut {
     pub steps: Steps,
 }
 
+/// Radii up to this run in 8 x 8 blocks with their neighbours in workgroup memory (the
+/// shader's `tiled_main`: (8 + 2r)^2 samples of 16 floats, 12.5 KB at r = 3, within the
+/// 16 KB every device offers); larger ones one invocation per pixel (`main`).
+pub(crate) const TILED_RADIUS: usize = 3;
+
 impl Gpu {
     /// Submits the filtered frames F_k of `planes`: with `keep`, the frames come back
     /// (frames x rows of `out` x W x 3); else they stay on the card and their means come
@@ -126,18 +131,20 @@ impl Gpu {
         ];
         let frames_len = k * out.len() * w * 3;
         let uniforms = [bytemuck::bytes_of(&prm)];
-        let groups = [(w as u32).div_ceil(64), out.len() as u32, k as u32];
+        let (filter, groups) = if params.radius <= TILED_RADIUS {
+            (&self.paper_tiled, [(w as u32).div_ceil(8), (out.len() as u32).div_ceil(8), k as u32])
+        } else {
+            (&self.paper, [(w as u32).div_ceil(64), out.len() as u32, k as u32])
+        };
         if keep {
             let job = Job { inputs: &inputs, scratch: &[], uniforms: &uniforms, out_len: frames_len };
-            let pass =
-                Pass { pipeline: &self.paper, bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 4)], groups };
+            let pass = Pass { pipeline: filter, bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 4)], groups };
             return self.submit_passes(&job, &[pass], timed);
         }
         // Buffers by index: the inputs 0..2, the frames 3, the means 4 (the output), the uniform 5.
         let scratch = [("the filtered frames", (frames_len * 4) as u64)];
         let job = Job { inputs: &inputs, scratch: &scratch, uniforms: &uniforms, out_len: out.len() * w * 6 };
-        let filter =
-            Pass { pipeline: &self.paper, bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 5)], groups };
+        let filter = Pass { pipeline: filter, bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 5)], groups };
         let mean = Pass {
             pipeline: &self.paper_mean,
             bindings: &[(3, 3), (4, 5), (5, 4)],

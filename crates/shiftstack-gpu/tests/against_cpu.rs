@@ -217,7 +217,7 @@ fn a_strip_over_the_cards_limit_is_refused_with_its_size() {
 #[test]
 fn the_papers_modes_equal_the_cpu() {
     let Some(g) = gpu() else { return };
-    // (mode, K, r, per-pixel Sobol offsets)
+    // (mode, K, r, per-pixel Sobol offsets); r <= 3 runs in 8 x 8 blocks
     for (mode, k, r, sobol) in [
         (Mode::Shift, 1, 2, false),
         (Mode::Shift, 4, 3, false),
@@ -226,6 +226,10 @@ fn the_papers_modes_equal_the_cpu() {
         (Mode::Shift, 1, 1, true),
         (Mode::Shift, 4, 3, true),
         (Mode::Shift, 16, 2, true),
+        // radii past the 8 x 8 blocks' (3): one invocation per pixel
+        (Mode::Shift, 4, 5, false),
+        (Mode::Shift, 4, 4, true),
+        (Mode::NoShift, 4, 6, false),
     ] {
         for (h, w) in [(13, 9), (24, 17)] {
             let st = stack(k, h, w, (k + r + h) as u64);

@@ -98,6 +98,53 @@ fn index(x: u32, y: u32, j: u32) -> u32 {
     return ((y - prm.first_row) * prm.width + x) * prm.frames + j;
 }
 
+// A sample's features, as the weight reads them.
+struct Sample {
+    ar: vec3<f32>,
+    gr: vec3<f32>,
+    nx: vec3<f32>,
+    z: f32,
+    pen: f32,
+};
+
+fn sample_at(i: u32) -> Sample {
+    return Sample(rgb(AR, i), rgb(GR, i), rgb(NX, i), at(Z, i), at(PEN, i));
+}
+
+// The weight of neighbour q for centre c (docs/method.md section 2), 0 where it is cut.
+fn weight(spatial_e: f32, c: Sample, q: Sample) -> f32 {
+    var e = spatial_e + prm.inv_2ktex2 * dist2(c.ar, q.ar) + prm.inv_2kcol2 * dist2(c.gr, q.gr);
+    if (prm.penalty != 0u) {
+        e += q.pen;
+    }
+    if (e > prm.exponent_max) {
+        return 0.0;
+    }
+    let dz = abs(c.z - q.z);
+    if (!(dz < prm.z_max)) {
+        return 0.0;
+    }
+    let dn = sqrt(dist2(c.nx, q.nx));
+    if (!(dn < prm.n_max)) {
+        return 0.0;
+    }
+    let w = exp(-e) * sqrt(1.0 - dz / prm.z_max) * sqrt(1.0 - dn / prm.n_max);
+    return select(0.0, w, w >= prm.weight_min);
+}
+
+// Writes the filtered colour of frame k at output row `row`, column x: the weighted mean,
+// or the centre sample c's own colour where every weight was cut.
+fn store_frame(k: u32, row: u32, x: u32, c: u32, num: vec3<f32>, den: f32) {
+    var v = rgb(CR, c);
+    if (den > 0.0) {
+        v = num / den;
+    }
+    let o = ((k * prm.out_rows + row) * prm.width + x) * 3u;
+    frames_out[o] = v.x;
+    frames_out[o + 1u] = v.y;
+    frames_out[o + 2u] = v.z;
+}
+
 @compute @workgroup_size(64, 1, 1)
 fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     let x = id.x;
@@ -113,14 +160,11 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     let x1 = min(x + r, prm.width - 1u);
     let y0 = select(0u, y - r, y >= r);
     let y1 = min(y + r, prm.image_height - 1u);
-    let ac = rgb(AR, c);
-    let gc = rgb(GR, c);
-    let nc = rgb(NX, c);
-    let zc = at(Z, c);
     var ok = vec2<f32>(0.0, 0.0);
     if (prm.per_pixel != 0u) {
         ok = sobol_offset(k, pixel_seeds(x, y));
     }
+    let centre = sample_at(c);
     var num = vec3<f32>(0.0, 0.0, 0.0);
     var den = 0.0;
     for (var qy = y0; qy <= y1; qy++) {
@@ -140,40 +184,15 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
                 } else {
                     spatial_e = spatial[((k * d + iy) * d + ix) * prm.frames + j];
                 }
-                var e = spatial_e
-                    + prm.inv_2ktex2 * dist2(ac, rgb(AR, q))
-                    + prm.inv_2kcol2 * dist2(gc, rgb(GR, q));
-                if (prm.penalty != 0u) {
-                    e += at(PEN, q);
+                let w = weight(spatial_e, centre, sample_at(q));
+                if (w > 0.0) {
+                    den += w;
+                    num += w * rgb(CR, q);
                 }
-                if (e > prm.exponent_max) {
-                    continue;
-                }
-                let dz = abs(zc - at(Z, q));
-                if (!(dz < prm.z_max)) {
-                    continue;
-                }
-                let dn = sqrt(dist2(nc, rgb(NX, q)));
-                if (!(dn < prm.n_max)) {
-                    continue;
-                }
-                let w = exp(-e) * sqrt(1.0 - dz / prm.z_max) * sqrt(1.0 - dn / prm.n_max);
-                if (w < prm.weight_min) {
-                    continue;
-                }
-                den += w;
-                num += w * rgb(CR, q);
             }
         }
     }
-    var v = rgb(CR, c);
-    if (den > 0.0) {
-        v = num / den;
-    }
-    let o = ((k * prm.out_rows + id.y) * prm.width + x) * 3u;
-    frames_out[o] = v.x;
-    frames_out[o + 1u] = v.y;
-    frames_out[o + 2u] = v.z;
+    store_frame(k, id.y, x, c, num, den);
 }
 
 // The core's `Tonemap::channel` for a finite value: the exposure, the operator's curve to
@@ -221,4 +240,110 @@ fn mean_main(@builtin(global_invocation_id) id: vec3<u32>) {
     means[o + 3u] = ldr.x * inv;
     means[o + 4u] = ldr.y * inv;
     means[o + 5u] = ldr.z * inv;
+}
+
+// The same filter for radii up to TILED_RADIUS, a workgroup per 8 x 8 block of pixels and
+// one frame k: for each frame j its invocations first copy the block's (8 + 2r)^2
+// neighbour samples (features, colour, and with per-pixel offsets each sample's offset)
+// into workgroup memory, then every pixel weighs its window from there. Each sample is
+// read from the planes once per block and frame instead of once per pixel. The sums run
+// frame by frame, then over the window (`main`'s run over the window, then the frames).
+// TILED_RADIUS is prepended by device.rs (the Rust side picks this kernel by it).
+const TILE: u32 = 8u;
+const TILE_SIDE: u32 = TILE + 2u * TILED_RADIUS;
+const TILE_SAMPLES: u32 = TILE_SIDE * TILE_SIDE;
+// Per sample: albedo 0..2, guide 3..5, normal 6..8, depth 9, penalty 10, colour 11..13,
+// offset 14..15, each value a run of TILE_SAMPLES.
+const TILE_VALUES: u32 = 16u;
+var<workgroup> tile: array<f32, TILE_VALUES * TILE_SAMPLES>;
+
+fn tile_at(v: u32, i: u32) -> f32 {
+    return tile[v * TILE_SAMPLES + i];
+}
+
+fn tile_rgb(v: u32, i: u32) -> vec3<f32> {
+    return vec3<f32>(tile_at(v, i), tile_at(v + 1u, i), tile_at(v + 2u, i));
+}
+
+@compute @workgroup_size(8, 8, 1)
+fn tiled_main(
+    @builtin(global_invocation_id) id: vec3<u32>,
+    @builtin(local_invocation_id) lid: vec3<u32>,
+    @builtin(workgroup_id) group: vec3<u32>,
+) {
+    let k = id.z;
+    // Invocations past the image or the rows still copy their share of the samples:
+    // every invocation reaches every barrier.
+    let live = id.x < prm.width && id.y < prm.out_rows;
+    let x = min(id.x, prm.width - 1u);
+    let y = prm.out_start + min(id.y, prm.out_rows - 1u);
+    let r = prm.radius;
+    let d = 2u * r + 1u;
+    let side = TILE + 2u * r;
+    let bx = i32(group.x * TILE) - i32(r);
+    let by = i32(prm.out_start + group.y * TILE) - i32(r);
+    let last_row = i32(prm.first_row + prm.rows) - 1;
+    let x0 = select(0u, x - r, x >= r);
+    let x1 = min(x + r, prm.width - 1u);
+    let y0 = select(0u, y - r, y >= r);
+    let y1 = min(y + r, prm.image_height - 1u);
+    let c = index(x, y, k);
+    let centre = sample_at(c);
+    var ok = vec2<f32>(0.0, 0.0);
+    if (prm.per_pixel != 0u) {
+        ok = sobol_offset(k, pixel_seeds(x, y));
+    }
+    let me = lid.y * TILE + lid.x;
+    var num = vec3<f32>(0.0, 0.0, 0.0);
+    var den = 0.0;
+    for (var j = 0u; j < prm.frames; j++) {
+        for (var i = me; i < side * side; i += TILE * TILE) {
+            let tx = u32(clamp(bx + i32(i % side), 0, i32(prm.width) - 1));
+            let ty = u32(clamp(by + i32(i / side), i32(prm.first_row), last_row));
+            let q = index(tx, ty, j);
+            let s = sample_at(q);
+            let col = rgb(CR, q);
+            var o = vec2<f32>(0.0, 0.0);
+            if (prm.per_pixel != 0u) {
+                o = sobol_offset(j, pixel_seeds(tx, ty));
+            }
+            let vals = array<f32, TILE_VALUES>(
+                s.ar.x, s.ar.y, s.ar.z, s.gr.x, s.gr.y, s.gr.z, s.nx.x, s.nx.y, s.nx.z, s.z, s.pen,
+                col.x, col.y, col.z, o.x, o.y,
+            );
+            for (var v = 0u; v < TILE_VALUES; v++) {
+                tile[v * TILE_SAMPLES + i] = vals[v];
+            }
+        }
+        workgroupBarrier();
+        if (live) {
+            for (var qy = y0; qy <= y1; qy++) {
+                let iy = qy + r - y;
+                for (var qx = x0; qx <= x1; qx++) {
+                    let ix = qx + r - x;
+                    let t = u32(i32(qy) - by) * side + u32(i32(qx) - bx);
+                    var spatial_e: f32;
+                    if (prm.per_pixel != 0u) {
+                        let o = vec2<f32>(f32(ix) - f32(r), f32(iy) - f32(r))
+                            + vec2<f32>(tile_at(14u, t), tile_at(15u, t)) - ok;
+                        spatial_e = dot(o, o) * prm.inv_2sigma2;
+                    } else {
+                        spatial_e = spatial[((k * d + iy) * d + ix) * prm.frames + j];
+                    }
+                    let q = Sample(tile_rgb(0u, t), tile_rgb(3u, t), tile_rgb(6u, t), tile_at(9u, t),
+                        tile_at(10u, t));
+                    let w = weight(spatial_e, centre, q);
+                    if (w > 0.0) {
+                        den += w;
+                        num += w * tile_rgb(11u, t);
+                    }
+                }
+            }
+        }
+        workgroupBarrier();
+    }
+    if (!live) {
+        return;
+    }
+    store_frame(k, id.y, x, c, num, den);
 }
