@@ -35,11 +35,52 @@ impl Timing {
     }
 }
 
+/// A host-readable copy of a buffer: made before the submission that fills it, its
+/// mapping asked for after it.
+struct ReadBack {
+    buffer: wgpu::Buffer,
+    bytes: u64,
+    mapped: Option<Receiver<std::result::Result<(), wgpu::BufferAsyncError>>>,
+}
+
+impl ReadBack {
+    fn new(dev: &wgpu::Device, label: &str, bytes: u64) -> Self {
+        let buffer = dev.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: bytes.max(4),
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        Self { buffer, bytes, mapped: None }
+    }
+
+    /// Asks for the mapping, once the copy into it is submitted.
+    fn map(&mut self) {
+        let (tx, rx) = std::sync::mpsc::channel();
+        self.buffer.slice(..self.bytes).map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.mapped = Some(rx);
+    }
+
+    /// The values, once the device has been polled past the submission; `what` names them
+    /// in an error.
+    fn take<T: bytemuck::Pod>(self, what: &str) -> Result<Vec<T>> {
+        self.mapped
+            .ok_or_else(|| GpuError::Device(format!("reading {what} back: never mapped")))?
+            .recv()
+            .map_err(|e| GpuError::Device(e.to_string()))?
+            .map_err(|e| GpuError::Device(format!("reading {what} back: {e}")))?;
+        let out = bytemuck::cast_slice::<u8, T>(&self.buffer.slice(..self.bytes).get_mapped_range()).to_vec();
+        self.buffer.unmap();
+        Ok(out)
+    }
+}
+
 /// The timestamps of a run's passes on their way back.
 struct Stamps {
-    readback: wgpu::Buffer,
+    readback: ReadBack,
     passes: u32,
-    mapped: Receiver<std::result::Result<(), wgpu::BufferAsyncError>>,
 }
 
 /// Seconds of the steps of a denoise with the card: the CPU's preparation, the card's
@@ -73,10 +114,8 @@ pub(crate) struct Pass<'a> {
 
 /// A submitted run whose output is on its way back.
 pub(crate) struct InFlight {
-    readback: wgpu::Buffer,
-    bytes: u64,
+    readback: ReadBack,
     index: wgpu::SubmissionIndex,
-    mapped: Receiver<std::result::Result<(), wgpu::BufferAsyncError>>,
     timing: Timing,
     /// Whether the wait is the read-back alone (timed apart) or the card's whole work.
     timed: bool,
@@ -164,12 +203,7 @@ impl Gpu {
             })
         }));
         let output = &buffers[job.inputs.len() + job.scratch.len()];
-        let readback = dev.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("read back"),
-            size: out_bytes.max(4),
-            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
+        let mut readback = ReadBack::new(dev, "read back", out_bytes);
         let binds: Vec<wgpu::BindGroup> = passes
             .iter()
             .map(|pass| {
@@ -216,8 +250,8 @@ impl Gpu {
             timing.kernel = t.elapsed().as_secs_f64();
             enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("read back") });
         }
-        enc.copy_buffer_to_buffer(output, 0, &readback, 0, out_bytes);
-        let stamps = queries.map(|q| {
+        enc.copy_buffer_to_buffer(output, 0, &readback.buffer, 0, out_bytes);
+        let mut stamps = queries.map(|q| {
             let bytes = 16 * passes.len() as u64;
             let resolved = dev.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("timestamps"),
@@ -225,29 +259,17 @@ impl Gpu {
                 usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
                 mapped_at_creation: false,
             });
-            let readback = dev.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("timestamps read back"),
-                size: bytes,
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
+            let readback = ReadBack::new(dev, "timestamps read back", bytes);
             enc.resolve_query_set(&q, 0..2 * passes.len() as u32, &resolved, 0);
-            enc.copy_buffer_to_buffer(&resolved, 0, &readback, 0, bytes);
-            (readback, passes.len() as u32)
+            enc.copy_buffer_to_buffer(&resolved, 0, &readback.buffer, 0, bytes);
+            Stamps { readback, passes: passes.len() as u32 }
         });
         let index = self.queue.submit([enc.finish()]);
-        let (tx, mapped) = std::sync::mpsc::channel();
-        readback.slice(..out_bytes).map_async(wgpu::MapMode::Read, move |r| {
-            let _ = tx.send(r);
-        });
-        let stamps = stamps.map(|(readback, passes)| {
-            let (tx, mapped) = std::sync::mpsc::channel();
-            readback.slice(..).map_async(wgpu::MapMode::Read, move |r| {
-                let _ = tx.send(r);
-            });
-            Stamps { readback, passes, mapped }
-        });
-        Ok(InFlight { readback, bytes: out_bytes, index, mapped, timing, timed, stamps })
+        readback.map();
+        if let Some(s) = stamps.as_mut() {
+            s.readback.map();
+        }
+        Ok(InFlight { readback, index, timing, timed, stamps })
     }
 
     /// Waits for a submitted run and reads its output back.
@@ -257,15 +279,9 @@ impl Gpu {
         self.device
             .poll(wgpu::PollType::Wait { submission_index: Some(run.index), timeout: None })
             .map_err(|e| GpuError::Device(e.to_string()))?;
-        run.mapped
-            .recv()
-            .map_err(|e| GpuError::Device(e.to_string()))?
-            .map_err(|e| GpuError::Device(format!("reading the output back: {e}")))?;
         let waited = t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let slice = run.readback.slice(..run.bytes);
-        let out = bytemuck::cast_slice::<u8, f32>(&slice.get_mapped_range()).to_vec();
-        run.readback.unmap();
+        let out = run.readback.take::<f32>("the output")?;
         if run.timed {
             timing.readback = waited + t.elapsed().as_secs_f64();
         } else {
@@ -278,14 +294,7 @@ impl Gpu {
 
     /// The seconds between each pass's two timestamps, summed.
     fn pass_seconds(&self, stamps: Stamps) -> Result<f64> {
-        stamps
-            .mapped
-            .recv()
-            .map_err(|e| GpuError::Device(e.to_string()))?
-            .map_err(|e| GpuError::Device(format!("reading the timestamps back: {e}")))?;
-        let ticks: Vec<u64> =
-            bytemuck::cast_slice::<u8, u64>(&stamps.readback.slice(..).get_mapped_range()).to_vec();
-        stamps.readback.unmap();
+        let ticks = stamps.readback.take::<u64>("the timestamps")?;
         let ns_per_tick = f64::from(self.queue.get_timestamp_period());
         let ticks: u64 =
             (0..stamps.passes as usize).map(|i| ticks[2 * i + 1].saturating_sub(ticks[2 * i])).sum();

@@ -7,7 +7,7 @@ use shiftstack_core::adaptive::{
 use shiftstack_core::{AdaptiveParams, Exec, FilterParams, StackView, WEIGHT_MIN};
 
 use crate::run::{InFlight, Job, Pass};
-use crate::{Gpu, Result, Steps, Timing};
+use crate::{Gpu, Result, Steps};
 
 /// The shader's `Params` (WGSL layout: sixteen 4-byte scalars).
 #[repr(C)]
@@ -119,32 +119,22 @@ impl Gpu {
     /// The window sums of `planes`' region, as `shiftstack_core::adaptive::sums` computes
     /// them on the CPU.
     pub fn adaptive_sums(&self, planes: &AdaptivePlanes, p: &AdaptiveParams) -> Result<Vec<f32>> {
-        self.adaptive_sums_timed(planes, p).map(|(sums, _)| sums)
-    }
-
-    /// [`Gpu::adaptive_sums`] and the seconds of its three parts, each waited for.
-    pub fn adaptive_sums_timed(
-        &self,
-        planes: &AdaptivePlanes,
-        p: &AdaptiveParams,
-    ) -> Result<(Vec<f32>, Timing)> {
-        self.guarded(|| self.sums_on_card(planes, p))
-    }
-
-    fn sums_on_card(&self, planes: &AdaptivePlanes, p: &AdaptiveParams) -> Result<(Vec<f32>, Timing)> {
         let region = planes.region();
         let w = planes.width();
         let n = region.len() * SUM_PLANES * w;
         if n == 0 {
-            return Ok((Vec::new(), Timing::default()));
+            return Ok(Vec::new());
         }
-        self.run_kernel(
-            &self.sums,
-            &[("the prepared planes", bytemuck::cast_slice(planes.data()))],
-            bytemuck::bytes_of(&sums_params(planes, p)),
-            n,
-            sums_groups(w, region.len()),
-        )
+        self.guarded(|| {
+            self.run_kernel(
+                &self.sums,
+                &[("the prepared planes", bytemuck::cast_slice(planes.data()))],
+                bytemuck::bytes_of(&sums_params(planes, p)),
+                n,
+                sums_groups(w, region.len()),
+            )
+        })
+        .map(|(sums, _)| sums)
     }
 
     /// The per-pixel choice from window sums made elsewhere (`sums`, as
@@ -192,26 +182,25 @@ impl Gpu {
         scratch.push(("the candidates' scores", scores_bytes));
         let uniforms = [bytemuck::bytes_of(&cp), bytemuck::bytes_of(&sp)];
         let job = Job { inputs: &inputs, scratch: &scratch, uniforms: &uniforms, out_len };
-        let sums = Pass {
-            pipeline: &self.sums,
-            bindings: &[(0, 0), (1, 1), (2, 5)],
-            groups: sums_groups(w, region.len()),
-        };
-        let scores = Pass {
+        let mut passes = Vec::with_capacity(3);
+        if given_sums.is_none() {
+            passes.push(Pass {
+                pipeline: &self.sums,
+                bindings: &[(0, 0), (1, 1), (2, 5)],
+                groups: sums_groups(w, region.len()),
+            });
+        }
+        passes.push(Pass {
             pipeline: &self.scores,
             bindings: &[(0, 0), (1, 1), (2, 2), (4, 4)],
             groups: groups(region.len()),
-        };
-        let pick = Pass {
+        });
+        passes.push(Pass {
             pipeline: &self.pick,
             bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 4)],
             groups: groups(out.len()),
-        };
-        let run = match given_sums {
-            Some(_) => self.submit_passes(&job, &[scores, pick], timed)?,
-            None => self.submit_passes(&job, &[sums, scores, pick], timed)?,
-        };
-        Ok(Some(run))
+        });
+        self.submit_passes(&job, &passes, timed).map(Some)
     }
 }
 

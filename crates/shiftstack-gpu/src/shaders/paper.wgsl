@@ -132,6 +132,34 @@ fn weight(spatial_e: f32, c: Sample, q: Sample) -> f32 {
     return select(0.0, w, w >= prm.weight_min);
 }
 
+// The window of pixel (x, y), cut at the image's borders: (x0, x1, y0, y1).
+fn window_of(x: u32, y: u32) -> vec4<u32> {
+    let r = prm.radius;
+    return vec4<u32>(select(0u, x - r, x >= r), min(x + r, prm.width - 1u), select(0u, y - r, y >= r),
+        min(y + r, prm.image_height - 1u));
+}
+
+// Pixel (x, y)'s own offset in frame k where offsets are per pixel, else 0 (unused).
+fn own_offset(k: u32, x: u32, y: u32) -> vec2<f32> {
+    if (prm.per_pixel != 0u) {
+        return sobol_offset(k, pixel_seeds(x, y));
+    }
+    return vec2<f32>(0.0, 0.0);
+}
+
+// The spatial exponent of centre frame k against neighbour frame j at window position
+// (ix, iy): from the table, or from the centre's offset ok and the neighbour's oj where
+// offsets are per pixel.
+fn spatial_exponent(k: u32, j: u32, ix: u32, iy: u32, oj: vec2<f32>, ok: vec2<f32>) -> f32 {
+    if (prm.per_pixel != 0u) {
+        let r = f32(prm.radius);
+        let o = vec2<f32>(f32(ix) - r, f32(iy) - r) + oj - ok;
+        return dot(o, o) * prm.inv_2sigma2;
+    }
+    let d = 2u * prm.radius + 1u;
+    return spatial[((k * d + iy) * d + ix) * prm.frames + j];
+}
+
 // Writes the filtered colour of frame k at output row `row`, column x: the weighted mean,
 // or the centre sample c's own colour where every weight was cut.
 fn store_frame(k: u32, row: u32, x: u32, c: u32, num: vec3<f32>, den: f32) {
@@ -154,22 +182,15 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     }
     let y = prm.out_start + id.y;
     let r = prm.radius;
-    let d = 2u * r + 1u;
     let c = index(x, y, k);
-    let x0 = select(0u, x - r, x >= r);
-    let x1 = min(x + r, prm.width - 1u);
-    let y0 = select(0u, y - r, y >= r);
-    let y1 = min(y + r, prm.image_height - 1u);
-    var ok = vec2<f32>(0.0, 0.0);
-    if (prm.per_pixel != 0u) {
-        ok = sobol_offset(k, pixel_seeds(x, y));
-    }
+    let win = window_of(x, y);
+    let ok = own_offset(k, x, y);
     let centre = sample_at(c);
     var num = vec3<f32>(0.0, 0.0, 0.0);
     var den = 0.0;
-    for (var qy = y0; qy <= y1; qy++) {
+    for (var qy = win.z; qy <= win.w; qy++) {
         let iy = qy + r - y;
-        for (var qx = x0; qx <= x1; qx++) {
+        for (var qx = win.x; qx <= win.y; qx++) {
             let ix = qx + r - x;
             var seeds = vec2<u32>(0u, 0u);
             if (prm.per_pixel != 0u) {
@@ -177,14 +198,11 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
             }
             for (var j = 0u; j < prm.frames; j++) {
                 let q = index(qx, qy, j);
-                var spatial_e: f32;
+                var oj = vec2<f32>(0.0, 0.0);
                 if (prm.per_pixel != 0u) {
-                    let o = vec2<f32>(f32(ix) - f32(r), f32(iy) - f32(r)) + sobol_offset(j, seeds) - ok;
-                    spatial_e = dot(o, o) * prm.inv_2sigma2;
-                } else {
-                    spatial_e = spatial[((k * d + iy) * d + ix) * prm.frames + j];
+                    oj = sobol_offset(j, seeds);
                 }
-                let w = weight(spatial_e, centre, sample_at(q));
+                let w = weight(spatial_exponent(k, j, ix, iy, oj, ok), centre, sample_at(q));
                 if (w > 0.0) {
                     den += w;
                     num += w * rgb(CR, q);
@@ -278,21 +296,14 @@ fn tiled_main(
     let x = min(id.x, prm.width - 1u);
     let y = prm.out_start + min(id.y, prm.out_rows - 1u);
     let r = prm.radius;
-    let d = 2u * r + 1u;
     let side = TILE + 2u * r;
     let bx = i32(group.x * TILE) - i32(r);
     let by = i32(prm.out_start + group.y * TILE) - i32(r);
     let last_row = i32(prm.first_row + prm.rows) - 1;
-    let x0 = select(0u, x - r, x >= r);
-    let x1 = min(x + r, prm.width - 1u);
-    let y0 = select(0u, y - r, y >= r);
-    let y1 = min(y + r, prm.image_height - 1u);
+    let win = window_of(x, y);
     let c = index(x, y, k);
     let centre = sample_at(c);
-    var ok = vec2<f32>(0.0, 0.0);
-    if (prm.per_pixel != 0u) {
-        ok = sobol_offset(k, pixel_seeds(x, y));
-    }
+    let ok = own_offset(k, x, y);
     let me = lid.y * TILE + lid.x;
     var num = vec3<f32>(0.0, 0.0, 0.0);
     var den = 0.0;
@@ -303,10 +314,7 @@ fn tiled_main(
             let q = index(tx, ty, j);
             let s = sample_at(q);
             let col = rgb(CR, q);
-            var o = vec2<f32>(0.0, 0.0);
-            if (prm.per_pixel != 0u) {
-                o = sobol_offset(j, pixel_seeds(tx, ty));
-            }
+            let o = own_offset(j, tx, ty);
             let vals = array<f32, TILE_VALUES>(
                 s.ar.x, s.ar.y, s.ar.z, s.gr.x, s.gr.y, s.gr.z, s.nx.x, s.nx.y, s.nx.z, s.z, s.pen,
                 col.x, col.y, col.z, o.x, o.y,
@@ -317,19 +325,13 @@ fn tiled_main(
         }
         workgroupBarrier();
         if (live) {
-            for (var qy = y0; qy <= y1; qy++) {
+            for (var qy = win.z; qy <= win.w; qy++) {
                 let iy = qy + r - y;
-                for (var qx = x0; qx <= x1; qx++) {
+                for (var qx = win.x; qx <= win.y; qx++) {
                     let ix = qx + r - x;
                     let t = u32(i32(qy) - by) * side + u32(i32(qx) - bx);
-                    var spatial_e: f32;
-                    if (prm.per_pixel != 0u) {
-                        let o = vec2<f32>(f32(ix) - f32(r), f32(iy) - f32(r))
-                            + vec2<f32>(tile_at(14u, t), tile_at(15u, t)) - ok;
-                        spatial_e = dot(o, o) * prm.inv_2sigma2;
-                    } else {
-                        spatial_e = spatial[((k * d + iy) * d + ix) * prm.frames + j];
-                    }
+                    let oj = vec2<f32>(tile_at(14u, t), tile_at(15u, t));
+                    let spatial_e = spatial_exponent(k, j, ix, iy, oj, ok);
                     let q = Sample(tile_rgb(0u, t), tile_rgb(3u, t), tile_rgb(6u, t), tile_at(9u, t),
                         tile_at(10u, t));
                     let w = weight(spatial_e, centre, q);
