@@ -16,21 +16,21 @@ impl Rng {
     }
 }
 
-struct Owned {
-    k: usize,
-    h: usize,
-    w: usize,
-    color: Vec<f32>,
-    albedo: Vec<f32>,
-    normal: Vec<f32>,
-    depth: Vec<f32>,
-    offsets: Vec<[f32; 2]>,
+pub(crate) struct Owned {
+    pub(crate) k: usize,
+    pub(crate) h: usize,
+    pub(crate) w: usize,
+    pub(crate) color: Vec<f32>,
+    pub(crate) albedo: Vec<f32>,
+    pub(crate) normal: Vec<f32>,
+    pub(crate) depth: Vec<f32>,
+    pub(crate) offsets: Vec<[f32; 2]>,
     /// Per-pixel Sobol offsets (seed, each frame's point) in place of `offsets`.
-    sobol: Option<(u32, Vec<u32>)>,
+    pub(crate) sobol: Option<(u32, Vec<u32>)>,
 }
 
 impl Owned {
-    fn view(&self) -> StackView<'_> {
+    pub(crate) fn view(&self) -> StackView<'_> {
         let v = StackView::new(
             self.k,
             self.h,
@@ -56,7 +56,7 @@ impl Owned {
 }
 
 /// A noisy stack with an albedo edge, a depth step, a few misses and a firefly.
-fn synthetic(k: usize, h: usize, w: usize, seed: u64) -> Owned {
+pub(crate) fn synthetic(k: usize, h: usize, w: usize, seed: u64) -> Owned {
     let mut rng = Rng(seed);
     let n = k * h * w;
     let mut s = Owned {
@@ -412,7 +412,7 @@ fn bands_do_not_change_the_result() {
 
 impl Owned {
     /// Rows `rows` of every frame, as a separate stack (what an out-of-core reader holds).
-    fn rows(&self, rows: std::ops::Range<usize>) -> Owned {
+    pub(crate) fn rows(&self, rows: std::ops::Range<usize>) -> Owned {
         let (k, h, w) = (self.k, self.h, self.w);
         let take = |buf: &[f32], ch: usize| -> Vec<f32> {
             (0..k)

@@ -28,7 +28,7 @@ use crate::stack::check_strip;
 use crate::stack::StackView;
 use crate::tonemap::Tonemap;
 use crate::util::exec::Exec;
-use crate::util::simd::{exp_neg, Isa};
+use crate::util::simd::{exp_neg, Isa, KernelPath};
 
 /// Parameters of mode `adaptive`; `Default` gives the shipped values (one set for every
 /// scene: they were chosen on the evaluation, not per scene).
@@ -167,7 +167,7 @@ pub struct AdaptiveOut {
 /// Mean over frames and the variance of that mean (sample variance / K), in f64.
 fn mean_var(values: &[f64]) -> (f64, f64) {
     let k = values.len() as f64;
-    let m = values.iter().sum::<f64>() / k;
+    let m = values.iter().fold(0.0, |s, v| s + v) / k;
     let ss: f64 = values.iter().map(|v| (v - m) * (v - m)).sum();
     (m, if values.len() > 1 { ss / (k * (k - 1.0)) } else { 0.0 })
 }
@@ -247,6 +247,173 @@ fn prepare_row(
     (bad, bad_aux)
 }
 
+/// Mean over frames and the variance of that mean per pixel of a row, as [`mean_var`]
+/// computes them one pixel at a time (the same operations in the same order, so the same
+/// bits): `vals` holds the K frames' values of the row, frame after frame.
+#[inline(always)]
+fn row_mean_var(vals: &[f64], k: usize, mean: &mut [f64], var: &mut [f64]) {
+    let kf = k as f64;
+    mean.fill(0.0);
+    for frame in vals.chunks_exact(mean.len()) {
+        mean.iter_mut().zip(frame).for_each(|(m, v)| *m += v);
+    }
+    mean.iter_mut().for_each(|m| *m /= kf);
+    var.fill(0.0);
+    for frame in vals.chunks_exact(mean.len()) {
+        for ((s, v), m) in var.iter_mut().zip(frame).zip(mean.iter()) {
+            *s += (v - m) * (v - m);
+        }
+    }
+    let norm = kf * (kf - 1.0);
+    var.iter_mut().for_each(|s| *s = if k > 1 { *s / norm } else { 0.0 });
+}
+
+/// [`prepare_row`] for a stack without crops, the frames read a row at a time (streams
+/// through memory instead of gathering a pixel's K samples from K frames), the same values.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn prepare_row_by_frames<'a>(
+    stack: &StackView<'a>,
+    p: &AdaptiveParams,
+    z_max: f32,
+    depth_scale: f32,
+    y: usize,
+    stride: usize,
+    pad: usize,
+    planes: &mut [f32],
+) -> (usize, usize) {
+    debug_assert!(stack.crops.is_none());
+    let (w, k) = (stack.width, stack.frames);
+    // frame j's row y of a buffer of `ch` values a pixel
+    let row = |buf: &'a [f32], j: usize, ch: usize| -> &'a [f32] {
+        let at = stack.pixel(j, 0, y) * ch;
+        &buf[at..at + ch * w]
+    };
+    let plane = |pl: usize| pl * stride + pad..pl * stride + pad + w;
+    let (mut bad, mut bad_aux) = (0, 0);
+    let mut vals = vec![0.0_f64; k * w];
+    let (mut mean, mut var) = (vec![0.0_f64; w], vec![0.0_f64; w]);
+    let mut fv = vec![[0.0_f64; 3]; w];
+    for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
+        for ch in 0..3 {
+            for (j, dst) in vals.chunks_exact_mut(w).enumerate() {
+                for (v, px) in dst.iter_mut().zip(row(buf, j, 3).chunks_exact(3)) {
+                    let a = px[ch];
+                    bad_aux += usize::from(!a.is_finite());
+                    *v = if a.is_finite() { a as f64 } else { 0.0 };
+                }
+            }
+            row_mean_var(&vals, k, &mut mean, &mut var);
+            set(&mut planes[plane(FEAT + 3 * f + ch)], mean.iter().map(|m| *m as f32));
+            fv.iter_mut().zip(&var).for_each(|(s, v)| s[f] += v / 3.0);
+        }
+    }
+    for (j, dst) in vals.chunks_exact_mut(w).enumerate() {
+        for (v, d) in dst.iter_mut().zip(row(stack.depth, j, 1)) {
+            *v = normalise_depth(*d, depth_scale, z_max) as f64;
+        }
+    }
+    row_mean_var(&vals, k, &mut mean, &mut var);
+    set(&mut planes[plane(FEAT + 6)], mean.iter().map(|m| *m as f32));
+    fv.iter_mut().zip(&var).for_each(|(s, v)| s[2] = *v);
+    // whether each frame's sample is usable (all three channels), frame after frame
+    let mut ok = vec![false; k * w];
+    for (j, ok) in ok.chunks_exact_mut(w).enumerate() {
+        for (ok, c) in ok.iter_mut().zip(row(stack.color, j, 3).chunks_exact(3)) {
+            *ok = usable(c[0]) & usable(c[1]) & usable(c[2]);
+        }
+    }
+    bad += ok.iter().filter(|ok| !**ok).count();
+    for ch in 0..3 {
+        for (j, (dst, ok)) in vals.chunks_exact_mut(w).zip(ok.chunks_exact(w)).enumerate() {
+            for ((v, c), ok) in dst.iter_mut().zip(row(stack.color, j, 3).chunks_exact(3)).zip(ok) {
+                *v = if *ok { c[ch] as f64 } else { 0.0 };
+            }
+        }
+        row_mean_var(&vals, k, &mut mean, &mut var);
+        let s: Vec<f64> = planes[plane(FEAT + ch)].iter().map(|a| a.max(p.albedo_floor) as f64).collect();
+        set(&mut planes[plane(MU + ch)], mean.iter().map(|m| *m as f32));
+        set(&mut planes[plane(V + ch)], var.iter().map(|v| *v as f32));
+        set(&mut planes[plane(S + ch)], s.iter().map(|s| *s as f32));
+        set(&mut planes[plane(E + ch)], mean.iter().zip(&s).map(|(m, s)| (m / s) as f32));
+        set(&mut planes[plane(VE + ch)], var.iter().zip(&s).map(|(v, s)| (v / (s * s)) as f32));
+    }
+    for f in 0..3 {
+        set(&mut planes[plane(FV + f)], fv.iter().map(|s| s[f] as f32));
+    }
+    (bad, bad_aux)
+}
+
+/// Writes `values` into a plane's row.
+#[inline(always)]
+fn set(row: &mut [f32], values: impl Iterator<Item = f32>) {
+    row.iter_mut().zip(values).for_each(|(o, v)| *o = v);
+}
+
+/// [`prepare_row_by_frames`] compiled for an instruction set (no fused multiply-add, so
+/// the same bits on every path).
+#[allow(clippy::too_many_arguments)]
+fn prepare_row_by_frames_isa(
+    isa: Isa,
+    stack: &StackView,
+    p: &AdaptiveParams,
+    z_max: f32,
+    depth_scale: f32,
+    y: usize,
+    stride: usize,
+    pad: usize,
+    planes: &mut [f32],
+) -> (usize, usize) {
+    #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn avx2(
+        s: &StackView,
+        p: &AdaptiveParams,
+        z: f32,
+        d: f32,
+        y: usize,
+        st: usize,
+        pad: usize,
+        pl: &mut [f32],
+    ) -> (usize, usize) {
+        prepare_row_by_frames(s, p, z, d, y, st, pad, pl)
+    }
+    #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn avx512(
+        s: &StackView,
+        p: &AdaptiveParams,
+        z: f32,
+        d: f32,
+        y: usize,
+        st: usize,
+        pad: usize,
+        pl: &mut [f32],
+    ) -> (usize, usize) {
+        prepare_row_by_frames(s, p, z, d, y, st, pad, pl)
+    }
+    match isa {
+        // SAFETY: `Isa::Avx2` / `Isa::Avx512` come from `Exec::kernel_path`, which gives only
+        // supported paths.
+        #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+        Isa::Avx2 => unsafe { avx2(stack, p, z_max, depth_scale, y, stride, pad, planes) },
+        #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
+        Isa::Avx512 => unsafe { avx512(stack, p, z_max, depth_scale, y, stride, pad, planes) },
+        _ => prepare_row_by_frames(stack, p, z_max, depth_scale, y, stride, pad, planes),
+    }
+}
+
+/// The instruction set this mode's loops run on (mode adaptive has no reference-only
+/// path: every path gives the same bits).
+fn isa_of(exec: &Exec) -> Isa {
+    match exec.kernel_path() {
+        KernelPath::Fast(isa) => isa,
+        KernelPath::Reference => Isa::Baseline,
+    }
+}
+
 /// Copies a plane row's first and last values into its padding.
 fn replicate_edges(row: &mut [f32], pad: usize, w: usize) {
     let (first, last) = (row[pad], row[pad + w - 1]);
@@ -255,16 +422,20 @@ fn replicate_edges(row: &mut [f32], pad: usize, w: usize) {
 }
 
 /// Means, variances and demodulation of every row of the view, one task per row; counts
-/// replaced values of rows `counted`.
+/// replaced values of rows `counted`. `per_pixel`: gather each pixel's samples (the plain
+/// form, which stacks with crops always take) even where rows of frames could be read.
+#[allow(clippy::too_many_arguments)]
 fn prepare(
     stack: &StackView,
     p: &AdaptiveParams,
     z_max: f32,
     depth_scale: f32,
     counted: &Range<usize>,
+    per_pixel: bool,
     exec: &Exec,
 ) -> Result<(Prepared, usize, usize)> {
     use std::sync::atomic::{AtomicUsize, Ordering};
+    let isa = isa_of(exec);
     let (w, rows) = (stack.width, stack.height);
     let pad = p.search_radius + p.patch_radius;
     let stride = w + 2 * pad;
@@ -273,7 +444,11 @@ fn prepare(
     let (bad, bad_aux) = (AtomicUsize::new(0), AtomicUsize::new(0));
     exec.for_each_row(&mut pr.data, NPL * stride, |i, planes| {
         let y = stack.first_row + i;
-        let (b, a) = prepare_row(stack, p, z_max, depth_scale, y, stride, pad, planes);
+        let (b, a) = if stack.crops.is_some() || per_pixel {
+            prepare_row(stack, p, z_max, depth_scale, y, stride, pad, planes)
+        } else {
+            prepare_row_by_frames_isa(isa, stack, p, z_max, depth_scale, y, stride, pad, planes)
+        };
         if counted.contains(&y) {
             bad.fetch_add(b, Ordering::Relaxed);
             bad_aux.fetch_add(a, Ordering::Relaxed);
@@ -706,7 +881,7 @@ pub fn adaptive_prepare(
     p.validate()?;
     check_strip(stack, &out, p.halo(), depth_scale, "mode adaptive on")?;
     let h = stack.image_height;
-    let (pr, nonfinite, nonfinite_aux) = prepare(stack, p, z_max, depth_scale, &out, exec)?;
+    let (pr, nonfinite, nonfinite_aux) = prepare(stack, p, z_max, depth_scale, &out, false, exec)?;
     let region = out.start.saturating_sub(p.select_radius)..(out.end + p.select_radius).min(h);
     Ok(AdaptivePlanes { pr, out, region, image_height: h, frames: stack.frames, nonfinite, nonfinite_aux })
 }
@@ -720,10 +895,7 @@ pub fn adaptive_sums(planes: &AdaptivePlanes, p: &AdaptiveParams, exec: &Exec) -
     if region.is_empty() {
         return Ok(sums);
     }
-    let isa = match exec.kernel_path() {
-        crate::util::simd::KernelPath::Fast(isa) => isa,
-        crate::util::simd::KernelPath::Reference => Isa::Baseline,
-    };
+    let isa = isa_of(exec);
     let bands: Vec<Range<usize>> =
         region.clone().step_by(ADAPTIVE_BAND).map(|y| y..(y + ADAPTIVE_BAND).min(region.end)).collect();
     let tasks: Vec<&mut [f32]> = sums.chunks_mut(ADAPTIVE_BAND * SUMS * w).collect();
@@ -897,4 +1069,49 @@ fn select(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tests::{synthetic, Rng};
+
+    /// Reading rows of frames gives the planes and counts of gathering each pixel's samples,
+    /// bit for bit: random values over a wide range, signed zeros, every kind of bad value,
+    /// one frame and many, single columns, strips.
+    #[test]
+    fn rows_of_frames_give_the_per_pixel_planes() {
+        for (k, h, w, seed) in [(1, 5, 7, 1), (2, 9, 1, 2), (3, 11, 13, 3), (16, 6, 9, 4), (5, 4, 33, 5)] {
+            let mut s = synthetic(k, h, w, seed);
+            let mut rng = Rng(seed + 100);
+            for buf in [&mut s.color, &mut s.albedo, &mut s.normal, &mut s.depth] {
+                for v in buf.iter_mut() {
+                    *v = match (rng.next() * 40.0) as u32 {
+                        0 => f32::NAN,
+                        1 => f32::INFINITY,
+                        2 => -f32::INFINITY,
+                        3 => -0.0,
+                        4 => 3.0e38,
+                        5 => -1.0e5 * rng.next(),
+                        _ => (rng.next() - 0.2) * 10f32.powi((rng.next() * 8.0) as i32 - 4),
+                    };
+                }
+            }
+            let p = AdaptiveParams { search_radius: 2, select_radius: 1, ..Default::default() };
+            let scale = crate::depth_scale(&s.depth);
+            for rows in [0..h, 1..h.min(4)] {
+                let part = s.rows(rows.clone());
+                let strip = part.view().strip_of(rows.start, h).unwrap();
+                for threads in [1, 2] {
+                    let exec = Exec::with_threads(threads);
+                    let (a, bad_a, aux_a) = prepare(&strip, &p, 0.1, scale, &rows, true, &exec).unwrap();
+                    let (b, bad_b, aux_b) = prepare(&strip, &p, 0.1, scale, &rows, false, &exec).unwrap();
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&a.data), bits(&b.data), "K={k} {w}x{h} rows {rows:?}");
+                    assert_eq!((bad_a, aux_a), (bad_b, aux_b));
+                    assert!(bad_a > 0 && aux_a > 0);
+                }
+            }
+        }
+    }
 }
