@@ -64,9 +64,7 @@ pub mod paper {
         depth_scale: f32,
         out: std::ops::Range<usize>,
     ) -> Result<Planes> {
-        params.validate()?;
-        check_strip(stack, &out, params.radius, depth_scale, "the paper's filter on")?;
-        let input = input_rows(&out, params.radius, stack.image_height);
+        let input = input(stack, params, depth_scale, &out)?;
         let mut pl = Planes::default();
         match mode {
             Mode::NoShift => crate::kernels::features::fill_average_isa(
@@ -81,6 +79,20 @@ pub mod paper {
             _ => crate::kernels::features::fill_frames(&mut pl, stack, params, depth_scale, input, out),
         }
         Ok(pl)
+    }
+
+    /// The strip's rows that filtering rows `out` reads (`out` and the window's halo), once
+    /// the parameters and the strip are checked: what a kernel on another device that
+    /// prepares the features itself (from the frames as [`planes`] does) needs.
+    pub fn input(
+        stack: &StackView,
+        params: &FilterParams,
+        depth_scale: f32,
+        out: &std::ops::Range<usize>,
+    ) -> Result<std::ops::Range<usize>> {
+        params.validate()?;
+        check_strip(stack, out, params.radius, depth_scale, "the paper's filter on")?;
+        Ok(input_rows(out, params.radius, stack.image_height))
     }
 
     /// The spatial exponents `[k][dy + r][dx + r][j]` of frames with shared offsets (mode

@@ -88,18 +88,7 @@ const CHOICE_LAYOUT: [(&str, usize); 6] = {
         ("CANDIDATES", a::CANDIDATES),
     ]
 };
-const PAPER_LAYOUT: [(&str, usize); 7] = {
-    use shiftstack_core::paper as p;
-    [
-        ("GR", p::GR),
-        ("AR", p::AR),
-        ("NX", p::NX),
-        ("Z", p::Z),
-        ("CR", p::CR),
-        ("PEN", p::PEN),
-        ("TILED_RADIUS", crate::paper::TILED_RADIUS),
-    ]
-};
+const PAPER_LAYOUT: [(&str, usize); 1] = [("TILED_RADIUS", crate::paper::TILED_RADIUS)];
 
 /// `source` with a WGSL constant for each (name, value) before it.
 fn with_layout(layout: &[(&str, usize)], source: &str) -> String {
@@ -122,6 +111,8 @@ pub struct Gpu {
     pub(crate) paper_tiled: wgpu::ComputePipeline,
     /// The paper's modes' means over the filtered frames, on the card.
     pub(crate) paper_mean: wgpu::ComputePipeline,
+    /// Mode shift's features from the strip's rows of every frame.
+    pub(crate) paper_prepare: wgpu::ComputePipeline,
     info: GpuInfo,
     /// Rows per band where set (tests), else from the band's bytes.
     pub(crate) band_rows: Option<usize>,
@@ -195,13 +186,18 @@ impl Gpu {
             "adaptive_choose",
             &with_layout(&CHOICE_LAYOUT, include_str!("shaders/adaptive_choose.wgsl")),
         );
-        let paper_module = module("paper", &with_layout(&PAPER_LAYOUT, include_str!("shaders/paper.wgsl")));
+        // A float constant the layout's integers cannot carry (`{:e}` gives a literal that
+        // round-trips).
+        let color_max = format!("const COLOR_MAX: f32 = {:e};\n", shiftstack_core::COLOR_MAX);
+        let paper_module =
+            module("paper", &(color_max + &with_layout(&PAPER_LAYOUT, include_str!("shaders/paper.wgsl"))));
         let sums = pipeline(&sums_module, "main");
         let scores = pipeline(&choose_module, "scores_main");
         let pick = pipeline(&choose_module, "pick_main");
         let paper = pipeline(&paper_module, "main");
         let paper_tiled = pipeline(&paper_module, "tiled_main");
         let paper_mean = pipeline(&paper_module, "mean_main");
+        let paper_prepare = pipeline(&paper_module, "prepare_main");
         if let Some(e) = pollster::block_on(device.pop_error_scope()) {
             return Err(GpuError::Device(format!("{}: the kernels do not compile: {e}", info.name)));
         }
@@ -224,6 +220,7 @@ impl Gpu {
             paper,
             paper_tiled,
             paper_mean,
+            paper_prepare,
             info,
             band_rows: None,
             timestamps,

@@ -6,6 +6,10 @@
 //! Mode adaptive: the core prepares the planes; the card computes the window sums, which
 //! is where the time goes (225 offsets, three candidates, a 3x3 patch per offset), and the
 //! per-pixel choice from them, so that only the result comes back.
+//!
+//! Modes shift and noshift: the card filters every frame and averages them; in mode shift
+//! it also prepares the features from the frames' own rows, so that the host only copies
+//! the stack (mode noshift's average and penalty are the core's).
 
 mod bands;
 mod device;

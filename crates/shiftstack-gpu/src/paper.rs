@@ -1,11 +1,12 @@
-//! The paper's modes (shift and noshift) on the GPU: the core prepares the strip's
-//! features, the card filters every frame, the CPU averages them (docs/method.md section 3).
+//! The paper's modes (shift and noshift) on the GPU: the card prepares mode shift's
+//! features from the frames (the core mode noshift's average), filters every frame and
+//! averages them (docs/method.md section 3).
 
 use std::ops::Range;
 
 use shiftstack_core::offsets::sobol_point_bits;
 use shiftstack_core::paper::{self, Planes, EXPONENT_MAX, PLANES};
-use shiftstack_core::{FilterParams, Mode, Offsets, Operator, StackView, WEIGHT_MIN};
+use shiftstack_core::{ColorSpace, FilterParams, Mode, Offsets, Operator, StackView, WEIGHT_MIN};
 
 use crate::run::{InFlight, Job, Pass};
 use crate::{Gpu, GpuError, Result, Steps};
@@ -21,7 +22,7 @@ struct Params {
     out_start: u32,
     out_rows: u32,
     radius: u32,
-    plane_len: u32,
+    stride: u32,
     penalty: u32,
     inv_2ktex2: f32,
     inv_2kcol2: f32,
@@ -34,6 +35,17 @@ struct Params {
     inv_2sigma2: f32,
     curve: u32,
     exposure: f32,
+    // where the planes are stored (Planes::slot): guide, albedo, normal, depth, colour and
+    // penalty (0 where there is none: never read)
+    slot_guide: u32,
+    slot_albedo: u32,
+    slot_normal: u32,
+    slot_depth: u32,
+    slot_color: u32,
+    slot_penalty: u32,
+    depth_scale: f32,
+    guide_own: u32,
+    counts_at: u32,
     pad0: u32,
     pad1: u32,
 }
@@ -65,47 +77,129 @@ pub struct PaperOut {
 /// 16 KB every device offers); larger ones one invocation per pixel (`main`).
 pub(crate) const TILED_RADIUS: usize = 3;
 
+/// The output's last words: the counts of replaced colour samples and of non-finite
+/// albedo and normal values where the card prepared the features.
+const COUNT_WORDS: usize = 2;
+
+/// Floats a sample of the stack's colour, albedo, normal and depth.
+const RAW_FLOATS: usize = 10;
+
+/// Where a band's features come from.
+enum Features<'a> {
+    /// Prepared by the core (mode noshift: the frames' average and its penalty).
+    Cpu(Planes),
+    /// Prepared on the card from the strip's rows `input` of every frame (mode shift):
+    /// only the stack's own values are uploaded, and the CPU does no work on them.
+    Card { stack: &'a StackView<'a>, input: Range<usize> },
+}
+
+/// How a band's planes lie on the card: rows `first_row..first_row + rows` of `frames`
+/// samples a pixel, plane p at slot[p] x stride.
+struct Layout {
+    first_row: usize,
+    rows: usize,
+    frames: usize,
+    stride: usize,
+    /// guide, albedo, normal, depth, colour, penalty
+    slots: [u32; 6],
+    penalty: bool,
+    /// Planes stored (the card's preparation: 10, or 13 with a guide of its own).
+    planes: usize,
+    guide_own: bool,
+}
+
+impl Layout {
+    fn of_planes(p: &Planes) -> Self {
+        let slot = |i: usize| p.slot(i).unwrap_or(0) as u32;
+        Self {
+            first_row: p.first_row,
+            rows: p.rows,
+            frames: p.frames,
+            stride: p.stride(),
+            slots: [
+                slot(paper::GR),
+                slot(paper::AR),
+                slot(paper::NX),
+                slot(paper::Z),
+                slot(paper::CR),
+                slot(paper::PEN),
+            ],
+            penalty: p.has_penalty(),
+            planes: p.storage().len() / p.stride().max(1),
+            guide_own: false,
+        }
+    }
+
+    /// The card's preparation: albedo, normal, depth, colour, then the guide where it is
+    /// not the colour.
+    fn on_card(input: &Range<usize>, frames: usize, width: usize, guide_own: bool) -> Self {
+        Self {
+            first_row: input.start,
+            rows: input.len(),
+            frames,
+            stride: input.len() * width * frames,
+            slots: [if guide_own { 10 } else { 7 }, 0, 3, 6, 7, 0],
+            penalty: false,
+            planes: if guide_own { 13 } else { 10 },
+            guide_own,
+        }
+    }
+}
+
+/// Frame j's rows `input` of a strip's buffer of `ch` values a pixel, for every frame.
+fn rows_of_frames<'a>(stack: &StackView, buf: &'a [f32], ch: usize, input: &Range<usize>) -> Vec<&'a [u8]> {
+    (0..stack.frames)
+        .map(|j| {
+            let at = stack.pixel(j, 0, input.start) * ch;
+            bytemuck::cast_slice(&buf[at..at + input.len() * stack.width * ch])
+        })
+        .collect()
+}
+
 impl Gpu {
-    /// Submits the filtered frames F_k of `planes`: with `keep`, the frames come back
-    /// (frames x rows of `out` x W x 3); else they stay on the card and their means come
-    /// back (rows x W x (HDR RGB, LDR RGB)).
+    /// Submits the filtered frames F_k of a band's features (prepared on the card first
+    /// where they come from the frames): with `keep`, the frames come back (frames x rows
+    /// of `out` x W x 3); else they stay on the card and their means come back (rows x W
+    /// x (HDR RGB, LDR RGB)); then [`COUNT_WORDS`].
     #[allow(clippy::too_many_arguments)]
     fn submit_paper(
         &self,
-        planes: &Planes,
+        features: &Features,
         spatial: &Spatial,
         params: &FilterParams,
+        depth_scale: f32,
         height: usize,
         out: &Range<usize>,
         keep: bool,
         timed: bool,
     ) -> Result<InFlight> {
-        let (w, k) = (planes.width, planes.frames);
-        let plane_len = planes.rows * w * k;
-        let mut data = Vec::with_capacity(PLANES * plane_len);
-        for p in 0..PLANES {
-            if p == paper::PEN && !planes.has_penalty() {
-                data.extend(std::iter::repeat_n(0.0, plane_len));
-            } else {
-                data.extend_from_slice(&planes.plane(p)[..plane_len]);
+        let guide_own = params.color_space != ColorSpace::Hdr;
+        let (layout, w) = match features {
+            Features::Cpu(p) => (Layout::of_planes(p), p.width),
+            Features::Card { stack, input } => {
+                (Layout::on_card(input, stack.frames, stack.width, guide_own), stack.width)
             }
-        }
+        };
+        let k = layout.frames;
         let (table, bits, seed): (&[f32], &[u32], _) = match spatial {
             Spatial::Table(t) => (t, &[0, 0], None),
             Spatial::Sobol { seed, bits } => (&[0.0], bits, Some(*seed)),
         };
+        let frames_len = k * out.len() * w * 3;
+        let out_len = if keep { frames_len } else { out.len() * w * 6 } + COUNT_WORDS;
         let sigma = params.sigma();
+        let [slot_guide, slot_albedo, slot_normal, slot_depth, slot_color, slot_penalty] = layout.slots;
         let prm = Params {
             width: w as u32,
             image_height: height as u32,
-            first_row: planes.first_row as u32,
-            rows: planes.rows as u32,
+            first_row: layout.first_row as u32,
+            rows: layout.rows as u32,
             frames: k as u32,
             out_start: out.start as u32,
             out_rows: out.len() as u32,
             radius: params.radius as u32,
-            plane_len: plane_len as u32,
-            penalty: u32::from(planes.has_penalty()),
+            stride: layout.stride as u32,
+            penalty: u32::from(layout.penalty),
             inv_2ktex2: 1.0 / (2.0 * params.k_tex * params.k_tex),
             inv_2kcol2: 1.0 / (2.0 * params.k_col * params.k_col),
             z_max: params.z_max,
@@ -121,42 +215,86 @@ impl Gpu {
                 Operator::Aces => 2,
             },
             exposure: params.tonemap.exposure,
+            slot_guide,
+            slot_albedo,
+            slot_normal,
+            slot_depth,
+            slot_color,
+            slot_penalty,
+            depth_scale: match features {
+                Features::Card { .. } => depth_scale,
+                Features::Cpu(_) => 1.0,
+            },
+            guide_own: u32::from(layout.guide_own),
+            counts_at: (out_len - COUNT_WORDS) as u32,
             pad0: 0,
             pad1: 0,
         };
-        let inputs = [
-            ("the prepared features", bytemuck::cast_slice(&data)),
-            ("the spatial table", bytemuck::cast_slice(table)),
-            ("the Sobol points", bytemuck::cast_slice(bits)),
-        ];
-        let frames_len = k * out.len() * w * 3;
+        // Buffers by index: the features (or the frames' rows) 0, the spatial table 1, the
+        // Sobol points 2, then the scratch buffers, the output and the uniform.
+        let raw: Vec<&[u8]> = match features {
+            Features::Cpu(p) => vec![bytemuck::cast_slice(p.storage())],
+            Features::Card { stack, input } => {
+                [(stack.color, 3), (stack.albedo, 3), (stack.normal, 3), (stack.depth, 1)]
+                    .into_iter()
+                    .flat_map(|(buf, ch)| rows_of_frames(stack, buf, ch, input))
+                    .collect()
+            }
+        };
+        let what = match features {
+            Features::Cpu(_) => "the prepared features",
+            Features::Card { .. } => "the strip's rows of the frames",
+        };
+        let table_in = [bytemuck::cast_slice(table)];
+        let bits_in = [bytemuck::cast_slice(bits)];
+        let inputs =
+            [(what, &raw[..]), ("the spatial table", &table_in[..]), ("the Sobol points", &bits_in[..])];
+        let mut scratch = Vec::new();
+        let card = matches!(features, Features::Card { .. });
+        if card {
+            scratch.push(("the features", (layout.stride * layout.planes * 4) as u64));
+        }
+        if !keep {
+            scratch.push(("the filtered frames", (frames_len * 4) as u64));
+        }
+        let planes_at = if card { inputs.len() } else { 0 };
+        let output = inputs.len() + scratch.len();
+        let frames_at = if keep { output } else { output - 1 };
+        let uniform = output + 1;
         let uniforms = [bytemuck::bytes_of(&prm)];
+        let job = Job { inputs: &inputs, scratch: &scratch, uniforms: &uniforms, out_len };
         let (filter, groups) = if params.radius <= TILED_RADIUS {
             (&self.paper_tiled, [(w as u32).div_ceil(8), (out.len() as u32).div_ceil(8), k as u32])
         } else {
             (&self.paper, [(w as u32).div_ceil(64), out.len() as u32, k as u32])
         };
-        if keep {
-            let job = Job { inputs: &inputs, scratch: &[], uniforms: &uniforms, out_len: frames_len };
-            let pass = Pass { pipeline: filter, bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 4)], groups };
-            return self.submit_passes(&job, &[pass], timed);
+        let prepare_bindings = [(6, 0), (7, planes_at), (8, output), (4, uniform)];
+        let filter_bindings = [(0, planes_at), (1, 1), (2, 2), (3, frames_at), (4, uniform)];
+        let mean_bindings = [(3, frames_at), (4, uniform), (5, output)];
+        let mut passes = Vec::with_capacity(3);
+        if card {
+            passes.push(Pass {
+                pipeline: &self.paper_prepare,
+                bindings: &prepare_bindings,
+                groups: [(w as u32).div_ceil(64), layout.rows as u32, k as u32],
+            });
         }
-        // Buffers by index: the inputs 0..2, the frames 3, the means 4 (the output), the uniform 5.
-        let scratch = [("the filtered frames", (frames_len * 4) as u64)];
-        let job = Job { inputs: &inputs, scratch: &scratch, uniforms: &uniforms, out_len: out.len() * w * 6 };
-        let filter = Pass { pipeline: filter, bindings: &[(0, 0), (1, 1), (2, 2), (3, 3), (4, 5)], groups };
-        let mean = Pass {
-            pipeline: &self.paper_mean,
-            bindings: &[(3, 3), (4, 5), (5, 4)],
-            groups: [(w as u32).div_ceil(64), out.len() as u32, 1],
-        };
-        self.submit_passes(&job, &[filter, mean], timed)
+        passes.push(Pass { pipeline: filter, bindings: &filter_bindings, groups });
+        if !keep {
+            passes.push(Pass {
+                pipeline: &self.paper_mean,
+                bindings: &mean_bindings,
+                groups: [(w as u32).div_ceil(64), out.len() as u32, 1],
+            });
+        }
+        self.submit_passes(&job, &passes, timed)
     }
 }
 
 /// Image rows `out` of a strip in mode shift or noshift, the filter on `gpu`: as
 /// `shiftstack_core::denoise_rows` to float rounding, per-pixel (Sobol) offsets included;
-/// in bands (the CPU prepares the next band while the card filters one).
+/// in bands (mode shift: the card prepares each band's features from the frames' rows;
+/// mode noshift: the CPU prepares the next band's average while the card filters one).
 pub fn denoise_paper_rows(
     gpu: &Gpu,
     stack: &StackView,
@@ -174,24 +312,49 @@ pub fn denoise_paper_rows(
             Spatial::Sobol { seed, bits: points.iter().flat_map(|&i| sobol_point_bits(i)).collect() }
         }
     };
-    let k = if mode == Mode::NoShift { 1 } else { stack.frames };
-    let keep = keep_frames && mode == Mode::Shift;
-    // a row's features of every frame and its filtered frames
-    let row_bytes = 4 * k * stack.width * (PLANES + 3);
+    let on_card = mode == Mode::Shift;
+    let k = if on_card { stack.frames } else { 1 };
+    let keep = keep_frames && on_card;
+    // a row's input and features of every frame, and its filtered frames
+    let sample_floats = if on_card { RAW_FLOATS + 13 } else { PLANES } + 3;
+    let row_bytes = 4 * k * stack.width * sample_floats;
     let bands = gpu.bands(&out, row_bytes);
     let (parts, steps) = gpu.guarded(|| {
         gpu.pipelined(
             &bands,
-            |band| Ok((paper::planes(stack, mode, params, depth_scale, band.clone())?, band)),
-            |(planes, band), timed| {
-                gpu.submit_paper(planes, &spatial, params, stack.image_height, band, keep, timed).map(Some)
-            },
-            |(planes, band), out| {
-                let out = out.ok_or_else(|| GpuError::Device("no filtered frames came back".into()))?;
-                Ok(if keep {
-                    average(&planes, band.len() * stack.width * 3, out, params)
+            |band| {
+                let features = if on_card {
+                    Features::Card { stack, input: paper::input(stack, params, depth_scale, &band)? }
                 } else {
-                    unpack(&planes, &out)
+                    Features::Cpu(paper::planes(stack, mode, params, depth_scale, band.clone())?)
+                };
+                Ok((features, band))
+            },
+            |(features, band), timed| {
+                gpu.submit_paper(
+                    features,
+                    &spatial,
+                    params,
+                    depth_scale,
+                    stack.image_height,
+                    band,
+                    keep,
+                    timed,
+                )
+                .map(Some)
+            },
+            |(features, band), out| {
+                let mut out = out.ok_or_else(|| GpuError::Device("no filtered frames came back".into()))?;
+                let words: Vec<u32> =
+                    out.split_off(out.len() - COUNT_WORDS).iter().map(|v| v.to_bits()).collect();
+                let counts = match &features {
+                    Features::Cpu(p) => (p.nonfinite, p.nonfinite_aux),
+                    Features::Card { .. } => (words[0] as usize, words[1] as usize),
+                };
+                Ok(if keep {
+                    average(k, band.len() * stack.width * 3, out, params, counts)
+                } else {
+                    unpack(&out, counts)
                 })
             },
         )
@@ -218,14 +381,15 @@ pub fn denoise_paper_rows(
     Ok(all)
 }
 
-/// A band's means as the card made them (6 floats per pixel: HDR, then LDR).
-fn unpack(planes: &Planes, means: &[f32]) -> Band {
+/// A band's means as the card made them (6 floats per pixel: HDR, then LDR), with its
+/// sanitising counts.
+fn unpack(means: &[f32], (nonfinite, nonfinite_aux): (usize, usize)) -> Band {
     Band {
         frames: Vec::new(),
         hdr: means.chunks_exact(6).flat_map(|m| [m[0], m[1], m[2]]).collect(),
         ldr: means.chunks_exact(6).flat_map(|m| [m[3], m[4], m[5]]).collect(),
-        nonfinite: planes.nonfinite,
-        nonfinite_aux: planes.nonfinite_aux,
+        nonfinite,
+        nonfinite_aux,
     }
 }
 
@@ -239,10 +403,15 @@ struct Band {
     nonfinite_aux: usize,
 }
 
-/// The means over the K filtered frames (`n` values each) of a band, in HDR and
-/// tone-mapped, in float64.
-fn average(planes: &Planes, n: usize, frames: Vec<f32>, params: &FilterParams) -> Band {
-    let k = planes.frames;
+/// The means over the `k` filtered frames (`n` values each) of a band, in HDR and
+/// tone-mapped, in float64, with its sanitising counts.
+fn average(
+    k: usize,
+    n: usize,
+    frames: Vec<f32>,
+    params: &FilterParams,
+    (nonfinite, nonfinite_aux): (usize, usize),
+) -> Band {
     let mut hdr = vec![0.0_f64; n];
     let mut ldr = vec![0.0_f64; n];
     let mut mapped = vec![0.0_f32; n];
@@ -258,7 +427,7 @@ fn average(planes: &Planes, n: usize, frames: Vec<f32>, params: &FilterParams) -
         hdr: hdr.into_iter().map(|v| (v * inv) as f32).collect(),
         ldr: ldr.into_iter().map(|v| (v * inv) as f32).collect(),
         frames,
-        nonfinite: planes.nonfinite,
-        nonfinite_aux: planes.nonfinite_aux,
+        nonfinite,
+        nonfinite_aux,
     }
 }

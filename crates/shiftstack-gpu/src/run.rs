@@ -77,6 +77,42 @@ impl ReadBack {
     }
 }
 
+/// Copies `parts` back to back into `dst` (their total length), in pieces of at least
+/// 8 MiB over the CPU's threads: a single thread's copying is most of the host's part of
+/// an upload.
+fn copy_parts(dst: &mut [u8], parts: &[&[u8]]) {
+    const PIECE: usize = 8 << 20;
+    let total: usize = parts.iter().map(|p| p.len()).sum();
+    debug_assert_eq!(dst.len(), total);
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(total.div_ceil(PIECE));
+    let piece = total.div_ceil(threads.max(1)).max(PIECE);
+    let mut pieces: Vec<(&mut [u8], &[u8])> = Vec::new();
+    let mut rest = dst;
+    for part in parts {
+        for src in part.chunks(piece) {
+            let (d, r) = std::mem::take(&mut rest).split_at_mut(src.len());
+            pieces.push((d, src));
+            rest = r;
+        }
+    }
+    if threads <= 1 {
+        pieces.into_iter().for_each(|(d, s)| d.copy_from_slice(s));
+        return;
+    }
+    let queue = std::sync::Mutex::new(pieces);
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| loop {
+                let next = queue.lock().unwrap_or_else(|e| e.into_inner()).pop();
+                match next {
+                    Some((d, s)) => d.copy_from_slice(s),
+                    None => break,
+                }
+            });
+        }
+    });
+}
+
 /// The timestamps of a run's passes on their way back.
 struct Stamps {
     readback: ReadBack,
@@ -94,11 +130,12 @@ pub struct Steps {
     pub bands: usize,
 }
 
-/// The buffers of a run: read-only `inputs` (uploaded), `scratch` buffers of the given
-/// sizes in bytes (written and read on the card only), the output of `out_len` floats,
-/// then `uniforms`; a [`Pass`] names them by index in that order.
+/// The buffers of a run: read-only `inputs` (uploaded, each from its parts back to back),
+/// `scratch` buffers of the given sizes in bytes (written and read on the card only), the
+/// output of `out_len` floats, then `uniforms`; a [`Pass`] names them by index in that
+/// order.
 pub(crate) struct Job<'a> {
-    pub inputs: &'a [(&'static str, &'a [u8])],
+    pub inputs: &'a [(&'static str, &'a [&'a [u8]])],
     pub scratch: &'a [(&'static str, u64)],
     pub uniforms: &'a [&'a [u8]],
     pub out_len: usize,
@@ -137,7 +174,7 @@ impl Gpu {
     pub(crate) fn run_kernel(
         &self,
         pipeline: &wgpu::ComputePipeline,
-        inputs: &[(&'static str, &[u8])],
+        inputs: &[(&'static str, &[&[u8]])],
         uniform: &[u8],
         out_len: usize,
         groups: [u32; 3],
@@ -160,8 +197,9 @@ impl Gpu {
     pub(crate) fn submit_passes(&self, job: &Job, passes: &[Pass], timed: bool) -> Result<InFlight> {
         let mut timing = Timing::default();
         let out_bytes = (job.out_len * 4) as u64;
-        for (what, data) in job.inputs {
-            self.check_size(what, data.len() as u64)?;
+        let input_bytes = |parts: &[&[u8]]| parts.iter().map(|p| p.len() as u64).sum::<u64>();
+        for (what, parts) in job.inputs {
+            self.check_size(what, input_bytes(parts))?;
         }
         for (what, bytes) in job.scratch {
             self.check_size(what, *bytes)?;
@@ -177,15 +215,18 @@ impl Gpu {
             })
         };
         let t = Instant::now();
-        let mut buffers: Vec<wgpu::Buffer> = job
-            .inputs
-            .iter()
-            .map(|(what, data)| {
-                let b = storage(what, data.len() as u64, wgpu::BufferUsages::COPY_DST);
-                self.queue.write_buffer(&b, 0, data);
-                b
-            })
-            .collect();
+        let mut buffers = Vec::with_capacity(job.inputs.len() + job.scratch.len() + 1 + job.uniforms.len());
+        for (what, parts) in job.inputs {
+            let bytes = input_bytes(parts);
+            let b = storage(what, bytes, wgpu::BufferUsages::COPY_DST);
+            if let Some(size) = wgpu::BufferSize::new(bytes) {
+                let mut staging = self.queue.write_buffer_with(&b, 0, size).ok_or_else(|| {
+                    GpuError::Device(format!("no staging memory for {what} ({bytes} bytes)"))
+                })?;
+                copy_parts(&mut staging, parts);
+            }
+            buffers.push(b);
+        }
         if timed {
             self.queue.submit([]);
             self.wait()?;

@@ -128,7 +128,7 @@ impl Gpu {
         self.guarded(|| {
             self.run_kernel(
                 &self.sums,
-                &[("the prepared planes", bytemuck::cast_slice(planes.data()))],
+                &[("the prepared planes", &[bytemuck::cast_slice(planes.data())])],
                 bytemuck::bytes_of(&sums_params(planes, p)),
                 n,
                 sums_groups(w, region.len()),
@@ -168,15 +168,16 @@ impl Gpu {
         let sums_bytes = (region.len() * SUM_PLANES * w * 4) as u64;
         let scores_bytes = (region.len() * CANDIDATES * w * 4) as u64;
         let (sp, cp) = (sums_params(planes, p), choice_params(planes, p));
-        let planes_in: &[u8] = bytemuck::cast_slice(planes.data());
+        let planes_in: &[&[u8]] = &[bytemuck::cast_slice(planes.data())];
         let groups = |rows: usize| [(w as u32).div_ceil(WORKGROUP), rows as u32, 1];
         let out_len = out.len() * w * 4;
         // Buffers by index: planes 0, sums 1 (uploaded where given), scores 2, the output 3,
         // the choice's uniform 4 and the sums' 5.
         let mut inputs = vec![("the prepared planes", planes_in)];
         let mut scratch = Vec::new();
+        let given: [&[u8]; 1] = [given_sums.map_or(&[][..], bytemuck::cast_slice)];
         match given_sums {
-            Some(s) => inputs.push(("the window sums", bytemuck::cast_slice(s))),
+            Some(_) => inputs.push(("the window sums", &given)),
             None => scratch.push(("the window sums", sums_bytes)),
         }
         scratch.push(("the candidates' scores", scores_bytes));

@@ -9,7 +9,7 @@
 //! `make test` sets it once it has installed lavapipe), where they fail.
 
 use shiftstack_core::adaptive;
-use shiftstack_core::{denoise, Exec, FilterParams, Mode, Operator, StackView, Tonemap};
+use shiftstack_core::{denoise, ColorSpace, Exec, FilterParams, Mode, Operator, StackView, Tonemap};
 use shiftstack_gpu::{denoise_adaptive, Gpu};
 
 struct Owned {
@@ -76,7 +76,10 @@ fn stack(k: usize, h: usize, w: usize, seed: u64) -> Owned {
         depth[w - 1] = f32::INFINITY; // a miss
         depth[w + w - 1] = 0.0;
         color[3 * (w + 1)] = f32::NAN; // a non-finite sample
+        color[3 * (2 * w + 2) + 1] = 3e19; // finite, but past COLOR_MAX: not usable either
         albedo[3 * 2] = f32::INFINITY;
+        normal[3 * (w + 2)] = f32::NEG_INFINITY;
+        depth[2 * w] = f32::NAN; // a miss too
     }
     let offsets = (0..k).map(|i| [(i as f32 + 0.5) / k as f32 - 0.5, 0.25 - 0.5 * (i % 2) as f32]).collect();
     Owned { k, h, w, color, albedo, normal, depth, offsets }
@@ -217,19 +220,24 @@ fn a_strip_over_the_cards_limit_is_refused_with_its_size() {
 #[test]
 fn the_papers_modes_equal_the_cpu() {
     let Some(g) = gpu() else { return };
-    // (mode, K, r, per-pixel Sobol offsets); r <= 3 runs in 8 x 8 blocks
-    for (mode, k, r, sobol) in [
-        (Mode::Shift, 1, 2, false),
-        (Mode::Shift, 4, 3, false),
-        (Mode::Shift, 16, 1, false),
-        (Mode::NoShift, 4, 3, false),
-        (Mode::Shift, 1, 1, true),
-        (Mode::Shift, 4, 3, true),
-        (Mode::Shift, 16, 2, true),
+    // (mode, K, r, per-pixel Sobol offsets, the colour distance's space); r <= 3 runs in 8 x 8
+    // blocks; a tone-mapped guide has planes of its own, an HDR one shares the colour's
+    for (mode, k, r, sobol, space) in [
+        (Mode::Shift, 1, 2, false, ColorSpace::Hdr),
+        (Mode::Shift, 4, 3, false, ColorSpace::Hdr),
+        (Mode::Shift, 16, 1, false, ColorSpace::Hdr),
+        (Mode::NoShift, 4, 3, false, ColorSpace::Hdr),
+        (Mode::Shift, 1, 1, true, ColorSpace::Hdr),
+        (Mode::Shift, 4, 3, true, ColorSpace::Hdr),
+        (Mode::Shift, 16, 2, true, ColorSpace::Hdr),
         // radii past the 8 x 8 blocks' (3): one invocation per pixel
-        (Mode::Shift, 4, 5, false),
-        (Mode::Shift, 4, 4, true),
-        (Mode::NoShift, 4, 6, false),
+        (Mode::Shift, 4, 5, false, ColorSpace::Hdr),
+        (Mode::Shift, 4, 4, true, ColorSpace::Hdr),
+        (Mode::NoShift, 4, 6, false, ColorSpace::Hdr),
+        (Mode::Shift, 4, 3, false, ColorSpace::Tonemapped),
+        (Mode::Shift, 4, 2, true, ColorSpace::Tonemapped),
+        (Mode::NoShift, 4, 3, false, ColorSpace::Tonemapped),
+        (Mode::Shift, 4, 4, false, ColorSpace::Tonemapped),
     ] {
         for (h, w) in [(13, 9), (24, 17)] {
             let st = stack(k, h, w, (k + r + h) as u64);
@@ -239,7 +247,7 @@ fn the_papers_modes_equal_the_cpu() {
             // Each operator once, with an exposure, for the means made on the card.
             let operator = Operator::ALL[(k + r + h) % 3];
             let tonemap = Tonemap::new(operator, [1.0, 2.5, 0.4][(k + h) % 3]).unwrap();
-            let params = FilterParams { radius: r, tonemap, ..FilterParams::default() };
+            let params = FilterParams { radius: r, tonemap, color_space: space, ..FilterParams::default() };
             let cpu = denoise(&view, mode, &params, &Exec::SERIAL).unwrap();
             let scale = shiftstack_core::depth_scale(&st.depth);
             let out =
@@ -248,8 +256,9 @@ fn the_papers_modes_equal_the_cpu() {
             let means =
                 shiftstack_gpu::denoise_paper_rows(&g, &view, mode, &params, scale, 0..h, false).unwrap();
             assert!(means.frames.is_none());
-            let what =
-                format!("{mode:?} K = {k}, r = {r}, {w} x {h}, per-pixel offsets {sobol}, {tonemap:?}");
+            let what = format!(
+                "{mode:?} K = {k}, r = {r}, {w} x {h}, per-pixel offsets {sobol}, {tonemap:?}, {space:?}"
+            );
             for (name, a, b) in [
                 ("hdr", &cpu.hdr, &out.hdr),
                 ("ldr", &cpu.ldr, &out.ldr),

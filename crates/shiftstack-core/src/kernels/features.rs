@@ -76,6 +76,23 @@ impl Planes {
         &self.data[s * self.stride..(s + 1) * self.stride]
     }
 
+    /// Every stored plane, one after the other, each [`Planes::stride`] values long: what a
+    /// kernel on another device reads, plane p at [`Planes::slot`] x stride.
+    pub fn storage(&self) -> &[f32] {
+        &self.data
+    }
+
+    /// The distance between two stored planes (their samples, then some padding).
+    pub fn stride(&self) -> usize {
+        self.stride
+    }
+
+    /// Where logical plane `p` is stored (planes that would repeat others share a slot);
+    /// None for the penalty plane where there is none.
+    pub fn slot(&self, p: usize) -> Option<usize> {
+        (p != PEN || self.penalty).then_some(self.slot[p])
+    }
+
     #[inline(always)]
     fn plane_mut(&mut self, p: usize) -> &mut [f32] {
         let s = self.slot[p];

@@ -1,7 +1,8 @@
 // The paper's filter (docs/method.md section 2) in the plain reference kernel's form, one
 // invocation per pixel and filtered frame k: the weighted mean of the colour over the
 // (2r + 1)^2 window in every frame j. The planes are the CPU's
-// (`shiftstack_core::paper::planes`), logical plane p at p * plane_len, sample of frame j
+// (`shiftstack_core::paper::planes`) as it stores them: plane p at slot(p) * stride (the
+// slots in Params; the guide shares the colour's where it is the colour), sample of frame j
 // at pixel (x, y) at ((y - first_row) * width + x) * frames + j. With per-pixel offsets
 // (per_pixel = 1) each pair's spatial exponent comes from the two pixels' own scrambled
 // Sobol points, computed here exactly as the core's `offsets::sobol_offset` (integer
@@ -16,7 +17,7 @@ struct Params {
     out_start: u32,
     out_rows: u32,
     radius: u32,
-    plane_len: u32,
+    stride: u32,
     penalty: u32,
     inv_2ktex2: f32,
     inv_2kcol2: f32,
@@ -30,11 +31,20 @@ struct Params {
     // the tone-mapping curve (0 srgb, 1 reinhard, 2 aces) and exposure, for `mean_main`
     curve: u32,
     exposure: f32,
+    slot_guide: u32,
+    slot_albedo: u32,
+    slot_normal: u32,
+    slot_depth: u32,
+    slot_color: u32,
+    slot_penalty: u32,
+    // for `prepare_main`: the depth's scale, whether the guide has planes of its own (a
+    // tone-mapped guide; else it is the colour), and the output word where the counts go
+    depth_scale: f32,
+    guide_own: u32,
+    counts_at: u32,
     pad0: u32,
     pad1: u32,
 };
-
-// GR, AR, NX, Z, CR and PEN (the planes' order) are the core's, prepended by device.rs.
 
 @group(0) @binding(0) var<storage, read> planes: array<f32>;
 @group(0) @binding(1) var<storage, read> spatial: array<f32>;
@@ -45,6 +55,14 @@ struct Params {
 // Per output pixel, the mean over the frames of F_k (HDR, RGB) and of its tone-mapped
 // values (RGB), written by `mean_main`.
 @group(0) @binding(5) var<storage, read_write> means: array<f32>;
+// `prepare_main`'s input: the strip's rows of every frame as the stack holds them, colour
+// (K x rows x W x 3), albedo, normal (the same), then depth (K x rows x W).
+@group(0) @binding(6) var<storage, read> raw: array<f32>;
+// `prepare_main`'s output: the planes `main` and `tiled_main` read at binding 0.
+@group(0) @binding(7) var<storage, read_write> planes_out: array<f32>;
+// The output buffer's words at counts_at: the replaced colour samples and the non-finite
+// albedo and normal values of the output rows.
+@group(0) @binding(8) var<storage, read_write> counts: array<atomic<u32>>;
 
 // The finaliser of MurmurHash3 (the core's `mix32`); u32 products wrap in WGSL.
 fn mix32(h0: u32) -> u32 {
@@ -81,8 +99,8 @@ fn sobol_offset(j: u32, seeds: vec2<u32>) -> vec2<f32> {
     return vec2<f32>(centred(owen(points[2u * j], seeds.x)), centred(owen(points[2u * j + 1u], seeds.y)));
 }
 
-fn at(p: u32, i: u32) -> f32 {
-    return planes[p * prm.plane_len + i];
+fn at(slot: u32, i: u32) -> f32 {
+    return planes[slot * prm.stride + i];
 }
 
 fn rgb(p: u32, i: u32) -> vec3<f32> {
@@ -108,7 +126,11 @@ struct Sample {
 };
 
 fn sample_at(i: u32) -> Sample {
-    return Sample(rgb(AR, i), rgb(GR, i), rgb(NX, i), at(Z, i), at(PEN, i));
+    var pen = 0.0;
+    if (prm.penalty != 0u) {
+        pen = at(prm.slot_penalty, i);
+    }
+    return Sample(rgb(prm.slot_albedo, i), rgb(prm.slot_guide, i), rgb(prm.slot_normal, i), at(prm.slot_depth, i), pen);
 }
 
 // The weight of neighbour q for centre c (docs/method.md section 2), 0 where it is cut.
@@ -163,7 +185,7 @@ fn spatial_exponent(k: u32, j: u32, ix: u32, iy: u32, oj: vec2<f32>, ok: vec2<f3
 // Writes the filtered colour of frame k at output row `row`, column x: the weighted mean,
 // or the centre sample c's own colour where every weight was cut.
 fn store_frame(k: u32, row: u32, x: u32, c: u32, num: vec3<f32>, den: f32) {
-    var v = rgb(CR, c);
+    var v = rgb(prm.slot_color, c);
     if (den > 0.0) {
         v = num / den;
     }
@@ -205,7 +227,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
                 let w = weight(spatial_exponent(k, j, ix, iy, oj, ok), centre, sample_at(q));
                 if (w > 0.0) {
                     den += w;
-                    num += w * rgb(CR, q);
+                    num += w * rgb(prm.slot_color, q);
                 }
             }
         }
@@ -313,7 +335,7 @@ fn tiled_main(
             let ty = u32(clamp(by + i32(i / side), i32(prm.first_row), last_row));
             let q = index(tx, ty, j);
             let s = sample_at(q);
-            let col = rgb(CR, q);
+            let col = rgb(prm.slot_color, q);
             let o = own_offset(j, tx, ty);
             let vals = array<f32, TILE_VALUES>(
                 s.ar.x, s.ar.y, s.ar.z, s.gr.x, s.gr.y, s.gr.z, s.nx.x, s.nx.y, s.nx.z, s.z, s.pen,
@@ -348,4 +370,95 @@ fn tiled_main(
         return;
     }
     store_frame(k, id.y, x, c, num, den);
+}
+
+// Whether v is neither infinite nor NaN, by its bits (a shader compiler may assume that
+// comparisons never see a NaN).
+fn finite(v: f32) -> bool {
+    return (bitcast<u32>(v) & 0x7f800000u) != 0x7f800000u;
+}
+
+// The core's `usable`: a finite colour value within COLOR_MAX.
+fn usable(c: f32) -> bool {
+    return finite(c) && abs(c) <= COLOR_MAX;
+}
+
+// The core's `normalise_depth`: a miss (not finite and positive) at 1 + z_max.
+fn normalise_depth(d: f32) -> f32 {
+    if (finite(d) && d > 0.0) {
+        return d / prm.depth_scale;
+    }
+    return 1.0 + prm.z_max;
+}
+
+// A non-finite albedo or normal value as 0; `bad` counts it.
+fn clean(v: f32, bad: ptr<function, u32>) -> f32 {
+    if (finite(v)) {
+        return v;
+    }
+    *bad += 1u;
+    return 0.0;
+}
+
+var<workgroup> group_counts: array<atomic<u32>, 2>;
+
+// Mode shift's features on the card, as the core's `fill_frames` makes them (its `sample`
+// for each frame's pixel of the strip's rows): a colour with an unusable channel is 0,
+// non-finite albedo and normal values are 0, depth normalised, the guide the colour or
+// its tone-mapped value. One invocation per pixel (x, row) and frame (z); the counts of
+// the output rows are summed in the workgroup, then added to the output's.
+@compute @workgroup_size(64, 1, 1)
+fn prepare_main(@builtin(global_invocation_id) id: vec3<u32>, @builtin(local_invocation_index) li: u32) {
+    let x = id.x;
+    let row = id.y;
+    let j = id.z;
+    // Invocations past the row still reach the barriers.
+    let live = x < prm.width;
+    let y = prm.first_row + row;
+    let counted = live && y >= prm.out_start && y < prm.out_start + prm.out_rows;
+    if (live) {
+        let n = prm.frames * prm.rows * prm.width;
+        let p = (j * prm.rows + row) * prm.width + x;
+        var color = vec3<f32>(raw[3u * p], raw[3u * p + 1u], raw[3u * p + 2u]);
+        let ok = usable(color.x) && usable(color.y) && usable(color.z);
+        if (!ok) {
+            color = vec3<f32>(0.0, 0.0, 0.0);
+        }
+        var aux = 0u;
+        let a = 3u * (n + p);
+        let albedo = vec3<f32>(clean(raw[a], &aux), clean(raw[a + 1u], &aux), clean(raw[a + 2u], &aux));
+        let m = 3u * (2u * n + p);
+        let normal = vec3<f32>(clean(raw[m], &aux), clean(raw[m + 1u], &aux), clean(raw[m + 2u], &aux));
+        let depth = normalise_depth(raw[9u * n + p]);
+        let i = index(x, y, j);
+        let s = prm.stride;
+        for (var c = 0u; c < 3u; c++) {
+            planes_out[(prm.slot_albedo + c) * s + i] = albedo[c];
+            planes_out[(prm.slot_normal + c) * s + i] = normal[c];
+            planes_out[(prm.slot_color + c) * s + i] = color[c];
+            if (prm.guide_own != 0u) {
+                planes_out[(prm.slot_guide + c) * s + i] = tonemap(color[c]);
+            }
+        }
+        planes_out[prm.slot_depth * s + i] = depth;
+        if (counted) {
+            if (!ok) {
+                atomicAdd(&group_counts[0], 1u);
+            }
+            if (aux > 0u) {
+                atomicAdd(&group_counts[1], aux);
+            }
+        }
+    }
+    workgroupBarrier();
+    if (li == 0u) {
+        let bad = atomicLoad(&group_counts[0]);
+        let bad_aux = atomicLoad(&group_counts[1]);
+        if (bad > 0u) {
+            atomicAdd(&counts[prm.counts_at], bad);
+        }
+        if (bad_aux > 0u) {
+            atomicAdd(&counts[prm.counts_at + 1u], bad_aux);
+        }
+    }
 }
