@@ -46,8 +46,8 @@ struct Params {
     depth_scale: f32,
     guide_own: u32,
     counts_at: u32,
+    means_at: u32,
     pad0: u32,
-    pad1: u32,
 }
 
 /// How the shader finds the frames' offsets: a table of spatial exponents for shared
@@ -158,9 +158,9 @@ fn rows_of_frames<'a>(stack: &StackView, buf: &'a [f32], ch: usize, input: &Rang
 
 impl Gpu {
     /// Submits the filtered frames F_k of a band's features (prepared on the card first
-    /// where they come from the frames): with `keep`, the frames come back (frames x rows
-    /// of `out` x W x 3); else they stay on the card and their means come back (rows x W
-    /// x (HDR RGB, LDR RGB)); then [`COUNT_WORDS`].
+    /// where they come from the frames) and their means (rows of `out` x W x (HDR RGB,
+    /// LDR RGB)), after the frames (frames x rows x W x 3) where `keep` asks for those
+    /// too, else the frames stay on the card; then [`COUNT_WORDS`].
     #[allow(clippy::too_many_arguments)]
     fn submit_paper(
         &self,
@@ -186,7 +186,8 @@ impl Gpu {
             Spatial::Sobol { seed, bits } => (&[0.0], bits, Some(*seed)),
         };
         let frames_len = k * out.len() * w * 3;
-        let out_len = if keep { frames_len } else { out.len() * w * 6 } + COUNT_WORDS;
+        let means_at = if keep { frames_len } else { 0 };
+        let out_len = means_at + out.len() * w * 6 + COUNT_WORDS;
         let sigma = params.sigma();
         let [slot_guide, slot_albedo, slot_normal, slot_depth, slot_color, slot_penalty] = layout.slots;
         let prm = Params {
@@ -227,8 +228,8 @@ impl Gpu {
             },
             guide_own: u32::from(layout.guide_own),
             counts_at: (out_len - COUNT_WORDS) as u32,
+            means_at: means_at as u32,
             pad0: 0,
-            pad1: 0,
         };
         // Buffers by index: the features (or the frames' rows) 0, the spatial table 1, the
         // Sobol points 2, then the scratch buffers, the output and the uniform.
@@ -280,13 +281,11 @@ impl Gpu {
             });
         }
         passes.push(Pass { pipeline: filter, bindings: &filter_bindings, groups });
-        if !keep {
-            passes.push(Pass {
-                pipeline: &self.paper_mean,
-                bindings: &mean_bindings,
-                groups: [(w as u32).div_ceil(64), out.len() as u32, 1],
-            });
-        }
+        passes.push(Pass {
+            pipeline: &self.paper_mean,
+            bindings: &mean_bindings,
+            groups: [(w as u32).div_ceil(64), out.len() as u32, 1],
+        });
         self.submit_passes(&job, &passes, timed)
     }
 }
@@ -351,11 +350,9 @@ pub fn denoise_paper_rows(
                     Features::Cpu(p) => (p.nonfinite, p.nonfinite_aux),
                     Features::Card { .. } => (words[0] as usize, words[1] as usize),
                 };
-                Ok(if keep {
-                    average(k, band.len() * stack.width * 3, out, params, counts)
-                } else {
-                    unpack(&out, counts)
-                })
+                // with the frames, the means follow them
+                let means = out.split_off(if keep { k * band.len() * stack.width * 3 } else { 0 });
+                Ok(unpack(out, &means, counts))
             },
         )
     })?;
@@ -381,11 +378,11 @@ pub fn denoise_paper_rows(
     Ok(all)
 }
 
-/// A band's means as the card made them (6 floats per pixel: HDR, then LDR), with its
-/// sanitising counts.
-fn unpack(means: &[f32], (nonfinite, nonfinite_aux): (usize, usize)) -> Band {
+/// A band's frames (empty where they stayed on the card) and means as the card made them
+/// (6 floats per pixel: HDR, then LDR), with its sanitising counts.
+fn unpack(frames: Vec<f32>, means: &[f32], (nonfinite, nonfinite_aux): (usize, usize)) -> Band {
     Band {
-        frames: Vec::new(),
+        frames,
         hdr: means.chunks_exact(6).flat_map(|m| [m[0], m[1], m[2]]).collect(),
         ldr: means.chunks_exact(6).flat_map(|m| [m[3], m[4], m[5]]).collect(),
         nonfinite,
@@ -401,33 +398,4 @@ struct Band {
     ldr: Vec<f32>,
     nonfinite: usize,
     nonfinite_aux: usize,
-}
-
-/// The means over the `k` filtered frames (`n` values each) of a band, in HDR and
-/// tone-mapped, in float64, with its sanitising counts.
-fn average(
-    k: usize,
-    n: usize,
-    frames: Vec<f32>,
-    params: &FilterParams,
-    (nonfinite, nonfinite_aux): (usize, usize),
-) -> Band {
-    let mut hdr = vec![0.0_f64; n];
-    let mut ldr = vec![0.0_f64; n];
-    let mut mapped = vec![0.0_f32; n];
-    for f in frames.chunks_exact(n) {
-        params.tonemap.map_slice(f, &mut mapped);
-        for i in 0..n {
-            hdr[i] += f64::from(f[i]);
-            ldr[i] += f64::from(mapped[i]);
-        }
-    }
-    let inv = 1.0 / k as f64;
-    Band {
-        hdr: hdr.into_iter().map(|v| (v * inv) as f32).collect(),
-        ldr: ldr.into_iter().map(|v| (v * inv) as f32).collect(),
-        frames,
-        nonfinite,
-        nonfinite_aux,
-    }
 }

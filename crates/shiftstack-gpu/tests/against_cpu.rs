@@ -282,6 +282,8 @@ fn the_papers_modes_equal_the_cpu() {
                 }
             }
             assert_eq!((cpu.nonfinite, cpu.nonfinite_aux), (out.nonfinite, out.nonfinite_aux), "{what}");
+            // The same kernel makes the means whether or not the frames come back.
+            assert_eq!((&out.hdr, &out.ldr), (&means.hdr, &means.ldr), "{what}: means with the frames");
         }
     }
 }

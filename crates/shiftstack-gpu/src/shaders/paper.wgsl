@@ -42,8 +42,10 @@ struct Params {
     depth_scale: f32,
     guide_own: u32,
     counts_at: u32,
+    // for `mean_main`: where in `means` the means go (after the frames where those come
+    // back too, in the same buffer)
+    means_at: u32,
     pad0: u32,
-    pad1: u32,
 };
 
 @group(0) @binding(0) var<storage, read> planes: array<f32>;
@@ -52,8 +54,9 @@ struct Params {
 @group(0) @binding(2) var<storage, read> points: array<u32>;
 @group(0) @binding(3) var<storage, read_write> frames_out: array<f32>;
 @group(0) @binding(4) var<uniform> prm: Params;
-// Per output pixel, the mean over the frames of F_k (HDR, RGB) and of its tone-mapped
-// values (RGB), written by `mean_main`.
+// Per output pixel from means_at, the mean over the frames of F_k (HDR, RGB) and of its
+// tone-mapped values (RGB), written by `mean_main`. Where the frames come back it is the
+// buffer of `frames_out`, whose words before means_at are only read here.
 @group(0) @binding(5) var<storage, read_write> means: array<f32>;
 // `prepare_main`'s input: the strip's rows of every frame as the stack holds them, colour
 // (K x rows x W x 3), albedo, normal (the same), then depth (K x rows x W).
@@ -257,7 +260,8 @@ fn tonemap(c: f32) -> f32 {
 }
 
 // The means over the K filtered frames of each output pixel, so that 6 floats come back
-// instead of 3 K (the frames stay on the card when they are not asked for).
+// instead of 3 K where the frames stay on the card, and the CPU does not average them
+// where they come back.
 @compute @workgroup_size(64, 1, 1)
 fn mean_main(@builtin(global_invocation_id) id: vec3<u32>) {
     let x = id.x;
@@ -273,7 +277,7 @@ fn mean_main(@builtin(global_invocation_id) id: vec3<u32>) {
         ldr += vec3<f32>(tonemap(v.x), tonemap(v.y), tonemap(v.z));
     }
     let inv = 1.0 / f32(prm.frames);
-    let o = (id.y * prm.width + x) * 6u;
+    let o = prm.means_at + (id.y * prm.width + x) * 6u;
     means[o] = hdr.x * inv;
     means[o + 1u] = hdr.y * inv;
     means[o + 2u] = hdr.z * inv;
