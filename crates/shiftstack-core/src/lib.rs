@@ -48,37 +48,50 @@ pub mod adaptive {
 /// docs/method.md section 2 itself (the formula of the plain reference kernel).
 pub mod paper {
     use crate::error::Result;
+    use crate::kernels::features::{fill_average_isa, fill_frames};
     pub use crate::kernels::features::{Planes, AR, CR, GR, NX, PEN, PLANES, Z};
     use crate::params::{FilterParams, Mode};
     use crate::stack::{check_strip, input_rows, StackView};
+    use crate::util::exec::Exec;
+    use std::sync::Mutex;
 
     /// Exponents above this give weights below [`crate::WEIGHT_MIN`].
     pub const EXPONENT_MAX: f32 = crate::kernels::reference::EXPONENT_MAX;
 
     /// The features of the strip's input rows for output rows `out`: K frames (mode shift)
     /// or their average with its penalty (mode noshift); non-finite values of `out` counted.
+    /// In parts of consecutive rows, prepared side by side on `exec`'s threads (one part
+    /// on one thread): each part's planes are its rows of the whole's, and its counts
+    /// those of its rows.
     pub fn planes(
         stack: &StackView,
         mode: Mode,
         params: &FilterParams,
         depth_scale: f32,
         out: std::ops::Range<usize>,
-    ) -> Result<Planes> {
+        exec: &Exec,
+    ) -> Result<Vec<Planes>> {
         let input = input(stack, params, depth_scale, &out)?;
-        let mut pl = Planes::default();
-        match mode {
-            Mode::NoShift => crate::kernels::features::fill_average_isa(
-                crate::util::simd::Isa::Baseline,
-                &mut pl,
-                stack,
-                params,
-                depth_scale,
-                input,
-                out,
-            ),
-            _ => crate::kernels::features::fill_frames(&mut pl, stack, params, depth_scale, input, out),
-        }
-        Ok(pl)
+        let parts = exec.workers().clamp(1, input.len().max(1));
+        let per = input.len().div_ceil(parts).max(1);
+        let ranges: Vec<_> = input.clone().step_by(per).map(|y| y..(y + per).min(input.end)).collect();
+        let isa = exec.kernel_path().isa();
+        let done: Vec<Mutex<Planes>> = ranges.iter().map(|_| Mutex::new(Planes::default())).collect();
+        exec.for_each_task(
+            ranges,
+            || (),
+            |_, i, rows| {
+                let mut pl = Planes::default();
+                match mode {
+                    Mode::NoShift => {
+                        fill_average_isa(isa, &mut pl, stack, params, depth_scale, rows, out.clone())
+                    }
+                    _ => fill_frames(&mut pl, stack, params, depth_scale, rows, out.clone()),
+                }
+                *done[i].lock().unwrap_or_else(|e| e.into_inner()) = pl;
+            },
+        )?;
+        Ok(done.into_iter().map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner())).collect())
     }
 
     /// The strip's rows that filtering rows `out` reads (`out` and the window's halo), once

@@ -756,3 +756,53 @@ fn whole_windows_change_nothing_and_the_average_counts_per_pixel() {
     let refused = denoise(&v, Mode::Shift, &p, &Exec::SERIAL).err().unwrap().to_string();
     assert!(refused.contains("mode shift needs frames that cover the whole image"), "{refused}");
 }
+
+/// The paper's planes in parts on several threads are the one part's rows, cut at the
+/// parts' rows, with the same counts.
+#[test]
+fn planes_in_parts_are_the_whole_cut_in_rows() {
+    let mut s = synthetic(3, 11, 6, 9);
+    s.color[7] = f32::NAN;
+    s.albedo[3 * 6 * 11 + 4] = f32::INFINITY;
+    let scale = crate::depth_scale(&s.depth);
+    for mode in [Mode::Shift, Mode::NoShift] {
+        for color_space in [ColorSpace::Hdr, ColorSpace::Tonemapped] {
+            let p = FilterParams { radius: 2, color_space, ..FilterParams::default() };
+            for out in [0..11, 3..7] {
+                let whole =
+                    crate::paper::planes(&s.view(), mode, &p, scale, out.clone(), &Exec::SERIAL).unwrap();
+                assert_eq!(whole.len(), 1);
+                let whole = &whole[0];
+                for threads in [2, 3, 4] {
+                    let exec = Exec::with_threads(threads);
+                    let parts = crate::paper::planes(&s.view(), mode, &p, scale, out.clone(), &exec).unwrap();
+                    assert_eq!(parts.len(), threads, "{mode:?} {out:?}");
+                    let mut row = whole.first_row;
+                    for part in &parts {
+                        assert_eq!(part.first_row, row);
+                        row += part.rows;
+                    }
+                    assert_eq!(row, whole.first_row + whole.rows);
+                    let counts =
+                        parts.iter().fold((0, 0), |(a, b), q| (a + q.nonfinite, b + q.nonfinite_aux));
+                    assert_eq!(counts, (whole.nonfinite, whole.nonfinite_aux), "{mode:?} {out:?}");
+                    assert!(counts.0 > 0 || !out.contains(&0));
+                    let n = |q: &crate::paper::Planes| q.rows * q.width * q.frames;
+                    for plane in 0..crate::paper::PLANES {
+                        let Some(_) = whole.slot(plane) else { continue };
+                        let joined: Vec<f32> =
+                            parts.iter().flat_map(|q| q.plane(plane)[..n(q)].to_vec()).collect();
+                        let same = joined
+                            .iter()
+                            .zip(&whole.plane(plane)[..n(whole)])
+                            .all(|(a, b)| a.to_bits() == b.to_bits());
+                        assert!(
+                            same && joined.len() == n(whole),
+                            "{mode:?} {out:?} plane {plane}, {threads} threads"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}

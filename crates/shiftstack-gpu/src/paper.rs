@@ -6,7 +6,7 @@ use std::ops::Range;
 
 use shiftstack_core::offsets::sobol_point_bits;
 use shiftstack_core::paper::{self, Planes, EXPONENT_MAX, PLANES};
-use shiftstack_core::{ColorSpace, FilterParams, Mode, Offsets, Operator, StackView, WEIGHT_MIN};
+use shiftstack_core::{ColorSpace, Exec, FilterParams, Mode, Offsets, Operator, StackView, WEIGHT_MIN};
 
 use crate::run::{InFlight, Job, Pass};
 use crate::{Gpu, GpuError, Result, Steps};
@@ -86,8 +86,9 @@ const RAW_FLOATS: usize = 10;
 
 /// Where a band's features come from.
 enum Features<'a> {
-    /// Prepared by the core (mode noshift: the frames' average and its penalty).
-    Cpu(Planes),
+    /// Prepared by the core (mode noshift: the frames' average and its penalty), in parts
+    /// of consecutive rows.
+    Cpu(Vec<Planes>),
     /// Prepared on the card from the strip's rows `input` of every frame (mode shift):
     /// only the stack's own values are uploaded, and the CPU does no work on them.
     Card { stack: &'a StackView<'a>, input: Range<usize> },
@@ -109,13 +110,16 @@ struct Layout {
 }
 
 impl Layout {
-    fn of_planes(p: &Planes) -> Self {
+    /// The parts' planes one after the other, each without its padding: plane p of the
+    /// whole is the parts' planes p back to back.
+    fn of_planes(parts: &[Planes]) -> Self {
+        let p = &parts[0];
         let slot = |i: usize| p.slot(i).unwrap_or(0) as u32;
         Self {
             first_row: p.first_row,
-            rows: p.rows,
+            rows: parts.iter().map(|q| q.rows).sum(),
             frames: p.frames,
-            stride: p.stride(),
+            stride: parts.iter().map(samples).sum(),
             slots: [
                 slot(paper::GR),
                 slot(paper::AR),
@@ -125,7 +129,7 @@ impl Layout {
                 slot(paper::PEN),
             ],
             penalty: p.has_penalty(),
-            planes: p.storage().len() / p.stride().max(1),
+            planes: p.storage().len() / p.stride(),
             guide_own: false,
         }
     }
@@ -144,6 +148,11 @@ impl Layout {
             guide_own,
         }
     }
+}
+
+/// A part's values a plane (without the padding after them).
+fn samples(q: &Planes) -> usize {
+    q.rows * q.width * q.frames
 }
 
 /// Frame j's rows `input` of a strip's buffer of `ch` values a pixel, for every frame.
@@ -175,7 +184,7 @@ impl Gpu {
     ) -> Result<InFlight> {
         let guide_own = params.color_space != ColorSpace::Hdr;
         let (layout, w) = match features {
-            Features::Cpu(p) => (Layout::of_planes(p), p.width),
+            Features::Cpu(parts) => (Layout::of_planes(parts), parts[0].width),
             Features::Card { stack, input } => {
                 (Layout::on_card(input, stack.frames, stack.width, guide_own), stack.width)
             }
@@ -234,7 +243,14 @@ impl Gpu {
         // Buffers by index: the features (or the frames' rows) 0, the spatial table 1, the
         // Sobol points 2, then the scratch buffers, the output and the uniform.
         let raw: Vec<&[u8]> = match features {
-            Features::Cpu(p) => vec![bytemuck::cast_slice(p.storage())],
+            Features::Cpu(parts) => (0..layout.planes)
+                .flat_map(|slot| {
+                    parts.iter().map(move |q| {
+                        let at = slot * q.stride();
+                        bytemuck::cast_slice(&q.storage()[at..at + samples(q)])
+                    })
+                })
+                .collect(),
             Features::Card { stack, input } => {
                 [(stack.color, 3), (stack.albedo, 3), (stack.normal, 3), (stack.depth, 1)]
                     .into_iter()
@@ -293,7 +309,9 @@ impl Gpu {
 /// Image rows `out` of a strip in mode shift or noshift, the filter on `gpu`: as
 /// `shiftstack_core::denoise_rows` to float rounding, per-pixel (Sobol) offsets included;
 /// in bands (mode shift: the card prepares each band's features from the frames' rows;
-/// mode noshift: the CPU prepares the next band's average while the card filters one).
+/// mode noshift: the CPU prepares the next band's average on `exec`'s threads while the
+/// card filters one).
+#[allow(clippy::too_many_arguments)]
 pub fn denoise_paper_rows(
     gpu: &Gpu,
     stack: &StackView,
@@ -302,6 +320,7 @@ pub fn denoise_paper_rows(
     depth_scale: f32,
     out: Range<usize>,
     keep_frames: bool,
+    exec: &Exec,
 ) -> Result<PaperOut> {
     params.validate()?;
     let spatial = match (mode, stack.offsets) {
@@ -325,7 +344,7 @@ pub fn denoise_paper_rows(
                 let features = if on_card {
                     Features::Card { stack, input: paper::input(stack, params, depth_scale, &band)? }
                 } else {
-                    Features::Cpu(paper::planes(stack, mode, params, depth_scale, band.clone())?)
+                    Features::Cpu(paper::planes(stack, mode, params, depth_scale, band.clone(), exec)?)
                 };
                 Ok((features, band))
             },
@@ -347,7 +366,9 @@ pub fn denoise_paper_rows(
                 let words: Vec<u32> =
                     out.split_off(out.len() - COUNT_WORDS).iter().map(|v| v.to_bits()).collect();
                 let counts = match &features {
-                    Features::Cpu(p) => (p.nonfinite, p.nonfinite_aux),
+                    Features::Cpu(parts) => {
+                        parts.iter().fold((0, 0), |(a, b), q| (a + q.nonfinite, b + q.nonfinite_aux))
+                    }
                     Features::Card { .. } => (words[0] as usize, words[1] as usize),
                 };
                 // with the frames, the means follow them

@@ -250,11 +250,14 @@ fn the_papers_modes_equal_the_cpu() {
             let params = FilterParams { radius: r, tonemap, color_space: space, ..FilterParams::default() };
             let cpu = denoise(&view, mode, &params, &Exec::SERIAL).unwrap();
             let scale = shiftstack_core::depth_scale(&st.depth);
-            let out =
-                shiftstack_gpu::denoise_paper_rows(&g, &view, mode, &params, scale, 0..h, true).unwrap();
+            // mode noshift's planes in one part, and in two on two threads
+            let exec = Exec::with_threads(1 + h % 3);
+            let out = shiftstack_gpu::denoise_paper_rows(&g, &view, mode, &params, scale, 0..h, true, &exec)
+                .unwrap();
             // Without the frames, their means are made on the card.
             let means =
-                shiftstack_gpu::denoise_paper_rows(&g, &view, mode, &params, scale, 0..h, false).unwrap();
+                shiftstack_gpu::denoise_paper_rows(&g, &view, mode, &params, scale, 0..h, false, &exec)
+                    .unwrap();
             assert!(means.frames.is_none());
             let what = format!(
                 "{mode:?} K = {k}, r = {r}, {w} x {h}, per-pixel offsets {sobol}, {tonemap:?}, {space:?}"
@@ -306,8 +309,17 @@ fn bands_give_the_same_bits_as_one_band() {
     };
     let shift = |g: &Gpu, sobol: bool| {
         let view = if sobol { st.view().with_sobol(3, &points).unwrap() } else { st.view() };
-        let r =
-            shiftstack_gpu::denoise_paper_rows(g, &view, Mode::Shift, &params, scale, 1..h, true).unwrap();
+        let r = shiftstack_gpu::denoise_paper_rows(
+            g,
+            &view,
+            Mode::Shift,
+            &params,
+            scale,
+            1..h,
+            true,
+            &Exec::SERIAL,
+        )
+        .unwrap();
         (r.frames.unwrap(), r.hdr, r.ldr, r.nonfinite, r.nonfinite_aux, r.steps.bands)
     };
     g.set_band_rows(Some(h));
@@ -362,8 +374,17 @@ fn tall_images_are_cut_under_the_dispatch_limit() {
     let params = FilterParams { radius: 1, ..FilterParams::default() };
     let scale = shiftstack_core::depth_scale(&st.depth);
     let cpu = denoise(&st.view(), Mode::NoShift, &params, &Exec::SERIAL).unwrap();
-    let out = shiftstack_gpu::denoise_paper_rows(&g, &st.view(), Mode::NoShift, &params, scale, 0..h, false)
-        .unwrap();
+    let out = shiftstack_gpu::denoise_paper_rows(
+        &g,
+        &st.view(),
+        Mode::NoShift,
+        &params,
+        scale,
+        0..h,
+        false,
+        &Exec::SERIAL,
+    )
+    .unwrap();
     assert_eq!(out.steps.bands, 2);
     for (x, y) in cpu.hdr.iter().zip(&out.hdr) {
         assert!((x - y).abs() <= 1e-4 * x.abs().max(1e-2), "CPU {x}, GPU {y}");

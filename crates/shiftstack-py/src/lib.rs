@@ -290,7 +290,7 @@ fn denoise<'py>(
                 (Some(g), scale) if mode != core::Mode::Adaptive => {
                     let scale = scale.unwrap_or_else(|| core::depth_scale(stack.depth));
                     let keep = frames == core::Frames::Keep;
-                    let r = gpu::denoise_paper_rows(g, &stack, mode, &params, scale, rows, keep)?;
+                    let r = gpu::denoise_paper_rows(g, &stack, mode, &params, scale, rows, keep, &exec)?;
                     let out = core::Denoised {
                         frames: r.frames,
                         hdr: r.hdr,

@@ -28,7 +28,7 @@ use crate::stack::check_strip;
 use crate::stack::StackView;
 use crate::tonemap::Tonemap;
 use crate::util::exec::Exec;
-use crate::util::simd::{exp_neg, Isa, KernelPath};
+use crate::util::simd::{exp_neg, Isa};
 
 /// Parameters of mode `adaptive`; `Default` gives the shipped values (one set for every
 /// scene: they were chosen on the evaluation, not per scene).
@@ -405,15 +405,6 @@ fn prepare_row_by_frames_isa(
     }
 }
 
-/// The instruction set this mode's loops run on (mode adaptive has no reference-only
-/// path: every path gives the same bits).
-fn isa_of(exec: &Exec) -> Isa {
-    match exec.kernel_path() {
-        KernelPath::Fast(isa) => isa,
-        KernelPath::Reference => Isa::Baseline,
-    }
-}
-
 /// Copies a plane row's first and last values into its padding.
 fn replicate_edges(row: &mut [f32], pad: usize, w: usize) {
     let (first, last) = (row[pad], row[pad + w - 1]);
@@ -435,7 +426,7 @@ fn prepare(
     exec: &Exec,
 ) -> Result<(Prepared, usize, usize)> {
     use std::sync::atomic::{AtomicUsize, Ordering};
-    let isa = isa_of(exec);
+    let isa = exec.kernel_path().isa();
     let (w, rows) = (stack.width, stack.height);
     let pad = p.search_radius + p.patch_radius;
     let stride = w + 2 * pad;
@@ -895,7 +886,8 @@ pub fn adaptive_sums(planes: &AdaptivePlanes, p: &AdaptiveParams, exec: &Exec) -
     if region.is_empty() {
         return Ok(sums);
     }
-    let isa = isa_of(exec);
+    // Mode adaptive has no reference-only path: every instruction set gives the same bits.
+    let isa = exec.kernel_path().isa();
     let bands: Vec<Range<usize>> =
         region.clone().step_by(ADAPTIVE_BAND).map(|y| y..(y + ADAPTIVE_BAND).min(region.end)).collect();
     let tasks: Vec<&mut [f32]> = sums.chunks_mut(ADAPTIVE_BAND * SUMS * w).collect();

@@ -127,6 +127,14 @@ impl KernelPath {
         }
     }
 
+    /// The instruction set the path's loops run on (the reference's: baseline).
+    pub fn isa(self) -> Isa {
+        match self {
+            KernelPath::Fast(isa) => isa,
+            KernelPath::Reference => Isa::Baseline,
+        }
+    }
+
     /// "reference", "auto" (the best fast path), or an instruction set name.
     pub fn parse(name: &str) -> Option<KernelPath> {
         match name {
