@@ -196,6 +196,20 @@ def test_the_gpu_bench_times_every_row(tmp_path):
         assert sum(row["steps"].values()) <= row["seconds"] * 1.05
 
 
+@needs_adapter
+def test_the_gpu_bench_reports_each_row_as_it_lands():
+    """A run cut off (a lent machine's time ends) keeps the rows it measured."""
+    from shiftstack.bench.gpu import GpuBenchConfig, run_gpu_bench
+
+    seen = []
+    cfg = GpuBenchConfig(sizes=((24, 16),), frames=(2,), repeats=1, oidn=False,
+                         modes=("adaptive", "noshift"))
+    res = run_gpu_bench(cfg, "gpu", log=lambda m: None,
+                        on_row=lambda r: seen.append([row["mode"] for row in r.rows]))
+    assert seen == [["adaptive"], ["adaptive", "noshift"]]
+    assert res.seconds > 0
+
+
 @pytest.mark.parametrize("args,message", [
     (["--gpu-sizes", "1920"], "expected WxH"),
     (["--gpu-frames", "4,x"], "expected integers"),

@@ -32,13 +32,20 @@ fi
 
 log "Rust tests (the kernels against the CPU core)"
 xz -dc .carry/gpu-tests.xz > /tmp/gpu-tests && chmod +x /tmp/gpu-tests
-SHIFTSTACK_GPU_TESTS=require /tmp/gpu-tests --test-threads 1 2>&1 | tee "$OUT/rust-tests.txt" | tail -5
+SHIFTSTACK_GPU_TESTS=require timeout 120 /tmp/gpu-tests --test-threads 1 2>&1 \
+    | tee "$OUT/rust-tests.txt" | tail -5
 
 log "tests (GPU against the CPU core)"
-SHIFTSTACK_GPU_TESTS=require python3 -m pytest -q -p no:cacheprovider tests/test_gpu.py \
-    2>&1 | tee "$OUT/tests.txt" | tail -5
+SHIFTSTACK_GPU_TESTS=require timeout 180 python3 -m pytest -q -p no:cacheprovider \
+    tests/test_gpu.py 2>&1 | tee "$OUT/tests.txt" | tail -5
 
+# The targets' rows first (every mode at 1080p and 4K, K = 4 and 16, next to OIDN), then
+# the CPU core beside the card at 1080p; each JSON is rewritten after every row, so a run
+# cut off keeps what it measured.
 log "bench"
-timeout 420 python3 -m shiftstack bench --device gpu --with-cpu --json "$OUT/bench-gpu.json" \
+timeout 300 python3 -m shiftstack bench --device gpu --json "$OUT/bench-gpu.json" \
     2>&1 | tee "$OUT/bench.txt"
+log "bench with the CPU core"
+timeout 150 python3 -m shiftstack bench --device gpu --gpu-sizes 1920x1080 --no-oidn \
+    --with-cpu --json "$OUT/bench-gpu-cpu.json" 2>&1 | tee "$OUT/bench-cpu.txt"
 log "done"

@@ -120,8 +120,8 @@ struct Stamps {
 }
 
 /// Seconds of the steps of a denoise with the card: the CPU's preparation, the card's
-/// parts, and the CPU's finish (tone-mapping in mode adaptive; the averaging of the
-/// paper's modes); `bands`: how many bands the rows were cut into.
+/// parts, and the CPU's finish (tone-mapping in mode adaptive; unpacking the card's means
+/// in the paper's modes); `bands`: how many bands the rows were cut into.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Steps {
     pub prepare: f64,

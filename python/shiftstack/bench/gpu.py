@@ -129,8 +129,10 @@ def _best_run(stack: Stack, gpu: bool | None, repeats: int, mode: str = "adaptiv
     return best, parts, card
 
 
-def run_gpu_bench(cfg: GpuBenchConfig, device: str = "gpu", log: Any = print) -> GpuBenchResult:
-    """Times the rows of `cfg` on `device` ("gpu": the best adapter, software included)."""
+def run_gpu_bench(cfg: GpuBenchConfig, device: str = "gpu", log: Any = print,
+                  on_row: Any = None) -> GpuBenchResult:
+    """Times the rows of `cfg` on `device` ("gpu": the best adapter, software included);
+    `on_row(result)` after each row, so that a run cut off keeps what it measured."""
     where = place(device, "adaptive")
     if where.gpu is None:
         raise ValueError("the GPU bench needs a GPU: --device gpu (or auto with a card)")
@@ -152,6 +154,9 @@ def run_gpu_bench(cfg: GpuBenchConfig, device: str = "gpu", log: Any = print) ->
                 oidn = {k2: o[k2] for k2 in ("upload", "execute", "readback")}
             for mode in cfg.modes:
                 res.rows.append(_row(stack, where.gpu, mode, cfg, oidn, log))
+                res.seconds = time.perf_counter() - t0
+                if on_row is not None:
+                    on_row(res)
             del stack
     res.seconds = time.perf_counter() - t0
     return res
@@ -202,7 +207,10 @@ def _row(stack: Stack, gpu: bool, mode: str, cfg: GpuBenchConfig,
 
 
 def main_gpu_bench(cfg: GpuBenchConfig, device: str, json_path: str | None) -> int:
-    res = run_gpu_bench(cfg, device, log=lambda m: print(m, flush=True))
-    if json_path:
-        write_text_atomic(json_path, json.dumps(asdict(res), indent=2) + "\n")
+    """Runs the bench, the JSON (where asked for) rewritten after every row."""
+    def save(res: GpuBenchResult) -> None:
+        if json_path:
+            write_text_atomic(json_path, json.dumps(asdict(res), indent=2) + "\n")
+
+    save(run_gpu_bench(cfg, device, log=lambda m: print(m, flush=True), on_row=save))
     return 0
