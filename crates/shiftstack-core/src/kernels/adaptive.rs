@@ -249,27 +249,61 @@ fn prepare_row(
 
 /// Mean over frames and the variance of that mean per pixel of a row, as [`mean_var`]
 /// computes them one pixel at a time (the same operations in the same order, so the same
-/// bits): `vals` holds the K frames' values of the row, frame after frame.
+/// bits): `vals` holds the K frames' values of the row, frame after frame (float32, exact
+/// in float64, and half the cache), and `mean` their sums in float64, added frame after
+/// frame from 0.
 #[inline(always)]
-fn row_mean_var(vals: &[f64], k: usize, mean: &mut [f64], var: &mut [f64]) {
+fn row_mean_var(vals: &[f32], k: usize, mean: &mut [f64], var: &mut [f64]) {
     let kf = k as f64;
-    mean.fill(0.0);
-    for frame in vals.chunks_exact(mean.len()) {
-        mean.iter_mut().zip(frame).for_each(|(m, v)| *m += v);
-    }
     mean.iter_mut().for_each(|m| *m /= kf);
     var.fill(0.0);
     for frame in vals.chunks_exact(mean.len()) {
         for ((s, v), m) in var.iter_mut().zip(frame).zip(mean.iter()) {
-            *s += (v - m) * (v - m);
+            let d = f64::from(*v) - m;
+            *s += d * d;
         }
     }
     let norm = kf * (kf - 1.0);
     var.iter_mut().for_each(|s| *s = if k > 1 { *s / norm } else { 0.0 });
 }
 
+/// A row's values of three channels, each K frames x W (frame after frame), and their sums
+/// over the frames, W each: what [`row_mean_var`] takes, filled one frame's row at a time.
+struct Rows3 {
+    vals: [Vec<f32>; 3],
+    sums: [Vec<f64>; 3],
+}
+
+impl Rows3 {
+    fn new(k: usize, w: usize) -> Self {
+        Self { vals: std::array::from_fn(|_| vec![0.0; k * w]), sums: std::array::from_fn(|_| vec![0.0; w]) }
+    }
+
+    /// Reads frame j's row `src` (W pixels of 3 values) in one pass: each pixel's three
+    /// values through `value`, stored and added to the sums.
+    #[inline(always)]
+    fn add_frame(&mut self, j: usize, src: &[f32], mut value: impl FnMut([f32; 3]) -> [f32; 3]) {
+        let w = self.sums[0].len();
+        if j == 0 {
+            self.sums.iter_mut().for_each(|s| s.fill(0.0));
+        }
+        let [v0, v1, v2] = &mut self.vals;
+        let (v0, v1, v2) =
+            (&mut v0[j * w..(j + 1) * w], &mut v1[j * w..(j + 1) * w], &mut v2[j * w..(j + 1) * w]);
+        let [s0, s1, s2] = &mut self.sums;
+        for (x, px) in src.chunks_exact(3).enumerate() {
+            let v = value([px[0], px[1], px[2]]);
+            (v0[x], v1[x], v2[x]) = (v[0], v[1], v[2]);
+            s0[x] += f64::from(v[0]);
+            s1[x] += f64::from(v[1]);
+            s2[x] += f64::from(v[2]);
+        }
+    }
+}
+
 /// [`prepare_row`] for a stack without crops, the frames read a row at a time (streams
-/// through memory instead of gathering a pixel's K samples from K frames), the same values.
+/// through memory instead of gathering a pixel's K samples from K frames), each frame's
+/// row once per buffer, the same values.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn prepare_row_by_frames<'a>(
@@ -291,46 +325,55 @@ fn prepare_row_by_frames<'a>(
     };
     let plane = |pl: usize| pl * stride + pad..pl * stride + pad + w;
     let (mut bad, mut bad_aux) = (0, 0);
-    let mut vals = vec![0.0_f64; k * w];
-    let (mut mean, mut var) = (vec![0.0_f64; w], vec![0.0_f64; w]);
+    let mut three = Rows3::new(k, w);
+    let mut var = vec![0.0_f64; w];
     let mut fv = vec![[0.0_f64; 3]; w];
+    let finite = |a: f32, bad: &mut usize| {
+        *bad += usize::from(!a.is_finite());
+        if a.is_finite() {
+            a
+        } else {
+            0.0
+        }
+    };
     for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
+        for j in 0..k {
+            three.add_frame(j, row(buf, j, 3), |c| c.map(|a| finite(a, &mut bad_aux)));
+        }
         for ch in 0..3 {
-            for (j, dst) in vals.chunks_exact_mut(w).enumerate() {
-                for (v, px) in dst.iter_mut().zip(row(buf, j, 3).chunks_exact(3)) {
-                    let a = px[ch];
-                    bad_aux += usize::from(!a.is_finite());
-                    *v = if a.is_finite() { a as f64 } else { 0.0 };
-                }
-            }
-            row_mean_var(&vals, k, &mut mean, &mut var);
+            let mean = &mut three.sums[ch];
+            row_mean_var(&three.vals[ch], k, mean, &mut var);
             set(&mut planes[plane(FEAT + 3 * f + ch)], mean.iter().map(|m| *m as f32));
             fv.iter_mut().zip(&var).for_each(|(s, v)| s[f] += v / 3.0);
         }
     }
+    // depth, in the first channel's buffers
+    let (vals, mean) = (&mut three.vals[0], &mut three.sums[0]);
+    mean.fill(0.0);
     for (j, dst) in vals.chunks_exact_mut(w).enumerate() {
-        for (v, d) in dst.iter_mut().zip(row(stack.depth, j, 1)) {
-            *v = normalise_depth(*d, depth_scale, z_max) as f64;
+        for ((v, m), d) in dst.iter_mut().zip(mean.iter_mut()).zip(row(stack.depth, j, 1)) {
+            *v = normalise_depth(*d, depth_scale, z_max);
+            *m += f64::from(*v);
         }
     }
-    row_mean_var(&vals, k, &mut mean, &mut var);
+    row_mean_var(vals, k, mean, &mut var);
     set(&mut planes[plane(FEAT + 6)], mean.iter().map(|m| *m as f32));
     fv.iter_mut().zip(&var).for_each(|(s, v)| s[2] = *v);
-    // whether each frame's sample is usable (all three channels), frame after frame
-    let mut ok = vec![false; k * w];
-    for (j, ok) in ok.chunks_exact_mut(w).enumerate() {
-        for (ok, c) in ok.iter_mut().zip(row(stack.color, j, 3).chunks_exact(3)) {
-            *ok = usable(c[0]) & usable(c[1]) & usable(c[2]);
-        }
-    }
-    bad += ok.iter().filter(|ok| !**ok).count();
-    for ch in 0..3 {
-        for (j, (dst, ok)) in vals.chunks_exact_mut(w).zip(ok.chunks_exact(w)).enumerate() {
-            for ((v, c), ok) in dst.iter_mut().zip(row(stack.color, j, 3).chunks_exact(3)).zip(ok) {
-                *v = if *ok { c[ch] as f64 } else { 0.0 };
+    // a sample with an unusable channel counts as 0 in all three
+    for j in 0..k {
+        three.add_frame(j, row(stack.color, j, 3), |c| {
+            let ok = usable(c[0]) & usable(c[1]) & usable(c[2]);
+            bad += usize::from(!ok);
+            if ok {
+                c
+            } else {
+                [0.0; 3]
             }
-        }
-        row_mean_var(&vals, k, &mut mean, &mut var);
+        });
+    }
+    for ch in 0..3 {
+        let mean = &mut three.sums[ch];
+        row_mean_var(&three.vals[ch], k, mean, &mut var);
         let s: Vec<f64> = planes[plane(FEAT + ch)].iter().map(|a| a.max(p.albedo_floor) as f64).collect();
         set(&mut planes[plane(MU + ch)], mean.iter().map(|m| *m as f32));
         set(&mut planes[plane(V + ch)], var.iter().map(|v| *v as f32));
@@ -471,30 +514,41 @@ fn prepare(
 /// Row y's INV values, 3 x W: 1 / (k_f^2 max(tau, variance, squared gradient)), gradients
 /// by central differences (one-sided at the image's borders, as numpy.gradient; at a
 /// strip's border that is not the image's, one-sided too: those rows are halo, never output).
+/// A channel's row at a time, each pixel's sum over its channels in channel order (the
+/// same bits as `tests::feature_normalisers_per_pixel`).
 fn feature_normalisers(pr: &Prepared, image_height: usize, p: &AdaptiveParams, y: usize, out: &mut [f32]) {
     let (w, pad) = (pr.width, pr.pad);
     let rows = pr.first_row..pr.first_row + pr.rows;
     let k2 = p.k_f * p.k_f;
     let (up, down) = (y.saturating_sub(1).max(rows.start), (y + 1).min(rows.end - 1).min(image_height - 1));
     let dy_scale = if down - up == 2 { 0.5 } else { 1.0 };
+    let mut g2 = vec![0.0_f32; w];
+    let mut gx = vec![0.0_f32; w];
     for (f, (plane, n)) in FEATURES.into_iter().enumerate() {
-        for x in 0..w {
-            let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
-            let dx_scale = if r - l == 2 { 0.5 } else { 1.0 };
-            let mut g2 = 0.0_f32;
-            for ch in plane..plane + n {
-                let gx =
-                    if r > l { (pr.row(ch, y)[pad + r] - pr.row(ch, y)[pad + l]) * dx_scale } else { 0.0 };
-                let gy = if down > up {
-                    (pr.row(ch, down)[pad + x] - pr.row(ch, up)[pad + x]) * dy_scale
-                } else {
-                    0.0
-                };
-                g2 += gx * gx + gy * gy;
+        g2.fill(0.0);
+        for ch in plane..plane + n {
+            let mid = &pr.row(ch, y)[pad..pad + w];
+            if w > 1 {
+                gx[0] = mid[1] - mid[0];
+                gx[w - 1] = mid[w - 1] - mid[w - 2];
+                for ((g, l), r) in gx[1..w - 1].iter_mut().zip(mid).zip(&mid[2..]) {
+                    *g = (r - l) * 0.5;
+                }
             }
-            let g2 = g2 / n as f32;
-            let fv = pr.row(FV + f, y)[pad + x];
-            out[f * w + x] = 1.0 / (k2 * p.tau.max(fv.max(g2)));
+            if down > up {
+                let (above, below) = (&pr.row(ch, up)[pad..pad + w], &pr.row(ch, down)[pad..pad + w]);
+                for (((s, gx), a), b) in g2.iter_mut().zip(&gx).zip(above).zip(below) {
+                    let gy = (b - a) * dy_scale;
+                    *s += gx * gx + gy * gy;
+                }
+            } else {
+                g2.iter_mut().zip(&gx).for_each(|(s, gx)| *s += gx * gx);
+            }
+        }
+        let fv = &pr.row(FV + f, y)[pad..pad + w];
+        for ((o, s), fv) in out[f * w..(f + 1) * w].iter_mut().zip(&g2).zip(fv) {
+            let g = s / n as f32;
+            *o = 1.0 / (k2 * p.tau.max(fv.max(g)));
         }
     }
 }
@@ -1071,6 +1125,62 @@ mod tests {
     /// Reading rows of frames gives the planes and counts of gathering each pixel's samples,
     /// bit for bit: random values over a wide range, signed zeros, every kind of bad value,
     /// one frame and many, single columns, strips.
+    /// The normalisers one pixel at a time, each gradient from its neighbours: the plain
+    /// form of `feature_normalisers`.
+    fn feature_normalisers_per_pixel(
+        pr: &Prepared,
+        image_height: usize,
+        p: &AdaptiveParams,
+        y: usize,
+    ) -> Vec<f32> {
+        let (w, pad) = (pr.width, pr.pad);
+        let rows = pr.first_row..pr.first_row + pr.rows;
+        let k2 = p.k_f * p.k_f;
+        let (up, down) =
+            (y.saturating_sub(1).max(rows.start), (y + 1).min(rows.end - 1).min(image_height - 1));
+        let dy_scale = if down - up == 2 { 0.5 } else { 1.0 };
+        let mut out = vec![0.0; 3 * w];
+        for (f, (plane, n)) in FEATURES.into_iter().enumerate() {
+            for x in 0..w {
+                let (l, r) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                let dx_scale = if r - l == 2 { 0.5 } else { 1.0 };
+                let mut g2 = 0.0_f32;
+                for ch in plane..plane + n {
+                    let row = |yy: usize, xx: usize| pr.row(ch, yy)[pad + xx];
+                    let gx = if r > l { (row(y, r) - row(y, l)) * dx_scale } else { 0.0 };
+                    let gy = if down > up { (row(down, x) - row(up, x)) * dy_scale } else { 0.0 };
+                    g2 += gx * gx + gy * gy;
+                }
+                let fv = pr.row(FV + f, y)[pad + x];
+                out[f * w + x] = 1.0 / (k2 * p.tau.max(fv.max(g2 / n as f32)));
+            }
+        }
+        out
+    }
+
+    /// Rows of channels give each pixel's normalisers bit for bit, at every border of
+    /// images and strips (one and two columns and rows included).
+    #[test]
+    fn feature_normalisers_equal_the_per_pixel_form() {
+        for (k, h, w, seed) in [(3, 7, 9, 1), (2, 1, 5, 2), (2, 4, 1, 3), (4, 5, 2, 4), (1, 2, 3, 5)] {
+            let s = synthetic(k, h, w, seed);
+            let p = AdaptiveParams { search_radius: 2, select_radius: 1, ..Default::default() };
+            let scale = crate::depth_scale(&s.depth);
+            for rows in [0..h, h / 2..h, 0..h.div_ceil(2)] {
+                let part = s.rows(rows.clone());
+                let strip = part.view().strip_of(rows.start, h).unwrap();
+                let (pr, _, _) = prepare(&strip, &p, 0.1, scale, &rows, false, &Exec::SERIAL).unwrap();
+                for y in rows.clone() {
+                    let mut got = vec![0.0; 3 * w];
+                    feature_normalisers(&pr, h, &p, y, &mut got);
+                    let want = feature_normalisers_per_pixel(&pr, h, &p, y);
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&got), bits(&want), "K={k} {w}x{h} rows {rows:?} y {y}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn rows_of_frames_give_the_per_pixel_planes() {
         for (k, h, w, seed) in [(1, 5, 7, 1), (2, 9, 1, 2), (3, 11, 13, 3), (16, 6, 9, 4), (5, 4, 33, 5)] {
