@@ -473,8 +473,8 @@ fn prepare(
     let (w, rows) = (stack.width, stack.height);
     let pad = p.search_radius + p.patch_radius;
     let stride = w + 2 * pad;
-    let mut pr =
-        Prepared { first_row: stack.first_row, rows, width: w, pad, data: vec![0.0; NPL * rows * stride] };
+    let mut pr = Prepared { first_row: stack.first_row, rows, width: w, pad, data: Vec::new() };
+    super::planes::sized(&mut pr.data, NPL * rows * stride);
     let (bad, bad_aux) = (AtomicUsize::new(0), AtomicUsize::new(0));
     exec.for_each_row(&mut pr.data, NPL * stride, |i, planes| {
         let y = stack.first_row + i;

@@ -34,7 +34,7 @@ pub(crate) fn zeroed(v: &mut Vec<f32>, len: usize) {
 /// backed by 2 MB pages where the system allows: a chunk of centres reads some 1,100 rows
 /// of planes (7 rows x K frames x 10 planes), each in its own 4 KB page, far more than the
 /// TLB holds.
-fn sized(v: &mut Vec<f32>, len: usize) {
+pub(crate) fn sized(v: &mut Vec<f32>, len: usize) {
     if v.capacity() < len {
         *v = Vec::with_capacity(len);
         advise_huge_pages(v);
