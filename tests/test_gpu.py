@@ -190,6 +190,8 @@ def test_the_gpu_bench_times_every_row(tmp_path):
         assert "error" not in row, row
         assert set(row["steps"]) == {"prepare", "upload", "kernel", "readback", "finish"}
         assert row["bands"] == 1  # images this small fit one band
+        # the stack's rows or the planes, and the output, at least
+        assert row["card_bytes"] > 4 * row["width"] * row["height"] * 4
         # the card's clock where it has one (lavapipe does), and the rate it gives
         assert (row["on_card"] is None) == ("weights_per_s_on_card" not in row)
         assert row["seconds"] > 0 and row["cpu_seconds"] > 0

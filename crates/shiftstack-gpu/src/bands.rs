@@ -61,6 +61,10 @@ impl Gpu {
             let p = prepare(band.clone())?;
             steps.prepare += t.elapsed().as_secs_f64();
             let run = submit(&p, timed)?;
+            // this band's buffers and those of the one before it, until that one lands
+            let bytes = |r: &Option<InFlight>| r.as_ref().map_or(0, |r| r.card_bytes);
+            let before = pending.as_ref().map_or(0, |(_, r)| bytes(r));
+            steps.card_bytes = steps.card_bytes.max(before + bytes(&run));
             done.extend(land(pending.take(), &mut steps)?);
             pending = Some((p, run));
         }

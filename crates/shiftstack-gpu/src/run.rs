@@ -128,6 +128,9 @@ pub struct Steps {
     pub card: Timing,
     pub finish: f64,
     pub bands: usize,
+    /// The most bytes of storage the card held at once for the run: the buffers of the
+    /// bands in flight together (two at most), their inputs, scratch and output.
+    pub card_bytes: u64,
 }
 
 /// The buffers of a run: read-only `inputs` (uploaded, each from its parts back to back),
@@ -157,6 +160,8 @@ pub(crate) struct InFlight {
     /// Whether the wait is the read-back alone (timed apart) or the card's whole work.
     timed: bool,
     stamps: Option<Stamps>,
+    /// The run's storage buffers on the card, in bytes.
+    pub card_bytes: u64,
 }
 
 impl Gpu {
@@ -310,7 +315,10 @@ impl Gpu {
         if let Some(s) = stamps.as_mut() {
             s.readback.map();
         }
-        Ok(InFlight { readback, index, timing, timed, stamps })
+        let card_bytes = job.inputs.iter().map(|(_, parts)| input_bytes(parts)).sum::<u64>()
+            + job.scratch.iter().map(|(_, bytes)| bytes).sum::<u64>()
+            + out_bytes;
+        Ok(InFlight { readback, index, timing, timed, stamps, card_bytes })
     }
 
     /// Waits for a submitted run and reads its output back.

@@ -305,7 +305,7 @@ fn bands_give_the_same_bits_as_one_band() {
         let (a, steps) =
             shiftstack_gpu::denoise_adaptive_rows(g, &st.view(), &params, scale, 1..h, &Exec::SERIAL)
                 .unwrap();
-        (a.hdr, a.ldr, a.choice, a.nonfinite, a.nonfinite_aux, steps.bands)
+        (a.hdr, a.ldr, a.choice, a.nonfinite, a.nonfinite_aux, steps.bands, steps.card_bytes)
     };
     let shift = |g: &Gpu, sobol: bool| {
         let view = if sobol { st.view().with_sobol(3, &points).unwrap() } else { st.view() };
@@ -320,7 +320,7 @@ fn bands_give_the_same_bits_as_one_band() {
             &Exec::SERIAL,
         )
         .unwrap();
-        (r.frames.unwrap(), r.hdr, r.ldr, r.nonfinite, r.nonfinite_aux, r.steps.bands)
+        (r.frames.unwrap(), r.hdr, r.ldr, r.nonfinite, r.nonfinite_aux, r.steps.bands, r.steps.card_bytes)
     };
     g.set_band_rows(Some(h));
     let (one_a, one_s, one_sobol) = (adaptive(&g), shift(&g, false), shift(&g, true));
@@ -337,7 +337,10 @@ fn bands_give_the_same_bits_as_one_band() {
             assert_eq!(got.5, bands, "{what}, {rows} rows a band");
             assert!(got.0 == one.0 && got.1 == one.1 && got.2 == one.2, "{what}, {rows} rows a band");
             assert_eq!((got.3, got.4), (one.3, one.4), "{what}'s counts, {rows} rows a band");
+            // two bands of 1 + 2r rows in flight hold less than the 22 rows and their halo
+            assert!(got.6 > 0 && (rows > 1 || got.6 < one.6), "{what}: {} bytes against {}", got.6, one.6);
         }
+        assert!(a.6 > 0);
     }
 }
 

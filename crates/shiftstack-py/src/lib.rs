@@ -351,6 +351,7 @@ fn denoise<'py>(
         out.set_item("gpu_seconds", t)?;
         out.set_item("gpu_bands", st.bands)?;
         out.set_item("gpu_on_card", st.card.on_card)?;
+        out.set_item("gpu_card_bytes", st.card_bytes)?;
     }
     Ok(out)
 }

@@ -116,7 +116,8 @@ def _denoise(stack: Stack, gpu: bool | None, mode: str, radius: int) -> dict[str
 def _best_run(stack: Stack, gpu: bool | None, repeats: int, mode: str = "adaptive",
               radius: int = 3) -> tuple[float, dict[str, float], dict[str, Any]]:
     """The best time of `repeats`, its steps' seconds, and how many bands the card took
-    with the kernels' seconds by the card's clock (None without timestamps)."""
+    with the kernels' seconds by the card's clock (None without timestamps) and the most
+    bytes of storage it held at once."""
     _denoise(stack, gpu, mode, radius)  # warm-up: the device, the pipeline, the pages
     best, parts, card = np.inf, {}, {}
     for _ in range(repeats):
@@ -125,7 +126,8 @@ def _best_run(stack: Stack, gpu: bool | None, repeats: int, mode: str = "adaptiv
         dt = time.perf_counter() - t
         if dt < best:
             best, parts = dt, dict(out.get("gpu_seconds") or {})
-            card = {"bands": out.get("gpu_bands"), "on_card": out.get("gpu_on_card")}
+            card = {"bands": out.get("gpu_bands"), "on_card": out.get("gpu_on_card"),
+                    "card_bytes": out.get("gpu_card_bytes")}
     return best, parts, card
 
 
@@ -201,8 +203,9 @@ def _row(stack: Stack, gpu: bool, mode: str, cfg: GpuBenchConfig,
     if "cpu_seconds" in row:
         extra += f", CPU {row['cpu_seconds']:.3f} s"
     on_card = f", kernels {card['on_card']:.4f} s by the card's clock" if card["on_card"] else ""
+    held = card["card_bytes"] / 2**20
     log(f"{what}: {seconds:7.3f} s, {row['mpix_per_s']:7.2f} MP/s ({steps}; {card['bands']} bands"
-        f"{on_card}){extra}")
+        f"{on_card}, {held:.0f} MiB on the card at most){extra}")
     return row
 
 
