@@ -34,7 +34,7 @@ def add_parser(sub: Any) -> None:
     g.add_argument("--gpu-frames", default="4,16",
                    help="frame counts K of the GPU bench (default: %(default)s)")
     g.add_argument("--with-cpu", action="store_true",
-                   help="also time mode adaptive on the CPU in the GPU bench")
+                   help="also time each mode on the CPU core, on the same stacks")
     o = b.add_argument_group("out of core (--out-of-core: streamed denoise vs in memory)")
     o.add_argument("--out-of-core", action="store_true",
                    help="time `denoise` on a large stack on disk, streamed and in memory, "
