@@ -474,7 +474,7 @@ fn prepare(
     let pad = p.search_radius + p.patch_radius;
     let stride = w + 2 * pad;
     let mut pr = Prepared { first_row: stack.first_row, rows, width: w, pad, data: Vec::new() };
-    super::planes::sized(&mut pr.data, NPL * rows * stride);
+    crate::util::pages::sized(&mut pr.data, NPL * rows * stride);
     let (bad, bad_aux) = (AtomicUsize::new(0), AtomicUsize::new(0));
     exec.for_each_row(&mut pr.data, NPL * stride, |i, planes| {
         let y = stack.first_row + i;

@@ -158,8 +158,7 @@ impl Planes {
         if !penalty {
             self.slot[PEN] = usize::MAX; // never read: `has_penalty` is false
         }
-        self.data.clear();
-        self.data.resize(slots * self.stride, 0.0);
+        crate::util::pages::zeroed(&mut self.data, slots * self.stride);
         self.nonfinite = 0;
         self.nonfinite_aux = 0;
     }

@@ -10,6 +10,7 @@ use super::weight::EXPONENT_CLAMP;
 use crate::offsets::{pixel_seeds, scrambled_offset, sobol_point_bits, Offsets};
 use crate::params::{ColorSpace, FilterParams};
 use crate::stack::StackView;
+use crate::util::pages::sized;
 use crate::util::simd::{Isa, LANES};
 
 /// Plane order inside one (row, frame) block of [`ShiftPlanes`].
@@ -23,49 +24,10 @@ const G: usize = 10;
 /// Depth of the padding samples (real depths are normalised into [0, 1 + z_max]).
 pub(crate) const SENTINEL_DEPTH: f32 = 1e30;
 
-/// Sets `v` to `len` zeros, reusing its allocation (see `sized`).
-pub(crate) fn zeroed(v: &mut Vec<f32>, len: usize) {
-    v.clear();
-    sized(v, len);
-}
-
-/// Sets `v` to `len` values, reusing its allocation and keeping what it held (zeros where
-/// it grows), for buffers whose every value read is written first. A new allocation is
-/// backed by 2 MB pages where the system allows: a chunk of centres reads some 1,100 rows
-/// of planes (7 rows x K frames x 10 planes), each in its own 4 KB page, far more than the
-/// TLB holds.
-pub(crate) fn sized(v: &mut Vec<f32>, len: usize) {
-    if v.capacity() < len {
-        *v = Vec::with_capacity(len);
-        advise_huge_pages(v);
-    }
-    v.resize(len, 0.0);
-}
-
 /// The first index `o` below `LANES` at which `v[o + pad]` starts a 64-byte cache line.
 pub(crate) fn aligned(v: &[f32], pad: usize) -> usize {
     let at = (v.as_ptr() as usize / 4 + pad) % LANES;
     (LANES - at) % LANES
-}
-
-/// Asks Linux to back the (not yet touched) capacity of `v` with transparent huge pages.
-fn advise_huge_pages(v: &mut Vec<f32>) {
-    #[cfg(target_os = "linux")]
-    {
-        const HUGE: usize = 2 << 20;
-        let start = v.as_mut_ptr() as usize;
-        let end = start + v.capacity() * std::mem::size_of::<f32>();
-        let (first, last) = (start.div_ceil(HUGE) * HUGE, end / HUGE * HUGE);
-        if last > first {
-            // SAFETY: the range lies inside `v`'s allocation, and MADV_HUGEPAGE only
-            // changes how it is backed, not its contents. A refusal is harmless.
-            unsafe {
-                libc::madvise(first as *mut libc::c_void, last - first, libc::MADV_HUGEPAGE);
-            }
-        }
-    }
-    #[cfg(not(target_os = "linux"))]
-    let _ = v;
 }
 
 /// The features of a band's rows of every frame, padded: plane `p` of frame `j`'s row `y`

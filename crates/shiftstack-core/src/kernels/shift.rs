@@ -33,13 +33,14 @@
 
 use std::ops::Range;
 
-use super::planes::{aligned, load_plane, spatial_unit, zeroed, Feat, ShiftPlanes, C};
+use super::planes::{aligned, load_plane, spatial_unit, Feat, ShiftPlanes, C};
 use super::reference::spatial_exponent;
 use super::weight::{
     accumulate, pipelined, weights, weights_begin, Factors, Fused, MulAdd, PairList, Separate, Stage, Sums,
 };
 use crate::offsets::Offsets;
 use crate::params::{ColorSpace, FilterParams};
+use crate::util::pages::zeroed;
 use crate::util::simd::{Isa, LANES};
 
 /// Asks for share `slot` of `slots` of the cache lines that the next chunk of centres will
