@@ -182,13 +182,33 @@ impl Gpu {
         keep: bool,
         timed: bool,
     ) -> Result<InFlight> {
-        let guide_own = params.color_space != ColorSpace::Hdr;
-        let (layout, w) = match features {
-            Features::Cpu(parts) => (Layout::of_planes(parts), parts[0].width),
+        // Buffers by index: the features (or the frames' rows) 0, the spatial table 1, the
+        // Sobol points 2, then the scratch buffers, the output and the uniform.
+        let (layout, w, raw, what, depth_scale): (_, _, Vec<&[u8]>, _, _) = match features {
+            Features::Cpu(parts) => {
+                let layout = Layout::of_planes(parts);
+                let raw = (0..layout.planes)
+                    .flat_map(|slot| {
+                        parts.iter().map(move |q| {
+                            let at = slot * q.stride();
+                            bytemuck::cast_slice(&q.storage()[at..at + samples(q)])
+                        })
+                    })
+                    .collect();
+                // the core normalised the depth already
+                (layout, parts[0].width, raw, "the prepared features", 1.0)
+            }
             Features::Card { stack, input } => {
-                (Layout::on_card(input, stack.frames, stack.width, guide_own), stack.width)
+                let guide_own = params.color_space != ColorSpace::Hdr;
+                let raw = [(stack.color, 3), (stack.albedo, 3), (stack.normal, 3), (stack.depth, 1)]
+                    .into_iter()
+                    .flat_map(|(buf, ch)| rows_of_frames(stack, buf, ch, input))
+                    .collect();
+                let layout = Layout::on_card(input, stack.frames, stack.width, guide_own);
+                (layout, stack.width, raw, "the strip's rows of the frames", depth_scale)
             }
         };
+        let card = matches!(features, Features::Card { .. });
         let k = layout.frames;
         let (table, bits, seed): (&[f32], &[u32], _) = match spatial {
             Spatial::Table(t) => (t, &[0, 0], None),
@@ -231,43 +251,17 @@ impl Gpu {
             slot_depth,
             slot_color,
             slot_penalty,
-            depth_scale: match features {
-                Features::Card { .. } => depth_scale,
-                Features::Cpu(_) => 1.0,
-            },
+            depth_scale,
             guide_own: u32::from(layout.guide_own),
             counts_at: (out_len - COUNT_WORDS) as u32,
             means_at: means_at as u32,
             pad0: 0,
-        };
-        // Buffers by index: the features (or the frames' rows) 0, the spatial table 1, the
-        // Sobol points 2, then the scratch buffers, the output and the uniform.
-        let raw: Vec<&[u8]> = match features {
-            Features::Cpu(parts) => (0..layout.planes)
-                .flat_map(|slot| {
-                    parts.iter().map(move |q| {
-                        let at = slot * q.stride();
-                        bytemuck::cast_slice(&q.storage()[at..at + samples(q)])
-                    })
-                })
-                .collect(),
-            Features::Card { stack, input } => {
-                [(stack.color, 3), (stack.albedo, 3), (stack.normal, 3), (stack.depth, 1)]
-                    .into_iter()
-                    .flat_map(|(buf, ch)| rows_of_frames(stack, buf, ch, input))
-                    .collect()
-            }
-        };
-        let what = match features {
-            Features::Cpu(_) => "the prepared features",
-            Features::Card { .. } => "the strip's rows of the frames",
         };
         let table_in = [bytemuck::cast_slice(table)];
         let bits_in = [bytemuck::cast_slice(bits)];
         let inputs =
             [(what, &raw[..]), ("the spatial table", &table_in[..]), ("the Sobol points", &bits_in[..])];
         let mut scratch = Vec::new();
-        let card = matches!(features, Features::Card { .. });
         if card {
             scratch.push(("the features", (layout.stride * layout.planes * 4) as u64));
         }

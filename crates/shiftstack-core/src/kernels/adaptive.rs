@@ -172,19 +172,22 @@ fn mean_var(values: &[f64]) -> (f64, f64) {
     (m, if values.len() > 1 { ss / (k * (k - 1.0)) } else { 0.0 })
 }
 
-/// Fills the planes of image row y (all but INV) from the frames; returns the replaced
-/// colour samples and albedo/normal values.
-#[allow(clippy::too_many_arguments)]
-fn prepare_row(
-    stack: &StackView,
-    p: &AdaptiveParams,
+/// What every row task of a preparation reads besides its row: the stack, the
+/// parameters, the depth's far plane and scale, and the planes' row stride and padding.
+#[derive(Clone, Copy)]
+struct RowSource<'s, 'a> {
+    stack: &'s StackView<'a>,
+    p: &'s AdaptiveParams,
     z_max: f32,
     depth_scale: f32,
-    y: usize,
     stride: usize,
     pad: usize,
-    planes: &mut [f32],
-) -> (usize, usize) {
+}
+
+/// Fills the planes of image row y (all but INV) from the frames; returns the replaced
+/// colour samples and albedo/normal values.
+fn prepare_row(src: &RowSource, y: usize, planes: &mut [f32]) -> (usize, usize) {
+    let RowSource { stack, p, z_max, depth_scale, stride, pad } = *src;
     let (w, k) = (stack.width, stack.frames);
     let (mut bad, mut bad_aux) = (0, 0);
     let mut vals = vec![0.0_f64; k];
@@ -304,18 +307,9 @@ impl Rows3 {
 /// [`prepare_row`] for a stack without crops, the frames read a row at a time (streams
 /// through memory instead of gathering a pixel's K samples from K frames), each frame's
 /// row once per buffer, the same values.
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn prepare_row_by_frames<'a>(
-    stack: &StackView<'a>,
-    p: &AdaptiveParams,
-    z_max: f32,
-    depth_scale: f32,
-    y: usize,
-    stride: usize,
-    pad: usize,
-    planes: &mut [f32],
-) -> (usize, usize) {
+fn prepare_row_by_frames<'a>(src: &RowSource<'_, 'a>, y: usize, planes: &mut [f32]) -> (usize, usize) {
+    let RowSource { stack, p, z_max, depth_scale, stride, pad } = *src;
     debug_assert!(stack.crops.is_none());
     let (w, k) = (stack.width, stack.frames);
     // frame j's row y of a buffer of `ch` values a pixel
@@ -395,56 +389,25 @@ fn set(row: &mut [f32], values: impl Iterator<Item = f32>) {
 
 /// [`prepare_row_by_frames`] compiled for an instruction set (no fused multiply-add, so
 /// the same bits on every path).
-#[allow(clippy::too_many_arguments)]
-fn prepare_row_by_frames_isa(
-    isa: Isa,
-    stack: &StackView,
-    p: &AdaptiveParams,
-    z_max: f32,
-    depth_scale: f32,
-    y: usize,
-    stride: usize,
-    pad: usize,
-    planes: &mut [f32],
-) -> (usize, usize) {
+fn prepare_row_by_frames_isa(isa: Isa, src: &RowSource, y: usize, planes: &mut [f32]) -> (usize, usize) {
     #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
     #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn avx2(
-        s: &StackView,
-        p: &AdaptiveParams,
-        z: f32,
-        d: f32,
-        y: usize,
-        st: usize,
-        pad: usize,
-        pl: &mut [f32],
-    ) -> (usize, usize) {
-        prepare_row_by_frames(s, p, z, d, y, st, pad, pl)
+    unsafe fn avx2(src: &RowSource, y: usize, planes: &mut [f32]) -> (usize, usize) {
+        prepare_row_by_frames(src, y, planes)
     }
     #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
     #[target_feature(enable = "avx512f")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn avx512(
-        s: &StackView,
-        p: &AdaptiveParams,
-        z: f32,
-        d: f32,
-        y: usize,
-        st: usize,
-        pad: usize,
-        pl: &mut [f32],
-    ) -> (usize, usize) {
-        prepare_row_by_frames(s, p, z, d, y, st, pad, pl)
+    unsafe fn avx512(src: &RowSource, y: usize, planes: &mut [f32]) -> (usize, usize) {
+        prepare_row_by_frames(src, y, planes)
     }
     match isa {
         // SAFETY: `Isa::Avx2` / `Isa::Avx512` come from `Exec::kernel_path`, which gives only
         // supported paths.
         #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
-        Isa::Avx2 => unsafe { avx2(stack, p, z_max, depth_scale, y, stride, pad, planes) },
+        Isa::Avx2 => unsafe { avx2(src, y, planes) },
         #[cfg(any(target_arch = "x86", target_arch = "x86_64"))]
-        Isa::Avx512 => unsafe { avx512(stack, p, z_max, depth_scale, y, stride, pad, planes) },
-        _ => prepare_row_by_frames(stack, p, z_max, depth_scale, y, stride, pad, planes),
+        Isa::Avx512 => unsafe { avx512(src, y, planes) },
+        _ => prepare_row_by_frames(src, y, planes),
     }
 }
 
@@ -476,12 +439,13 @@ fn prepare(
     let mut pr = Prepared { first_row: stack.first_row, rows, width: w, pad, data: Vec::new() };
     crate::util::pages::sized(&mut pr.data, NPL * rows * stride);
     let (bad, bad_aux) = (AtomicUsize::new(0), AtomicUsize::new(0));
+    let src = RowSource { stack, p, z_max, depth_scale, stride, pad };
     exec.for_each_row(&mut pr.data, NPL * stride, |i, planes| {
         let y = stack.first_row + i;
         let (b, a) = if stack.crops.is_some() || per_pixel {
-            prepare_row(stack, p, z_max, depth_scale, y, stride, pad, planes)
+            prepare_row(&src, y, planes)
         } else {
-            prepare_row_by_frames_isa(isa, stack, p, z_max, depth_scale, y, stride, pad, planes)
+            prepare_row_by_frames_isa(isa, &src, y, planes)
         };
         if counted.contains(&y) {
             bad.fetch_add(b, Ordering::Relaxed);
