@@ -181,6 +181,7 @@ impl Gpu {
         out: &Range<usize>,
         keep: bool,
         timed: bool,
+        exec: &Exec,
     ) -> Result<InFlight> {
         // Buffers by index: the features (or the frames' rows) 0, the spatial table 1, the
         // Sobol points 2, then the scratch buffers, the output and the uniform.
@@ -273,7 +274,7 @@ impl Gpu {
         let frames_at = if keep { output } else { output - 1 };
         let uniform = output + 1;
         let uniforms = [bytemuck::bytes_of(&prm)];
-        let job = Job { inputs: &inputs, scratch: &scratch, uniforms: &uniforms, out_len };
+        let job = Job { inputs: &inputs, scratch: &scratch, uniforms: &uniforms, out_len, exec };
         let (filter, groups) = if params.radius <= TILED_RADIUS {
             (&self.paper_tiled, [(w as u32).div_ceil(8), (out.len() as u32).div_ceil(8), k as u32])
         } else {
@@ -352,6 +353,7 @@ pub fn denoise_paper_rows(
                     band,
                     keep,
                     timed,
+                    exec,
                 )
                 .map(Some)
             },

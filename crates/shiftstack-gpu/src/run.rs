@@ -7,6 +7,8 @@ use std::time::Instant;
 
 use wgpu::util::DeviceExt;
 
+use shiftstack_core::Exec;
+
 use crate::{Gpu, GpuError, Result};
 
 /// Seconds of a run on the card: the inputs' upload, the kernels, the output's read-back.
@@ -78,14 +80,13 @@ impl ReadBack {
 }
 
 /// Copies `parts` back to back into `dst` (their total length), in pieces of at least
-/// 8 MiB over the CPU's threads: a single thread's copying is most of the host's part of
+/// 8 MiB over `exec`'s threads: a single thread's copying is most of the host's part of
 /// an upload.
-fn copy_parts(dst: &mut [u8], parts: &[&[u8]]) {
+fn copy_parts(dst: &mut [u8], parts: &[&[u8]], exec: &Exec) -> Result<()> {
     const PIECE: usize = 8 << 20;
     let total: usize = parts.iter().map(|p| p.len()).sum();
     debug_assert_eq!(dst.len(), total);
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()).min(total.div_ceil(PIECE));
-    let piece = total.div_ceil(threads.max(1)).max(PIECE);
+    let piece = total.div_ceil(exec.workers().max(1)).max(PIECE);
     let mut pieces: Vec<(&mut [u8], &[u8])> = Vec::new();
     let mut rest = dst;
     for part in parts {
@@ -95,22 +96,11 @@ fn copy_parts(dst: &mut [u8], parts: &[&[u8]]) {
             rest = r;
         }
     }
-    if threads <= 1 {
+    if pieces.len() <= 1 {
         pieces.into_iter().for_each(|(d, s)| d.copy_from_slice(s));
-        return;
+        return Ok(());
     }
-    let queue = std::sync::Mutex::new(pieces);
-    std::thread::scope(|scope| {
-        for _ in 0..threads {
-            scope.spawn(|| loop {
-                let next = queue.lock().unwrap_or_else(|e| e.into_inner()).pop();
-                match next {
-                    Some((d, s)) => d.copy_from_slice(s),
-                    None => break,
-                }
-            });
-        }
-    });
+    Ok(exec.for_each_task(pieces, || (), |_, _, (d, s)| d.copy_from_slice(s))?)
 }
 
 /// The timestamps of a run's passes on their way back.
@@ -142,6 +132,8 @@ pub(crate) struct Job<'a> {
     pub scratch: &'a [(&'static str, u64)],
     pub uniforms: &'a [&'a [u8]],
     pub out_len: usize,
+    /// The threads that copy the inputs into the card's staging memory.
+    pub exec: &'a Exec,
 }
 
 /// One dispatch: (binding, index of the job's buffer) for each binding its entry point
@@ -186,7 +178,7 @@ impl Gpu {
     ) -> Result<(Vec<f32>, Timing)> {
         let n = inputs.len();
         let bindings: Vec<(u32, usize)> = (0..n + 2).map(|i| (i as u32, i)).collect();
-        let job = Job { inputs, scratch: &[], uniforms: &[uniform], out_len };
+        let job = Job { inputs, scratch: &[], uniforms: &[uniform], out_len, exec: &Exec::default() };
         self.run_passes(&job, &[Pass { pipeline, bindings: &bindings, groups }])
     }
 
@@ -228,7 +220,7 @@ impl Gpu {
                 let mut staging = self.queue.write_buffer_with(&b, 0, size).ok_or_else(|| {
                     GpuError::Device(format!("no staging memory for {what} ({bytes} bytes)"))
                 })?;
-                copy_parts(&mut staging, parts);
+                copy_parts(&mut staging, parts, job.exec)?;
             }
             buffers.push(b);
         }

@@ -146,7 +146,7 @@ impl Gpu {
         p: &AdaptiveParams,
         sums: &[f32],
     ) -> Result<Option<Chosen>> {
-        self.guarded(|| match self.submit_choice(planes, p, Some(sums), true)? {
+        self.guarded(|| match self.submit_choice(planes, p, Some(sums), true, &Exec::default())? {
             Some(run) => Ok(Some(Chosen::unpack(&self.collect(run)?.0))),
             None => Ok(None),
         })
@@ -160,6 +160,7 @@ impl Gpu {
         p: &AdaptiveParams,
         given_sums: Option<&[f32]>,
         timed: bool,
+        exec: &Exec,
     ) -> Result<Option<InFlight>> {
         let (region, out, w) = (planes.region(), planes.out(), planes.width());
         if region.is_empty() || out.is_empty() || w == 0 {
@@ -182,7 +183,7 @@ impl Gpu {
         }
         scratch.push(("the candidates' scores", scores_bytes));
         let uniforms = [bytemuck::bytes_of(&cp), bytemuck::bytes_of(&sp)];
-        let job = Job { inputs: &inputs, scratch: &scratch, uniforms: &uniforms, out_len };
+        let job = Job { inputs: &inputs, scratch: &scratch, uniforms: &uniforms, out_len, exec };
         let mut passes = Vec::with_capacity(3);
         if given_sums.is_none() {
             passes.push(Pass {
@@ -239,7 +240,7 @@ pub fn denoise_adaptive_rows(
         gpu.pipelined(
             &bands,
             |band| Ok(adaptive::prepare(stack, p, params.z_max, depth_scale, band, exec)?),
-            |planes, timed| gpu.submit_choice(planes, p, None, timed),
+            |planes, timed| gpu.submit_choice(planes, p, None, timed, exec),
             |planes, picked| {
                 Ok(match picked {
                     Some(v) => {
