@@ -1,7 +1,8 @@
 //! Seconds of mode adaptive's preparation (the 28 planes of means, variances and
-//! demodulation that the window sums, on the CPU or on a card, start from), reading rows
-//! of frames against gathering each pixel's samples (the form stacks with crops take:
-//! here every frame's crop is the whole image), side by side in one run; best of three.
+//! demodulation that the window sums, on the CPU or on a card, start from) of a stack,
+//! and of the same stack with crops (half its frames rendered again only in the image's
+//! central quarter, as `render --until --tiles` leaves them), side by side in one run;
+//! best of three.
 //!
 //!     cargo run --release -p shiftstack-core --example adaptive_prepare [-- WxHxK [THREADS...]]
 
@@ -28,9 +29,18 @@ fn main() {
     let normal: Vec<f32> = (0..3 * n).map(|_| next()).collect();
     let depth: Vec<f32> = (0..n).map(|_| 1.0 + next()).collect();
     let offsets: Vec<[f32; 2]> = (0..k).map(|j| [(j as f32 + 0.5) / k as f32 - 0.5, 0.0]).collect();
-    let whole = vec![[0, 0, w as u32, h as u32]; k];
+    let (w4, h4) = (w as u32 / 4, h as u32 / 4);
+    let crops: Vec<[u32; 4]> = (0..k)
+        .map(|j| {
+            if j < k.div_ceil(2) {
+                [0, 0, w as u32, h as u32]
+            } else {
+                [w4, h4, w as u32 - w4, h as u32 - h4]
+            }
+        })
+        .collect();
     let stack = StackView::new(k, h, w, &color, &albedo, &normal, &depth, &offsets).expect("stack");
-    let gathered = stack.with_crops(&whole).expect("crops");
+    let cropped = stack.with_crops(&crops).expect("crops");
     let p = AdaptiveParams::default();
     let scale = shiftstack_core::depth_scale(&depth);
     println!("{w}x{h}, K = {k}: seconds, best of 3");
@@ -45,11 +55,8 @@ fn main() {
                 })
                 .fold(f64::INFINITY, f64::min)
         };
-        let (rows, pixels) = (best(&stack), best(&gathered));
+        let (whole, part) = (best(&stack), best(&cropped));
         let label = if t == 0 { "all".to_string() } else { t.to_string() };
-        println!(
-            "threads {label:>3}: rows of frames {rows:.3}, per pixel {pixels:.3}, ratio {:.2}",
-            pixels / rows
-        );
+        println!("threads {label:>3}: no crops {whole:.3}, crops {part:.3}");
     }
 }

@@ -250,24 +250,24 @@ fn prepare_row(src: &RowSource, y: usize, planes: &mut [f32]) -> (usize, usize) 
     (bad, bad_aux)
 }
 
-/// Mean over frames and the variance of that mean per pixel of a row, as [`mean_var`]
-/// computes them one pixel at a time (the same operations in the same order, so the same
-/// bits): `vals` holds the K frames' values of the row, frame after frame (float32, exact
-/// in float64, and half the cache), and `mean` their sums in float64, added frame after
-/// frame from 0.
+/// Mean over the frames that cover each pixel of a row and the variance of that mean, as
+/// [`mean_var`] computes them one pixel at a time (the same operations in the same order,
+/// so the same bits): `vals` holds the K frames' values of the row, frame after frame
+/// (float32, exact in float64, and half the cache), of which frame j's columns `spans[j]`
+/// are read; `mean` their sums in float64, added frame after frame from 0; `n` how many
+/// frames cover each pixel.
 #[inline(always)]
-fn row_mean_var(vals: &[f32], k: usize, mean: &mut [f64], var: &mut [f64]) {
-    let kf = k as f64;
-    mean.iter_mut().for_each(|m| *m /= kf);
+fn row_mean_var(vals: &[f32], spans: &[Range<usize>], n: &[f64], mean: &mut [f64], var: &mut [f64]) {
+    mean.iter_mut().zip(n).for_each(|(m, n)| *m /= n);
     var.fill(0.0);
-    for frame in vals.chunks_exact(mean.len()) {
-        for ((s, v), m) in var.iter_mut().zip(frame).zip(mean.iter()) {
+    for (frame, span) in vals.chunks_exact(mean.len()).zip(spans) {
+        let (frame, m, s) = (&frame[span.clone()], &mean[span.clone()], &mut var[span.clone()]);
+        for ((s, v), m) in s.iter_mut().zip(frame).zip(m) {
             let d = f64::from(*v) - m;
             *s += d * d;
         }
     }
-    let norm = kf * (kf - 1.0);
-    var.iter_mut().for_each(|s| *s = if k > 1 { *s / norm } else { 0.0 });
+    var.iter_mut().zip(n).for_each(|(s, n)| *s = if *n > 1.0 { *s / (n * (n - 1.0)) } else { 0.0 });
 }
 
 /// A row's values of three channels, each K frames x W (frame after frame), and their sums
@@ -282,19 +282,26 @@ impl Rows3 {
         Self { vals: std::array::from_fn(|_| vec![0.0; k * w]), sums: std::array::from_fn(|_| vec![0.0; w]) }
     }
 
-    /// Reads frame j's row `src` (W pixels of 3 values) in one pass: each pixel's three
-    /// values through `value`, stored and added to the sums.
+    /// Reads columns `span` of frame j's row `src` (W pixels of 3 values) in one pass: each
+    /// pixel's three values through `value`, stored and added to the sums.
     #[inline(always)]
-    fn add_frame(&mut self, j: usize, src: &[f32], mut value: impl FnMut([f32; 3]) -> [f32; 3]) {
+    fn add_frame(
+        &mut self,
+        j: usize,
+        src: &[f32],
+        span: &Range<usize>,
+        mut value: impl FnMut([f32; 3]) -> [f32; 3],
+    ) {
         let w = self.sums[0].len();
         if j == 0 {
             self.sums.iter_mut().for_each(|s| s.fill(0.0));
         }
+        let cols = j * w + span.start..j * w + span.end;
         let [v0, v1, v2] = &mut self.vals;
-        let (v0, v1, v2) =
-            (&mut v0[j * w..(j + 1) * w], &mut v1[j * w..(j + 1) * w], &mut v2[j * w..(j + 1) * w]);
+        let (v0, v1, v2) = (&mut v0[cols.clone()], &mut v1[cols.clone()], &mut v2[cols]);
         let [s0, s1, s2] = &mut self.sums;
-        for (x, px) in src.chunks_exact(3).enumerate() {
+        let (s0, s1, s2) = (&mut s0[span.clone()], &mut s1[span.clone()], &mut s2[span.clone()]);
+        for (x, px) in src[3 * span.start..3 * span.end].chunks_exact(3).enumerate() {
             let v = value([px[0], px[1], px[2]]);
             (v0[x], v1[x], v2[x]) = (v[0], v[1], v[2]);
             s0[x] += f64::from(v[0]);
@@ -304,13 +311,35 @@ impl Rows3 {
     }
 }
 
-/// [`prepare_row`] for a stack without crops, the frames read a row at a time (streams
-/// through memory instead of gathering a pixel's K samples from K frames), each frame's
-/// row once per buffer, the same values.
+/// The columns of row y that each frame covers (the whole row without crops; empty where
+/// a frame's crop misses the row), and how many frames cover each pixel.
+fn row_cover(stack: &StackView, y: usize) -> (Vec<Range<usize>>, Vec<f64>) {
+    let (w, k) = (stack.width, stack.frames);
+    let Some(crops) = stack.crops else { return (vec![0..w; k], vec![k as f64; w]) };
+    let spans: Vec<Range<usize>> = crops
+        .iter()
+        .map(|c| {
+            let [x0, y0, x1, y1] = c.map(|v| v as usize);
+            if (y0..y1).contains(&y) {
+                x0..x1
+            } else {
+                0..0
+            }
+        })
+        .collect();
+    let mut n = vec![0.0_f64; w];
+    for span in &spans {
+        n[span.clone()].iter_mut().for_each(|c| *c += 1.0);
+    }
+    (spans, n)
+}
+
+/// [`prepare_row`], the frames read a row at a time (streams through memory instead of
+/// gathering a pixel's K samples from K frames), each frame's row once per buffer, only
+/// the columns its crop covers; the same values.
 #[inline(always)]
 fn prepare_row_by_frames<'a>(src: &RowSource<'_, 'a>, y: usize, planes: &mut [f32]) -> (usize, usize) {
     let RowSource { stack, p, z_max, depth_scale, stride, pad } = *src;
-    debug_assert!(stack.crops.is_none());
     let (w, k) = (stack.width, stack.frames);
     // frame j's row y of a buffer of `ch` values a pixel
     let row = |buf: &'a [f32], j: usize, ch: usize| -> &'a [f32] {
@@ -318,6 +347,7 @@ fn prepare_row_by_frames<'a>(src: &RowSource<'_, 'a>, y: usize, planes: &mut [f3
         &buf[at..at + ch * w]
     };
     let plane = |pl: usize| pl * stride + pad..pl * stride + pad + w;
+    let (spans, n) = row_cover(stack, y);
     let (mut bad, mut bad_aux) = (0, 0);
     let mut three = Rows3::new(k, w);
     let mut var = vec![0.0_f64; w];
@@ -331,12 +361,12 @@ fn prepare_row_by_frames<'a>(src: &RowSource<'_, 'a>, y: usize, planes: &mut [f3
         }
     };
     for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
-        for j in 0..k {
-            three.add_frame(j, row(buf, j, 3), |c| c.map(|a| finite(a, &mut bad_aux)));
+        for (j, span) in spans.iter().enumerate() {
+            three.add_frame(j, row(buf, j, 3), span, |c| c.map(|a| finite(a, &mut bad_aux)));
         }
         for ch in 0..3 {
             let mean = &mut three.sums[ch];
-            row_mean_var(&three.vals[ch], k, mean, &mut var);
+            row_mean_var(&three.vals[ch], &spans, &n, mean, &mut var);
             set(&mut planes[plane(FEAT + 3 * f + ch)], mean.iter().map(|m| *m as f32));
             fv.iter_mut().zip(&var).for_each(|(s, v)| s[f] += v / 3.0);
         }
@@ -344,18 +374,20 @@ fn prepare_row_by_frames<'a>(src: &RowSource<'_, 'a>, y: usize, planes: &mut [f3
     // depth, in the first channel's buffers
     let (vals, mean) = (&mut three.vals[0], &mut three.sums[0]);
     mean.fill(0.0);
-    for (j, dst) in vals.chunks_exact_mut(w).enumerate() {
-        for ((v, m), d) in dst.iter_mut().zip(mean.iter_mut()).zip(row(stack.depth, j, 1)) {
+    for (j, (dst, span)) in vals.chunks_exact_mut(w).zip(&spans).enumerate() {
+        let (dst, m, d) =
+            (&mut dst[span.clone()], &mut mean[span.clone()], &row(stack.depth, j, 1)[span.clone()]);
+        for ((v, m), d) in dst.iter_mut().zip(m).zip(d) {
             *v = normalise_depth(*d, depth_scale, z_max);
             *m += f64::from(*v);
         }
     }
-    row_mean_var(vals, k, mean, &mut var);
+    row_mean_var(vals, &spans, &n, mean, &mut var);
     set(&mut planes[plane(FEAT + 6)], mean.iter().map(|m| *m as f32));
     fv.iter_mut().zip(&var).for_each(|(s, v)| s[2] = *v);
     // a sample with an unusable channel counts as 0 in all three
-    for j in 0..k {
-        three.add_frame(j, row(stack.color, j, 3), |c| {
+    for (j, span) in spans.iter().enumerate() {
+        three.add_frame(j, row(stack.color, j, 3), span, |c| {
             let ok = usable(c[0]) & usable(c[1]) & usable(c[2]);
             bad += usize::from(!ok);
             if ok {
@@ -367,7 +399,7 @@ fn prepare_row_by_frames<'a>(src: &RowSource<'_, 'a>, y: usize, planes: &mut [f3
     }
     for ch in 0..3 {
         let mean = &mut three.sums[ch];
-        row_mean_var(&three.vals[ch], k, mean, &mut var);
+        row_mean_var(&three.vals[ch], &spans, &n, mean, &mut var);
         let s: Vec<f64> = planes[plane(FEAT + ch)].iter().map(|a| a.max(p.albedo_floor) as f64).collect();
         set(&mut planes[plane(MU + ch)], mean.iter().map(|m| *m as f32));
         set(&mut planes[plane(V + ch)], var.iter().map(|v| *v as f32));
@@ -420,7 +452,7 @@ fn replicate_edges(row: &mut [f32], pad: usize, w: usize) {
 
 /// Means, variances and demodulation of every row of the view, one task per row; counts
 /// replaced values of rows `counted`. `per_pixel`: gather each pixel's samples (the plain
-/// form, which stacks with crops always take) even where rows of frames could be read.
+/// form) instead of reading rows of frames.
 #[allow(clippy::too_many_arguments)]
 fn prepare(
     stack: &StackView,
@@ -442,7 +474,7 @@ fn prepare(
     let src = RowSource { stack, p, z_max, depth_scale, stride, pad };
     exec.for_each_row(&mut pr.data, NPL * stride, |i, planes| {
         let y = stack.first_row + i;
-        let (b, a) = if stack.crops.is_some() || per_pixel {
+        let (b, a) = if per_pixel {
             prepare_row(&src, y, planes)
         } else {
             prepare_row_by_frames_isa(isa, &src, y, planes)
@@ -1163,19 +1195,32 @@ mod tests {
                     };
                 }
             }
+            // frame 0 covers the image, the others random windows (some a single pixel)
+            let mut crops = vec![[0, 0, w as u32, h as u32]];
+            for _ in 1..k {
+                let span = |n: usize, rng: &mut Rng| {
+                    let a = (rng.next() * n as f32) as u32 % n as u32;
+                    [a, a + 1 + (rng.next() * (n as u32 - a) as f32) as u32 % (n as u32 - a)]
+                };
+                let ([x0, x1], [y0, y1]) = (span(w, &mut rng), span(h, &mut rng));
+                crops.push([x0, y0, x1, y1]);
+            }
             let p = AdaptiveParams { search_radius: 2, select_radius: 1, ..Default::default() };
             let scale = crate::depth_scale(&s.depth);
             for rows in [0..h, 1..h.min(4)] {
                 let part = s.rows(rows.clone());
-                let strip = part.view().strip_of(rows.start, h).unwrap();
-                for threads in [1, 2] {
-                    let exec = Exec::with_threads(threads);
-                    let (a, bad_a, aux_a) = prepare(&strip, &p, 0.1, scale, &rows, true, &exec).unwrap();
-                    let (b, bad_b, aux_b) = prepare(&strip, &p, 0.1, scale, &rows, false, &exec).unwrap();
-                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-                    assert_eq!(bits(&a.data), bits(&b.data), "K={k} {w}x{h} rows {rows:?}");
-                    assert_eq!((bad_a, aux_a), (bad_b, aux_b));
-                    assert!(bad_a > 0 && aux_a > 0);
+                let whole = part.view().strip_of(rows.start, h).unwrap();
+                for strip in [whole, whole.with_crops(&crops).unwrap()] {
+                    for threads in [1, 2] {
+                        let exec = Exec::with_threads(threads);
+                        let (a, bad_a, aux_a) = prepare(&strip, &p, 0.1, scale, &rows, true, &exec).unwrap();
+                        let (b, bad_b, aux_b) = prepare(&strip, &p, 0.1, scale, &rows, false, &exec).unwrap();
+                        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                        let crops = strip.crops.is_some();
+                        assert_eq!(bits(&a.data), bits(&b.data), "K={k} {w}x{h} rows {rows:?} crops {crops}");
+                        assert_eq!((bad_a, aux_a), (bad_b, aux_b));
+                        assert!(bad_a > 0 && aux_a > 0);
+                    }
                 }
             }
         }
