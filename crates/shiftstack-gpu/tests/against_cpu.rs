@@ -1,6 +1,6 @@
 //! The GPU's kernels against the CPU core's, on synthetic stacks with edges, misses,
 //! a firefly and non-finite samples, at K = 1, 4 and 16 and sizes that cut the window at
-//! every border. Tolerance: window sums within 1e-4 of their size (relative), the same
+//! every border, with the shipped parameters and others. Tolerance: window sums within 1e-4 of their size (relative), the same
 //! per-pixel candidate on at least 99% of pixels, and the result within 1e-4 (relative,
 //! floor 1e-6) wherever the candidate is the same.
 //!
@@ -161,31 +161,61 @@ fn the_choice_from_the_cpus_sums_equals_the_cpu() {
     }
 }
 
+/// Mode adaptive's result on the card against the CPU's, to the tolerance above.
+fn assert_adaptive_equal(view: &StackView, g: &Gpu, params: &FilterParams, what: &str) {
+    let cpu = denoise(view, Mode::Adaptive, params, &Exec::SERIAL).unwrap();
+    let out = denoise_adaptive(g, view, params, &Exec::SERIAL).unwrap();
+    let choice = cpu.choice.unwrap();
+    let same = choice.iter().zip(&out.choice).filter(|(a, b)| a == b).count();
+    assert!(same * 100 >= 99 * choice.len(), "{what}: {same} of {} the same", choice.len());
+    for (px, (a, b)) in choice.iter().zip(&out.choice).enumerate() {
+        if a != b {
+            continue;
+        }
+        for ch in 0..3 {
+            let (x, y) = (cpu.hdr[px * 3 + ch], out.hdr[px * 3 + ch]);
+            assert!((x - y).abs() <= 1e-4 * x.abs().max(1e-2), "{what}, pixel {px}: {x} vs {y}");
+        }
+    }
+    assert_eq!((cpu.nonfinite, cpu.nonfinite_aux), (out.nonfinite, out.nonfinite_aux), "{what}");
+}
+
 #[test]
 fn the_result_equals_the_cpu() {
     let Some(g) = gpu() else { return };
     let params = FilterParams::default();
     for (k, h, w) in SIZES {
         let st = stack(k, h, w, (k * 7 + w) as u64);
-        let view = st.view();
-        let cpu = denoise(&view, Mode::Adaptive, &params, &Exec::SERIAL).unwrap();
-        let out = denoise_adaptive(&g, &view, &params, &Exec::SERIAL).unwrap();
-        let choice = cpu.choice.unwrap();
-        let same = choice.iter().zip(&out.choice).filter(|(a, b)| a == b).count();
-        assert!(same * 100 >= 99 * choice.len(), "K = {k}, {w} x {h}: {same} of {} the same", choice.len());
-        for (px, (a, b)) in choice.iter().zip(&out.choice).enumerate() {
-            if a != b {
-                continue;
-            }
-            for ch in 0..3 {
-                let (x, y) = (cpu.hdr[px * 3 + ch], out.hdr[px * 3 + ch]);
-                assert!(
-                    (x - y).abs() <= 1e-4 * x.abs().max(1e-2),
-                    "K = {k}, {w} x {h}, pixel {px}: {x} vs {y}"
-                );
-            }
+        assert_adaptive_equal(&st.view(), &g, &params, &format!("K = {k}, {w} x {h}"));
+    }
+}
+
+/// Windows, patches and selection windows off the shipped values (no patch, a window
+/// larger than the image, a selection window of one pixel) and the other parameters moved.
+#[test]
+fn adaptive_parameters_off_the_defaults_equal_the_cpu() {
+    let Some(g) = gpu() else { return };
+    let shipped = shiftstack_core::AdaptiveParams::default();
+    for (r, f, s, k_c, k_f, alpha, floor) in [
+        (3, 0, 0, [0.3, 2.0], 0.6, 1.0, 0.02),
+        (2, 2, 1, [0.45, 1.0], 1.5, 0.0, 0.1),
+        (12, 3, 5, [1.0, 4.0], 0.3, 0.5, 0.005),
+    ] {
+        let adaptive = shiftstack_core::AdaptiveParams {
+            search_radius: r,
+            patch_radius: f,
+            select_radius: s,
+            k_c,
+            k_f,
+            alpha,
+            albedo_floor: floor,
+            ..shipped
+        };
+        let params = FilterParams { adaptive, ..FilterParams::default() };
+        for (k, h, w) in [(4, 13, 9), (16, 17, 23)] {
+            let st = stack(k, h, w, (k + r + f) as u64);
+            assert_adaptive_equal(&st.view(), &g, &params, &format!("K = {k}, {w} x {h}, {adaptive:?}"));
         }
-        assert_eq!((cpu.nonfinite, cpu.nonfinite_aux), (out.nonfinite, out.nonfinite_aux));
     }
 }
 
@@ -287,6 +317,44 @@ fn the_papers_modes_equal_the_cpu() {
             assert_eq!((cpu.nonfinite, cpu.nonfinite_aux), (out.nonfinite, out.nonfinite_aux), "{what}");
             // The same kernel makes the means whether or not the frames come back.
             assert_eq!((&out.hdr, &out.ldr), (&means.hdr, &means.ldr), "{what}: means with the frames");
+        }
+    }
+}
+
+/// The paper's weights' scales off their defaults (a given spatial sigma, the feature
+/// and colour scales, the depth and normal bounds, the spread weight's scale).
+#[test]
+fn the_papers_parameters_off_the_defaults_equal_the_cpu() {
+    let Some(g) = gpu() else { return };
+    for (sigma, k_tex, k_col, z_max, n_max, k_s) in
+        [(Some(0.7), 0.02, 0.5, 0.3, 0.02, 0.5), (Some(3.0), 0.0005, 0.03, 0.01, 0.5, 0.02)]
+    {
+        let params =
+            FilterParams { radius: 2, sigma, k_tex, k_col, z_max, n_max, k_s, ..FilterParams::default() };
+        // per-pixel offsets: the card makes their spatial weights from sigma
+        for (mode, sobol) in [(Mode::Shift, false), (Mode::Shift, true), (Mode::NoShift, false)] {
+            let (k, h, w) = (4, 13, 9);
+            let mut st = stack(k, h, w, (k_col * 100.0) as u64);
+            // normals that differ by less than the bounds too
+            let mut state = 5;
+            st.normal.iter_mut().filter(|n| n.is_finite()).for_each(|n| *n += 0.1 * (rng(&mut state) - 0.5));
+            let points = [1, 4, 6, 9];
+            let view = if sobol { st.view().with_sobol(3, &points).unwrap() } else { st.view() };
+            let cpu = denoise(&view, mode, &params, &Exec::SERIAL).unwrap();
+            let scale = shiftstack_core::depth_scale(&st.depth);
+            let exec = Exec::SERIAL;
+            let out = shiftstack_gpu::denoise_paper_rows(&g, &view, mode, &params, scale, 0..h, false, &exec)
+                .unwrap();
+            let what = format!("{mode:?}, per-pixel offsets {sobol}, {params:?}");
+            for (name, a, b) in [("hdr", &cpu.hdr, &out.hdr), ("ldr", &cpu.ldr, &out.ldr)] {
+                assert_eq!(a.len(), b.len(), "{what}: {name}");
+                for (i, (x, y)) in a.iter().zip(b.iter()).enumerate() {
+                    assert!(
+                        (x - y).abs() <= 1e-4 * x.abs().max(1e-2),
+                        "{what}: {name}[{i}] CPU {x}, GPU {y}"
+                    );
+                }
+            }
         }
     }
 }
