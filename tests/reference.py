@@ -347,4 +347,4 @@ def reference_adaptive(color, albedo, normal, depth, *, z_max=0.1, tonemap_op="s
     choice = np.argmin(score, axis=0)
     hdr = np.take_along_axis(np.stack(cands), choice[None, ..., None], 0)[0]
     return {"hdr": hdr, "ldr": tonemap(hdr, tonemap_op, exposure), "nonfinite": nonfinite,
-            "nonfinite_aux": aux_bad, "choice": choice}
+            "nonfinite_aux": aux_bad, "choice": choice, "score": score}

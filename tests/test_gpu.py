@@ -20,6 +20,7 @@ from shiftstack.core.device import DEVICE_ENV, adapters, place
 from shiftstack.io.exr import read_channels
 
 from conftest import shipped_scenes, synthetic_stack
+from reference import reference_adaptive
 
 
 def _have_adapter() -> bool:
@@ -33,11 +34,22 @@ needs_adapter = pytest.mark.skipif(not _have_adapter(), reason="no wgpu adapter 
                                    "lavapipe: make gpu-drivers)")
 
 
-def _close(cpu, gpu):
-    """The same candidate on 99% of pixels, the result within 1e-4 where it is the same."""
+def _close(cpu, gpu, stack):
+    """The same candidate on 99% of pixels, the result within 1e-4 where it is the same, and
+    where it is not, a tie: the two candidates' smoothed scores by the float64 reference
+    within 1e-3 of the pixel's largest."""
     same = cpu.choice == gpu.choice
     assert same.mean() >= 0.99
     np.testing.assert_allclose(gpu.hdr[same], cpu.hdr[same], rtol=1e-4, atol=1e-6)
+    if same.all():
+        return
+    crops = None if stack.crops is None else stack.crops.tolist()
+    score = reference_adaptive(stack.color, stack.albedo, stack.normal, stack.depth,
+                               crops=crops)["score"]
+    ys, xs = np.nonzero(~same)
+    a, b = score[cpu.choice[ys, xs], ys, xs], score[gpu.choice[ys, xs], ys, xs]
+    scale = np.abs(score[:, ys, xs]).max(axis=0)
+    assert (np.abs(a - b) <= 1e-3 * scale + 1e-9).all(), list(zip(ys, xs, a, b))
 
 
 @needs_adapter
@@ -47,7 +59,7 @@ def test_the_gpu_equals_the_cpu(k, h, w):
     cpu = shiftstack.denoise(s, device="cpu")
     gpu = shiftstack.denoise(s, device="gpu")
     assert cpu.device == "cpu" and gpu.device.startswith("gpu: ")
-    _close(cpu, gpu)
+    _close(cpu, gpu, s)
     assert (gpu.nonfinite, gpu.nonfinite_aux) == (cpu.nonfinite, cpu.nonfinite_aux)
 
 
@@ -58,7 +70,7 @@ def test_a_stack_with_windows_on_the_gpu_equals_the_cpu():
     s = synthetic_stack(k=6, h=18, w=20, seed=5)
     crops = np.array([[0, 0, 20, 18]] * 4 + [[3, 2, 14, 12]] * 2)
     s = shiftstack.Stack(s.color, s.albedo, s.normal, s.depth, s.offsets, crops=crops)
-    _close(shiftstack.denoise(s, device="cpu"), shiftstack.denoise(s, device="gpu"))
+    _close(shiftstack.denoise(s, device="cpu"), shiftstack.denoise(s, device="gpu"), s)
     cpu, gpu = (shiftstack.denoise(s, mode="noshift", device=d) for d in ("cpu", "gpu"))
     np.testing.assert_allclose(gpu.hdr, cpu.hdr, rtol=1e-4, atol=1e-6)
 
@@ -81,7 +93,7 @@ def test_out_of_core_on_the_gpu_equals_the_cpu(tmp_path):
     np.testing.assert_array_equal(outs["cpu"], cpu.hdr)
     gpu = shiftstack.denoise(s, device="gpu")
     np.testing.assert_array_equal(outs["gpu"], gpu.hdr)  # strips give the same bits
-    _close(cpu, gpu)
+    _close(cpu, gpu, s)
 
 
 def test_auto_never_takes_a_software_adapter(monkeypatch):
@@ -254,7 +266,7 @@ def test_rendered_stacks_of_shipped_scenes_on_the_gpu_equal_the_cpu(tmp_path, sc
                  seed=3, offsets=offsets, progress=False, log=lambda m: None)
     s = shiftstack.load_stack(tmp_path / "s")
     assert s.offset_kind == ("sobol" if offsets == "sobol" else "frames")
-    _close(shiftstack.denoise(s, device="cpu"), shiftstack.denoise(s, device="gpu"))
+    _close(shiftstack.denoise(s, device="cpu"), shiftstack.denoise(s, device="gpu"), s)
     for mode in ("shift", "noshift"):
         cpu = shiftstack.denoise(s, mode=mode, radius=3, device="cpu")
         gpu = shiftstack.denoise(s, mode=mode, radius=3, device="gpu")
