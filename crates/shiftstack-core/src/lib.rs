@@ -53,7 +53,6 @@ pub mod paper {
     use crate::params::{FilterParams, Mode};
     use crate::stack::{check_strip, input_rows, StackView};
     use crate::util::exec::Exec;
-    use std::sync::Mutex;
 
     /// Exponents above this give weights below [`crate::WEIGHT_MIN`].
     pub const EXPONENT_MAX: f32 = crate::kernels::reference::EXPONENT_MAX;
@@ -76,22 +75,17 @@ pub mod paper {
         let per = input.len().div_ceil(parts).max(1);
         let ranges: Vec<_> = input.clone().step_by(per).map(|y| y..(y + per).min(input.end)).collect();
         let isa = exec.kernel_path().isa();
-        let done: Vec<Mutex<Planes>> = ranges.iter().map(|_| Mutex::new(Planes::default())).collect();
+        let mut parts: Vec<Planes> = ranges.iter().map(|_| Planes::default()).collect();
+        let tasks: Vec<_> = ranges.into_iter().zip(parts.iter_mut()).collect();
         exec.for_each_task(
-            ranges,
+            tasks,
             || (),
-            |_, i, rows| {
-                let mut pl = Planes::default();
-                match mode {
-                    Mode::NoShift => {
-                        fill_average_isa(isa, &mut pl, stack, params, depth_scale, rows, out.clone())
-                    }
-                    _ => fill_frames(&mut pl, stack, params, depth_scale, rows, out.clone()),
-                }
-                *done[i].lock().unwrap_or_else(|e| e.into_inner()) = pl;
+            |_, _, (rows, pl)| match mode {
+                Mode::NoShift => fill_average_isa(isa, pl, stack, params, depth_scale, rows, out.clone()),
+                _ => fill_frames(pl, stack, params, depth_scale, rows, out.clone()),
             },
         )?;
-        Ok(done.into_iter().map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner())).collect())
+        Ok(parts)
     }
 
     /// The strip's rows that filtering rows `out` reads (`out` and the window's halo), once

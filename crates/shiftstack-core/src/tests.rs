@@ -789,7 +789,9 @@ fn planes_in_parts_are_the_whole_cut_in_rows() {
                     assert!(counts.0 > 0 || !out.contains(&0));
                     let n = |q: &crate::paper::Planes| q.rows * q.width * q.frames;
                     for plane in 0..crate::paper::PLANES {
-                        let Some(_) = whole.slot(plane) else { continue };
+                        if whole.slot(plane).is_none() {
+                            continue;
+                        }
                         let joined: Vec<f32> =
                             parts.iter().flat_map(|q| q.plane(plane)[..n(q)].to_vec()).collect();
                         let same = joined

@@ -96,10 +96,6 @@ fn copy_parts(dst: &mut [u8], parts: &[&[u8]], exec: &Exec) -> Result<()> {
             rest = r;
         }
     }
-    if pieces.len() <= 1 {
-        pieces.into_iter().for_each(|(d, s)| d.copy_from_slice(s));
-        return Ok(());
-    }
     Ok(exec.for_each_task(pieces, || (), |_, _, (d, s)| d.copy_from_slice(s))?)
 }
 

@@ -164,14 +164,6 @@ pub struct AdaptiveOut {
     pub nonfinite_aux: usize,
 }
 
-/// Mean over frames and the variance of that mean (sample variance / K), in f64.
-fn mean_var(values: &[f64]) -> (f64, f64) {
-    let k = values.len() as f64;
-    let m = values.iter().fold(0.0, |s, v| s + v) / k;
-    let ss: f64 = values.iter().map(|v| (v - m) * (v - m)).sum();
-    (m, if values.len() > 1 { ss / (k * (k - 1.0)) } else { 0.0 })
-}
-
 /// What every row task of a preparation reads besides its row: the stack, the
 /// parameters, the depth's far plane and scale, and the planes' row stride and padding.
 #[derive(Clone, Copy)]
@@ -184,74 +176,8 @@ struct RowSource<'s, 'a> {
     pad: usize,
 }
 
-/// Fills the planes of image row y (all but INV) from the frames; returns the replaced
-/// colour samples and albedo/normal values.
-fn prepare_row(src: &RowSource, y: usize, planes: &mut [f32]) -> (usize, usize) {
-    let RowSource { stack, p, z_max, depth_scale, stride, pad } = *src;
-    let (w, k) = (stack.width, stack.frames);
-    let (mut bad, mut bad_aux) = (0, 0);
-    let mut vals = vec![0.0_f64; k];
-    let mut col = vec![[0.0_f64; 3]; k];
-    // the frames that cover the pixel (all of them unless the stack has crops)
-    let mut seen: Vec<usize> = (0..k).collect();
-    for x in 0..w {
-        if stack.crops.is_some() {
-            seen.clear();
-            seen.extend((0..k).filter(|&j| stack.covers(j, x, y)));
-        }
-        let n = seen.len();
-        let (vals, col) = (&mut vals[..n], &mut col[..n]);
-        let mut out = [0.0_f32; NPL];
-        for (&j, cj) in seen.iter().zip(col.iter_mut()) {
-            let i = stack.pixel(j, x, y);
-            let c = &stack.color[i * 3..i * 3 + 3];
-            let ok = c.iter().all(|v| usable(*v));
-            bad += usize::from(!ok);
-            *cj = if ok { [c[0] as f64, c[1] as f64, c[2] as f64] } else { [0.0; 3] };
-        }
-        let mut fv = [0.0_f64; 3];
-        for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
-            for ch in 0..3 {
-                for (&j, v) in seen.iter().zip(vals.iter_mut()) {
-                    let a = buf[stack.pixel(j, x, y) * 3 + ch];
-                    bad_aux += usize::from(!a.is_finite());
-                    *v = if a.is_finite() { a as f64 } else { 0.0 };
-                }
-                let (m, var) = mean_var(vals);
-                out[FEAT + 3 * f + ch] = m as f32;
-                fv[f] += var / 3.0;
-            }
-        }
-        for (&j, v) in seen.iter().zip(vals.iter_mut()) {
-            *v = normalise_depth(stack.depth[stack.pixel(j, x, y)], depth_scale, z_max) as f64;
-        }
-        let (m, var) = mean_var(vals);
-        out[FEAT + 6] = m as f32;
-        fv[2] = var;
-        for ch in 0..3 {
-            for (v, c) in vals.iter_mut().zip(col.iter()) {
-                *v = c[ch];
-            }
-            let (m, var) = mean_var(vals);
-            let s = out[FEAT + ch].max(p.albedo_floor) as f64;
-            out[MU + ch] = m as f32;
-            out[V + ch] = var as f32;
-            out[S + ch] = s as f32;
-            out[E + ch] = (m / s) as f32;
-            out[VE + ch] = (var / (s * s)) as f32;
-        }
-        for f in 0..3 {
-            out[FV + f] = fv[f] as f32;
-        }
-        for (pl, v) in out.iter().enumerate() {
-            planes[pl * stride + pad + x] = *v;
-        }
-    }
-    (bad, bad_aux)
-}
-
 /// Mean over the frames that cover each pixel of a row and the variance of that mean, as
-/// [`mean_var`] computes them one pixel at a time (the same operations in the same order,
+/// the plain form (`tests::mean_var`) computes them one pixel at a time (the same operations in the same order,
 /// so the same bits): `vals` holds the K frames' values of the row, frame after frame
 /// (float32, exact in float64, and half the cache), of which frame j's columns `spans[j]`
 /// are read; `mean` their sums in float64, added frame after frame from 0; `n` how many
@@ -334,9 +260,11 @@ fn row_cover(stack: &StackView, y: usize) -> (Vec<Range<usize>>, Vec<f64>) {
     (spans, n)
 }
 
-/// [`prepare_row`], the frames read a row at a time (streams through memory instead of
-/// gathering a pixel's K samples from K frames), each frame's row once per buffer, only
-/// the columns its crop covers; the same values.
+/// Fills the planes of image row y (all but INV) from the frames; returns the replaced
+/// colour samples and albedo/normal values. The frames are read a row at a time (streams
+/// through memory instead of gathering a pixel's K samples from K frames), each frame's
+/// row once per buffer, only the columns its crop covers: the values of the plain form,
+/// which gathers them (`tests::prepare_row_per_pixel`).
 #[inline(always)]
 fn prepare_row_by_frames<'a>(src: &RowSource<'_, 'a>, y: usize, planes: &mut [f32]) -> (usize, usize) {
     let RowSource { stack, p, z_max, depth_scale, stride, pad } = *src;
@@ -450,9 +378,12 @@ fn replicate_edges(row: &mut [f32], pad: usize, w: usize) {
     row[pad + w..].fill(last);
 }
 
-/// Means, variances and demodulation of every row of the view, one task per row; counts
-/// replaced values of rows `counted`. `per_pixel`: gather each pixel's samples (the plain
-/// form) instead of reading rows of frames.
+/// How a row task fills a row's planes: [`prepare_row_by_frames_isa`], or the plain form
+/// the tests hold it to.
+type FillRow = fn(Isa, &RowSource, usize, &mut [f32]) -> (usize, usize);
+
+/// Means, variances and demodulation of every row of the view, one task per row, each
+/// filled by `fill`; counts replaced values of rows `counted`.
 #[allow(clippy::too_many_arguments)]
 fn prepare(
     stack: &StackView,
@@ -460,7 +391,7 @@ fn prepare(
     z_max: f32,
     depth_scale: f32,
     counted: &Range<usize>,
-    per_pixel: bool,
+    fill: FillRow,
     exec: &Exec,
 ) -> Result<(Prepared, usize, usize)> {
     use std::sync::atomic::{AtomicUsize, Ordering};
@@ -474,11 +405,7 @@ fn prepare(
     let src = RowSource { stack, p, z_max, depth_scale, stride, pad };
     exec.for_each_row(&mut pr.data, NPL * stride, |i, planes| {
         let y = stack.first_row + i;
-        let (b, a) = if per_pixel {
-            prepare_row(&src, y, planes)
-        } else {
-            prepare_row_by_frames_isa(isa, &src, y, planes)
-        };
+        let (b, a) = fill(isa, &src, y, planes);
         if counted.contains(&y) {
             bad.fetch_add(b, Ordering::Relaxed);
             bad_aux.fetch_add(a, Ordering::Relaxed);
@@ -922,7 +849,8 @@ pub fn adaptive_prepare(
     p.validate()?;
     check_strip(stack, &out, p.halo(), depth_scale, "mode adaptive on")?;
     let h = stack.image_height;
-    let (pr, nonfinite, nonfinite_aux) = prepare(stack, p, z_max, depth_scale, &out, false, exec)?;
+    let (pr, nonfinite, nonfinite_aux) =
+        prepare(stack, p, z_max, depth_scale, &out, prepare_row_by_frames_isa, exec)?;
     let region = out.start.saturating_sub(p.select_radius)..(out.end + p.select_radius).min(h);
     Ok(AdaptivePlanes { pr, out, region, image_height: h, frames: stack.frames, nonfinite, nonfinite_aux })
 }
@@ -1118,9 +1046,80 @@ mod tests {
     use super::*;
     use crate::tests::{synthetic, Rng};
 
-    /// Reading rows of frames gives the planes and counts of gathering each pixel's samples,
-    /// bit for bit: random values over a wide range, signed zeros, every kind of bad value,
-    /// one frame and many, single columns, strips.
+    /// Mean over frames and the variance of that mean (sample variance / K), in f64.
+    fn mean_var(values: &[f64]) -> (f64, f64) {
+        let k = values.len() as f64;
+        let m = values.iter().fold(0.0, |s, v| s + v) / k;
+        let ss: f64 = values.iter().map(|v| (v - m) * (v - m)).sum();
+        (m, if values.len() > 1 { ss / (k * (k - 1.0)) } else { 0.0 })
+    }
+
+    /// The plain form of [`prepare_row_by_frames`]: each pixel's samples gathered from the
+    /// frames that cover it, their means and variances in float64 (`mean_var`).
+    fn prepare_row_per_pixel(_: Isa, src: &RowSource, y: usize, planes: &mut [f32]) -> (usize, usize) {
+        let RowSource { stack, p, z_max, depth_scale, stride, pad } = *src;
+        let (w, k) = (stack.width, stack.frames);
+        let (mut bad, mut bad_aux) = (0, 0);
+        let mut vals = vec![0.0_f64; k];
+        let mut col = vec![[0.0_f64; 3]; k];
+        // the frames that cover the pixel (all of them unless the stack has crops)
+        let mut seen: Vec<usize> = (0..k).collect();
+        for x in 0..w {
+            if stack.crops.is_some() {
+                seen.clear();
+                seen.extend((0..k).filter(|&j| stack.covers(j, x, y)));
+            }
+            let n = seen.len();
+            let (vals, col) = (&mut vals[..n], &mut col[..n]);
+            let mut out = [0.0_f32; NPL];
+            for (&j, cj) in seen.iter().zip(col.iter_mut()) {
+                let i = stack.pixel(j, x, y);
+                let c = &stack.color[i * 3..i * 3 + 3];
+                let ok = c.iter().all(|v| usable(*v));
+                bad += usize::from(!ok);
+                *cj = if ok { [c[0] as f64, c[1] as f64, c[2] as f64] } else { [0.0; 3] };
+            }
+            let mut fv = [0.0_f64; 3];
+            for (f, buf) in [stack.albedo, stack.normal].into_iter().enumerate() {
+                for ch in 0..3 {
+                    for (&j, v) in seen.iter().zip(vals.iter_mut()) {
+                        let a = buf[stack.pixel(j, x, y) * 3 + ch];
+                        bad_aux += usize::from(!a.is_finite());
+                        *v = if a.is_finite() { a as f64 } else { 0.0 };
+                    }
+                    let (m, var) = mean_var(vals);
+                    out[FEAT + 3 * f + ch] = m as f32;
+                    fv[f] += var / 3.0;
+                }
+            }
+            for (&j, v) in seen.iter().zip(vals.iter_mut()) {
+                *v = normalise_depth(stack.depth[stack.pixel(j, x, y)], depth_scale, z_max) as f64;
+            }
+            let (m, var) = mean_var(vals);
+            out[FEAT + 6] = m as f32;
+            fv[2] = var;
+            for ch in 0..3 {
+                for (v, c) in vals.iter_mut().zip(col.iter()) {
+                    *v = c[ch];
+                }
+                let (m, var) = mean_var(vals);
+                let s = out[FEAT + ch].max(p.albedo_floor) as f64;
+                out[MU + ch] = m as f32;
+                out[V + ch] = var as f32;
+                out[S + ch] = s as f32;
+                out[E + ch] = (m / s) as f32;
+                out[VE + ch] = (var / (s * s)) as f32;
+            }
+            for f in 0..3 {
+                out[FV + f] = fv[f] as f32;
+            }
+            for (pl, v) in out.iter().enumerate() {
+                planes[pl * stride + pad + x] = *v;
+            }
+        }
+        (bad, bad_aux)
+    }
+
     /// The normalisers one pixel at a time, each gradient from its neighbours: the plain
     /// form of `feature_normalisers`.
     fn feature_normalisers_per_pixel(
@@ -1165,7 +1164,8 @@ mod tests {
             for rows in [0..h, h / 2..h, 0..h.div_ceil(2)] {
                 let part = s.rows(rows.clone());
                 let strip = part.view().strip_of(rows.start, h).unwrap();
-                let (pr, _, _) = prepare(&strip, &p, 0.1, scale, &rows, false, &Exec::SERIAL).unwrap();
+                let (pr, _, _) =
+                    prepare(&strip, &p, 0.1, scale, &rows, prepare_row_by_frames_isa, &Exec::SERIAL).unwrap();
                 for y in rows.clone() {
                     let mut got = vec![0.0; 3 * w];
                     feature_normalisers(&pr, h, &p, y, &mut got);
@@ -1177,6 +1177,9 @@ mod tests {
         }
     }
 
+    /// Reading rows of frames gives the planes and counts of gathering each pixel's samples,
+    /// bit for bit: random values over a wide range, signed zeros, every kind of bad value,
+    /// one frame and many, single columns, strips, random crops.
     #[test]
     fn rows_of_frames_give_the_per_pixel_planes() {
         for (k, h, w, seed) in [(1, 5, 7, 1), (2, 9, 1, 2), (3, 11, 13, 3), (16, 6, 9, 4), (5, 4, 33, 5)] {
@@ -1213,8 +1216,10 @@ mod tests {
                 for strip in [whole, whole.with_crops(&crops).unwrap()] {
                     for threads in [1, 2] {
                         let exec = Exec::with_threads(threads);
-                        let (a, bad_a, aux_a) = prepare(&strip, &p, 0.1, scale, &rows, true, &exec).unwrap();
-                        let (b, bad_b, aux_b) = prepare(&strip, &p, 0.1, scale, &rows, false, &exec).unwrap();
+                        let (a, bad_a, aux_a) =
+                            prepare(&strip, &p, 0.1, scale, &rows, prepare_row_per_pixel, &exec).unwrap();
+                        let (b, bad_b, aux_b) =
+                            prepare(&strip, &p, 0.1, scale, &rows, prepare_row_by_frames_isa, &exec).unwrap();
                         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                         let crops = strip.crops.is_some();
                         assert_eq!(bits(&a.data), bits(&b.data), "K={k} {w}x{h} rows {rows:?} crops {crops}");
