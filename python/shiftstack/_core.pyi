@@ -12,6 +12,7 @@ WEIGHT_MIN: float
 MAX_RADIUS: int
 NFOR_MAX_FEATURES: int
 BAND_ROWS: int
+NFOR_HALO: int
 COLOR_MAX: float
 
 class Progress:
@@ -63,6 +64,7 @@ def ensemble_blend(
     members: npt.NDArray[np.float32], weights: npt.NDArray[np.float32]
 ) -> npt.NDArray[np.float32]: ...
 def ensemble_defaults() -> dict[str, Any]: ...
+def ensemble_halo(sigma: float) -> int: ...
 def denoise(
     color: npt.NDArray[np.float32],
     albedo: npt.NDArray[np.float32],

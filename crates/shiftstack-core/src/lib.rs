@@ -17,14 +17,15 @@ mod tonemap;
 mod util;
 
 pub use ensemble::{
-    blend, ensemble, window_radius, Ensemble, EnsembleInput, EnsembleParams, MAX_ENSEMBLE_RADIUS, MAX_MEMBERS,
+    blend, ensemble, halo as ensemble_halo, window_radius, Ensemble, EnsembleInput, EnsembleParams,
+    MAX_ENSEMBLE_RADIUS, MAX_MEMBERS,
 };
 pub use ensemble::{MAX_SIGMA as MAX_ENSEMBLE_SIGMA, MIN_SIGMA as MIN_ENSEMBLE_SIGMA};
 pub use error::{Error, Result};
 pub use kernels::adaptive::AdaptiveParams;
 pub use kernels::features::{depth_max, depth_scale, COLOR_MAX};
 pub use kernels::WEIGHT_MIN;
-pub use nfor::{nfor, Nfor, NforInput, MAX_FEATURES};
+pub use nfor::{nfor, Nfor, NforInput, HALO as NFOR_HALO, MAX_FEATURES};
 pub use offsets::Offsets;
 pub use params::{ColorSpace, FilterParams, Mode, MAX_RADIUS};
 pub use pipeline::bands::BAND_ROWS;

@@ -549,6 +549,15 @@ fn nfor<'py>(
     ))
 }
 
+/// ensemble_halo(sigma) -> rows either side of an output row whose members' values mode
+/// ensemble's weights read (what an out-of-core strip's members must cover).
+#[pyfunction]
+fn ensemble_halo(sigma: f32) -> PyResult<usize> {
+    let params = core::EnsembleParams { sigma, ..Default::default() };
+    params.validate().map_err(value_error)?;
+    Ok(core::ensemble_halo(sigma))
+}
+
 /// ensemble_defaults() -> dict: mode ensemble's weight-solve parameters and their defaults.
 #[pyfunction]
 fn ensemble_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
@@ -659,6 +668,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(ensemble, m)?)?;
     m.add_function(wrap_pyfunction!(ensemble_blend, m)?)?;
     m.add_function(wrap_pyfunction!(ensemble_defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(ensemble_halo, m)?)?;
     m.add_function(wrap_pyfunction!(gpu_device, m)?)?;
     m.add_function(wrap_pyfunction!(gpu_adapters, m)?)?;
     m.add_function(wrap_pyfunction!(kernels, m)?)?;
@@ -673,5 +683,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("WEIGHT_MIN", core::WEIGHT_MIN)?;
     m.add("MAX_RADIUS", core::MAX_RADIUS)?;
     m.add("NFOR_MAX_FEATURES", core::MAX_FEATURES)?;
+    m.add("NFOR_HALO", core::NFOR_HALO)?;
     Ok(())
 }

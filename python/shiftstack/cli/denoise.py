@@ -59,7 +59,8 @@ def add_parser(sub: Any) -> None:
     add_cluster_args(d, "strips")
     d.add_argument("--tile-rows", type=positive_int, default=None,
                    help="rows per strip read and filtered at a time (rounded up to a multiple "
-                        "of 32); memory grows with it (default: 32 per worker thread)")
+                        "of 32); memory grows with it (default: 32 per worker thread; mode "
+                        "ensemble: the whole image, unless given)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.add_argument("--ref", default="auto",
                    help="reference EXR to report PSNR and relMSE against; 'auto' uses "
@@ -123,7 +124,8 @@ def run(a: argparse.Namespace) -> int:
     else:
         window = (f"search radius {a.search_radius}" if a.mode == "adaptive" else f"r={a.radius}")
     msg = (f"{a.out}: {res.width}x{res.height}, K={res.frames}, mode {a.mode}, {window}: "
-           + (f"{res.seconds:.2f} s in memory on {res.device}" if a.mode == "ensemble" else
+           + (f"{res.seconds:.2f} s in memory on {res.device}"
+              if a.mode == "ensemble" and a.tile_rows is None else
               f"{res.seconds:.2f} s in {res.strips} strip{'s' if res.strips > 1 else ''} of "
               f"{res.tile_rows} rows on {res.device}"))
     if res.nonfinite or res.nonfinite_aux:

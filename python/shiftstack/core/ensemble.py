@@ -24,7 +24,7 @@ from .members import DEFAULT_MEMBERS, MEMBERS, MemberUnavailable, Settings, run_
 from .params import nonneg_int
 from .stack import Stack
 
-__all__ = ["ENSEMBLE_DEFAULTS", "ENSEMBLE_PARAMS", "MIN_ENSEMBLE_FRAMES", "ensemble",
+__all__ = ["ENSEMBLE_DEFAULTS", "ENSEMBLE_PARAMS", "MIN_ENSEMBLE_FRAMES", "ensemble", "solve_members",
            "validate_ensemble_params", "check_members", "check_stack", "check_frames"]
 
 _CORE = dict(_core.ensemble_defaults())
@@ -146,17 +146,12 @@ def ensemble(stack: Stack, *, members: Sequence[str] | None = None, threads: int
             results.append((half_a, half_b, whole))
         if not ran:
             raise ValueError("mode ensemble: no member could run: " + "; ".join(skipped))
-        stacked = [np.ascontiguousarray(np.stack([r[i] for r in results]), np.float32)
-                   for i in range(3)]
-        del results
         average_a, average_b = (np.ascontiguousarray(np.nan_to_num(p.average()), np.float32)
                                 for p in parts[1:])
         t = time.perf_counter()
-        hdr, weights = _core.ensemble(
-            stacked[0], stacked[1], stacked[2], average_a, average_b,
-            sigma=solve["ensemble_sigma"], ridge=solve["ensemble_ridge"], threads=threads)
-        blended_halves = (_core.ensemble_blend(stacked[0], weights),
-                          _core.ensemble_blend(stacked[1], weights))
+        hdr, weights, blended_halves = solve_members(results, (average_a, average_b), solve,
+                                                     threads)
+        del results
         seconds["weights"] = time.perf_counter() - t
         bar.update(1)
     rel = relative_error(hdr, blended_halves, (average_a, average_b))
@@ -170,6 +165,21 @@ def ensemble(stack: Stack, *, members: Sequence[str] | None = None, threads: int
                   seconds=time.perf_counter() - t0 + reused,
                   kernel="", device=settings.ran_on.get("adaptive", "cpu"), error=estimate, weights=weights,
                   members=tuple(ran), member_seconds=seconds, skipped=tuple(skipped))
+
+
+def solve_members(results: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                  averages: tuple[np.ndarray, np.ndarray], solve: Mapping[str, Any],
+                  threads: int = 0) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """The core's weight solve and blend of the members' results (per member: half A, half
+    B, whole) against the halves' plain averages: the blend, the weights and the weights'
+    blends of the halves (for the error estimate)."""
+    stacked = [np.ascontiguousarray(np.stack([r[i] for r in results]), np.float32)
+               for i in range(3)]
+    hdr, weights = _core.ensemble(
+        stacked[0], stacked[1], stacked[2], averages[0], averages[1],
+        sigma=solve["ensemble_sigma"], ridge=solve["ensemble_ridge"], threads=threads)
+    return hdr, weights, (_core.ensemble_blend(stacked[0], weights),
+                          _core.ensemble_blend(stacked[1], weights))
 
 
 def _member(name: str, part: int, stack: Stack, settings: Settings,

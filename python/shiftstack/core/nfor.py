@@ -16,7 +16,7 @@ from .. import _core
 from .error import halves
 from .stack import Stack
 
-__all__ = ["NforHalves", "nfor", "nfor_halves"]
+__all__ = ["NforHalves", "miss_depth", "nfor", "nfor_halves"]
 
 
 @dataclass
@@ -32,12 +32,20 @@ class NforHalves:
     feature_var: np.ndarray
 
 
-def _features(stack: Stack) -> np.ndarray:
-    """(K, H, W, 7): normal, albedo and depth; a miss (depth 0 or not finite) lies at twice
-    the farthest hit, so that it differs from every surface; non-finite values count as 0."""
+def miss_depth(stack: Stack) -> float:
+    """The depth NFOR gives a miss (depth 0 or not finite): twice the farthest hit, so that
+    it differs from every surface; 1 where nothing is hit."""
+    depth = np.asarray(stack.depth)
+    hit = np.isfinite(depth) & (depth > 0)
+    return 2.0 * float(depth[hit].max()) if hit.any() else 1.0
+
+
+def _features(stack: Stack, far: float | None = None) -> np.ndarray:
+    """(K, H, W, 7): normal, albedo and depth, a miss at `far` (None: `miss_depth` of the
+    stack); non-finite values count as 0."""
     depth = np.asarray(stack.depth, np.float64)
     hit = np.isfinite(depth) & (depth > 0)
-    far = 2.0 * float(depth[hit].max()) if hit.any() else 1.0
+    far = miss_depth(stack) if far is None else far
     depth = np.where(hit, depth, far)[..., None]
     feats = np.concatenate([stack.normal, stack.albedo, depth], axis=-1)
     return np.nan_to_num(feats, nan=0.0, posinf=0.0, neginf=0.0)
@@ -52,7 +60,7 @@ def _halves(values: np.ndarray, split: tuple[tuple[int, ...], tuple[int, ...]]
     return a, b, var.astype(np.float32)
 
 
-def nfor_halves(stack: Stack) -> NforHalves:
+def nfor_halves(stack: Stack, miss_depth: float | None = None) -> NforHalves:
     """The two halves of `stack` (an even number of frames, at least 2): the frames split
     with the same mean offset (`core.error.halves`; the even and odd frames of a Hammersley
     set lie 0.25 px apart, which NFOR would take for a difference of the halves' noise)."""
@@ -64,13 +72,14 @@ def nfor_halves(stack: Stack) -> NforHalves:
     split = halves(stack.offsets)
     color = np.nan_to_num(stack.color, nan=0.0, posinf=0.0, neginf=0.0)
     ca, cb, cv = _halves(color, split)
-    fa, fb, fv = _halves(_features(stack), split)
+    fa, fb, fv = _halves(_features(stack, miss_depth), split)
     return NforHalves(ca, cb, cv, fa, fb, fv)
 
 
-def nfor(stack: Stack, *, threads: int = 0) -> np.ndarray:
-    """The NFOR-denoised HDR image, (H, W, 3) float32."""
-    h = nfor_halves(stack)
+def nfor(stack: Stack, *, threads: int = 0, miss_depth: float | None = None) -> np.ndarray:
+    """The NFOR-denoised HDR image, (H, W, 3) float32. `miss_depth`: the depth of a miss
+    (None: the stack's own, `miss_depth`; a part of an image needs the whole one's)."""
+    h = nfor_halves(stack, miss_depth)
     color, _ = _core.nfor(h.color_a, h.color_b, h.color_var, h.feature_a, h.feature_b,
                           h.feature_var, threads=threads)
     return color

@@ -28,15 +28,17 @@ from tqdm import tqdm
 
 from .. import _core
 from ..core.device import place
-from ..core.ensemble import check_frames, ensemble
+from ..core.ensemble import check_frames, check_members, ensemble, validate_ensemble_params
 from ..core.error import halves
 from ..core.images import tonemap
+from ..core.members import Settings
 from ..core.metrics import StripErrors
 from ..core.params import check_kernel, nonneg_int, validate_params
 from ..io.atomic import remove_stale_temporaries
 from ..io.exr import RowReader, RowWriter
 from ..io.png import PngRowWriter
 from ..io.stackdir import frame_file_name, load_stack
+from .ensemble_strips import EnsembleStrips
 from .strips import StackFiles, Strip, filter_strip
 
 #: The channels of every image written.
@@ -156,15 +158,17 @@ def denoise_stack_dir(
     workers' CPUs). `device`: as for `denoise`; on a GPU each strip is uploaded, its window
     sums computed there and read back, so the card holds one strip at a time.
 
-    Mode "ensemble" (docs/ensemble.md) holds the whole stack in memory (its members filter
-    whole frames) and writes the same outputs, `error_out` always from its own dual-buffer
-    estimate, and `weights_out`: an EXR with one channel per member (its weight) and
-    `chosen` (the index of the member of largest weight); `members` and `ensemble_params`
-    as for `denoise`.
+    Mode "ensemble" (docs/ensemble.md) writes the same outputs, `error_out` always from its
+    own dual-buffer estimate, and `weights_out`: an EXR with one channel per member (its
+    weight) and `chosen` (the index of the member of largest weight); `members` and
+    `ensemble_params` as for `denoise`. Without `tile_rows` it holds the whole stack; with
+    it, strips of that many rows, each read with its members' halos (bitwise the whole
+    stack's result but for OIDN's members, whose network sees 128 rows either side).
     """
     p = validate_params(**params)
     threads = nonneg_int("threads", threads)
     kernel = check_kernel(kernel)
+    given_rows = tile_rows
     if tile_rows is None:
         tile_rows = default_tile_rows(threads)
     if isinstance(tile_rows, bool) or not isinstance(tile_rows, (int, np.integer)) or tile_rows < 1:
@@ -179,6 +183,9 @@ def denoise_stack_dir(
             raise ValueError("frames_out: mode ensemble has no filtered frames (mode shift has)")
         paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
                  "frames_out": None, "error_out": error_out, "weights_out": weights_out}
+        if given_rows is not None:
+            return _ensemble_strips(files, int(given_rows), reference, p, progress, t0, paths,
+                                    threads, device, members, ensemble_params)
         return _ensemble(files, stack, reference, p, progress, t0, paths, threads, device,
                          members, ensemble_params)
     if weights_out is not None or members is not None or ensemble_params:
@@ -197,6 +204,45 @@ def denoise_stack_dir(
     elif device not in (None, "auto", "cpu"):
         raise ValueError(f"device {device!r}: a cluster's strips run on its workers' CPUs")
     return _run(files, plan, ref, p, progress, t0, paths, runner)
+
+
+def _ensemble_checks(files: StackFiles, reference: Any) -> RowReader | None:
+    """What mode ensemble can refuse from the manifest and the reference's header, before
+    any work; the reference's reader."""
+    ref = (RowReader(reference, ["R", "G", "B"], files.width, files.height, what="reference")
+           if reference is not None else None)
+    check_frames(files.frames, files.crops is not None)
+    return ref
+
+
+def _ensemble_strips(files: StackFiles, tile_rows: int, reference: Any, p: dict[str, Any],
+                     progress: bool, t0: float, paths: dict[str, Any], threads: int,
+                     device: str | None, members: Sequence[str] | None,
+                     ensemble_params: dict[str, Any] | None) -> StripResult:
+    """Mode ensemble strip by strip (`outofcore.ensemble_strips`)."""
+    h = files.height
+    ref = _ensemble_checks(files, reference)
+    filter_params = validate_params(**{**p, "mode": "adaptive"})
+    settings = Settings(threads=threads, device=device,
+                        params={k: v for k, v in filter_params.items() if k != "mode"})
+    strips = EnsembleStrips(files, check_members(members), settings,
+                            validate_ensemble_params(**(ensemble_params or {})),
+                            tonemap=p["tonemap"], exposure=p["exposure"])
+    band = int(_core.BAND_ROWS)
+    rows = -(-tile_rows // band) * band
+    plan = [(o0, min(h, o0 + rows)) for o0 in range(0, h, rows)]
+    results = strips(plan, rows)
+
+    def runner(*_: Any, **__: Any) -> Iterator[dict[str, Any]]:
+        return results
+
+    done = _run(files, [(o, o) for o in plan], ref, p, progress, t0, paths, runner,
+                weight_channels=strips.ran)
+    done.members, done.skipped = tuple(strips.ran), tuple(strips.skipped)
+    done.member_seconds = dict(strips.member_seconds)
+    done.tile_rows, done.strips = rows, len(plan)
+    done.seconds = time.perf_counter() - t0
+    return done
 
 
 class StripRunner(Protocol):
@@ -237,10 +283,7 @@ def _ensemble(files: StackFiles, stack: str | os.PathLike[str], reference: Any,
               ensemble_params: dict[str, Any] | None) -> StripResult:
     """Mode ensemble on the stack held in memory; its outputs written as one strip."""
     h = files.height
-    # what can be refused from the manifest and the reference's header is, before any work
-    ref = (RowReader(reference, ["R", "G", "B"], files.width, h, what="reference")
-           if reference is not None else None)
-    check_frames(files.frames, files.crops is not None)
+    ref = _ensemble_checks(files, reference)
     st = load_stack(stack)
     res = ensemble(st, members=members, threads=threads, progress=progress, device=device,
                    filter_params=validate_params(**{**p, "mode": "adaptive"}),

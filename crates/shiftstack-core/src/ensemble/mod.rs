@@ -301,6 +301,12 @@ fn gaussian(sigma: f32) -> Vec<f64> {
     (-r..=r).map(|d| (-(d * d) as f64 * inv).exp()).collect()
 }
 
+/// Rows (and columns) either side of an output pixel whose members' values its weights
+/// depend on: the window's radius, and the radiance's smoothing around each pixel in it.
+pub fn halo(sigma: f32) -> usize {
+    window_radius(sigma) + window_radius(RADIANCE_SIGMA)
+}
+
 /// The window's radius: 2.5 standard deviations, at most [`MAX_ENSEMBLE_RADIUS`].
 pub fn window_radius(sigma: f32) -> usize {
     ((2.5 * sigma).ceil() as usize).clamp(1, MAX_ENSEMBLE_RADIUS)

@@ -31,6 +31,43 @@ use regression::regress;
 
 /// Feature channels at most (normal, albedo, depth and a few more).
 pub const MAX_FEATURES: usize = 12;
+
+// The windows (radius, patch radius) of the steps, as `nfor` runs them.
+const PREFILTER: (usize, usize) = (5, 3);
+const REGRESSION: (usize, usize) = (9, 3);
+const SMOOTHING: (usize, usize) = (9, 1);
+const FINAL_FEATURES: (usize, usize) = (2, 3);
+
+/// Rows (and columns) either side of an output pixel that its value depends on: NL-means
+/// of radius r and patch f reads its image within r and its guide within r + f; a
+/// collaborative regression reads its colour and features within 2r (every window that
+/// holds the pixel) and its guide within 2r + f. A crop of the input with this margin
+/// gives the same bits as the whole image inside the margin.
+pub const HALO: usize = halo();
+
+const fn max(a: usize, b: usize) -> usize {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+const fn nlm((r, f): (usize, usize)) -> usize {
+    r + f
+}
+
+const fn halo() -> usize {
+    let features = nlm(PREFILTER);
+    let (r, f) = REGRESSION;
+    // the bandwidths' halves: colour and features within 2r, the guide within 2r + f
+    let halves = max(features + 2 * r, 2 * r + f);
+    // their error estimates smoothed, then the choice between them smoothed again
+    let (s, g) = SMOOTHING;
+    let blended = max(halves + 2 * s, 2 * s + g);
+    let final_features = features + nlm(FINAL_FEATURES);
+    max(blended + 2 * r + f, final_features + 2 * r)
+}
 /// Rows of the image one task filters.
 const STRIP_ROWS: usize = 8;
 
@@ -111,17 +148,39 @@ pub fn nfor(input: &NforInput, exec: &Exec) -> Result<Nfor> {
         let a = Plane::channel(w, h, nf, input.feature_a, i);
         let b = Plane::channel(w, h, nf, input.feature_b, i);
         let v = Plane::channel(w, h, nf, input.feature_var, i);
-        fa.push(nl_means(&a, &Nlm { guide: &b, var: &v, var_scale: 2.0, k: 0.5, f: 3 }, 5, exec)?);
-        fb.push(nl_means(&b, &Nlm { guide: &a, var: &v, var_scale: 2.0, k: 0.5, f: 3 }, 5, exec)?);
+        fa.push(nl_means(
+            &a,
+            &Nlm { guide: &b, var: &v, var_scale: 2.0, k: 0.5, f: PREFILTER.1 },
+            PREFILTER.0,
+            exec,
+        )?);
+        fb.push(nl_means(
+            &b,
+            &Nlm { guide: &a, var: &v, var_scale: 2.0, k: 0.5, f: PREFILTER.1 },
+            PREFILTER.0,
+            exec,
+        )?);
     }
     let (feat_a, feat_b) = (Plane::interleave(&fa), Plane::interleave(&fb));
 
-    let smooth = Nlm { guide: &full, var: &cvar, var_scale: 1.0, k: 1.0, f: 1 };
+    let smooth = Nlm { guide: &full, var: &cvar, var_scale: 1.0, k: 1.0, f: SMOOTHING.1 };
     let mut halves = Vec::new();
     let mut mses = Vec::new();
     for k in [0.5f32, 1.0] {
-        let ra = regress(&ca, &feat_b, &Nlm { guide: &cb, var: &cvar, var_scale: 2.0, k, f: 3 }, 9, exec)?;
-        let rb = regress(&cb, &feat_a, &Nlm { guide: &ca, var: &cvar, var_scale: 2.0, k, f: 3 }, 9, exec)?;
+        let ra = regress(
+            &ca,
+            &feat_b,
+            &Nlm { guide: &cb, var: &cvar, var_scale: 2.0, k, f: REGRESSION.1 },
+            REGRESSION.0,
+            exec,
+        )?;
+        let rb = regress(
+            &cb,
+            &feat_a,
+            &Nlm { guide: &ca, var: &cvar, var_scale: 2.0, k, f: REGRESSION.1 },
+            REGRESSION.0,
+            exec,
+        )?;
         let mut mse = Plane::new(w, h, 3, vec![0.0; w * h * 3]);
         for i in 0..w * h * 3 {
             let err_a = (cb.data[i] - ra.data[i]).powi(2) - 2.0 * cvar.data[i];
@@ -132,10 +191,10 @@ pub fn nfor(input: &NforInput, exec: &Exec) -> Result<Nfor> {
         mses.push(mse);
         halves.push((ra, rb));
     }
-    let errors = nl_means_many(&[&mses[0], &mses[1]], &smooth, 9, exec)?;
+    let errors = nl_means_many(&[&mses[0], &mses[1]], &smooth, SMOOTHING.0, exec)?;
     drop(mses);
     let selection = errors[0].zip(&errors[1], |e0, e1| if e0 < e1 { 0.0 } else { 1.0 });
-    let pick = nl_means(&selection, &smooth, 9, exec)?;
+    let pick = nl_means(&selection, &smooth, SMOOTHING.0, exec)?;
     let blend = |x: &Plane, y: &Plane| {
         let data = (0..w * h * 3).map(|i| x.data[i] + (y.data[i] - x.data[i]) * pick.data[i]).collect();
         Plane::new(w, h, 3, data)
@@ -152,8 +211,8 @@ pub fn nfor(input: &NforInput, exec: &Exec) -> Result<Nfor> {
         let var = a.zip(b, |x, y| 0.25 * (y - x) * (y - x));
         final_features.push(nl_means(
             &mean,
-            &Nlm { guide: &mean, var: &var, var_scale: 1.0, k: 0.5, f: 3 },
-            2,
+            &Nlm { guide: &mean, var: &var, var_scale: 1.0, k: 0.5, f: FINAL_FEATURES.1 },
+            FINAL_FEATURES.0,
             exec,
         )?);
     }
@@ -163,8 +222,8 @@ pub fn nfor(input: &NforInput, exec: &Exec) -> Result<Nfor> {
     let out = regress(
         &mean,
         &final_features,
-        &Nlm { guide: &mean, var: &var, var_scale: 2.0, k: 1.0, f: 3 },
-        9,
+        &Nlm { guide: &mean, var: &var, var_scale: 2.0, k: 1.0, f: REGRESSION.1 },
+        REGRESSION.0,
         exec,
     )?;
     // Radiance is not negative: a negative fit is a window's plane tilted by a value far

@@ -210,3 +210,28 @@ fn a_light_smaller_than_a_pixel_leaves_no_negative_value() {
     let out = run(w, h, &b, 1).unwrap();
     assert!(out.iter().all(|v| *v >= 0.0), "min {}", out.iter().copied().fold(f32::INFINITY, f32::min));
 }
+
+#[test]
+fn a_crop_with_the_halo_gives_the_whole_images_bits_inside_it() {
+    assert_eq!(HALO, 65);
+    let (w, h) = (12, 2 * HALO + 24);
+    let signal = |x: f32, y: f32, f: f32| [0.5 + 0.2 * f, 0.4 + 0.003 * x + 0.01 * (y * 0.3).sin(), 0.6];
+    let b = input_of(w, h, 9, 0.4, signal);
+    let whole = run(w, h, &b, 2).unwrap();
+    // a crop that drops the last row, and one that drops the first: inside the halo from
+    // the cut, the same bits
+    let channels = [3, 3, 3, 2, 2, 2];
+    for (y0, y1) in [(0, h - 1), (1, h)] {
+        let crop: Vec<Vec<f32>> =
+            b.iter().zip(channels).map(|(buf, c)| buf[y0 * w * c..y1 * w * c].to_vec()).collect();
+        let part = run(w, y1 - y0, &crop, 2).unwrap();
+        let (lo, hi) = (if y0 > 0 { y0 + HALO } else { 0 }, if y1 < h { y1 - HALO } else { h });
+        assert_eq!(&part[(lo - y0) * w * 3..(hi - y0) * w * 3], &whole[lo * w * 3..hi * w * 3]);
+        // and the crop's edge does reach into the halo: without it the rows differ
+        let edge = if y0 > 0 { y0 } else { y1 - 1 };
+        assert_ne!(
+            &part[(edge - y0) * w * 3..(edge - y0 + 1) * w * 3],
+            &whole[edge * w * 3..(edge + 1) * w * 3]
+        );
+    }
+}
