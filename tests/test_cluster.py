@@ -211,3 +211,63 @@ def test_cluster_error_estimate_equals_local_bitwise(tmp_path, client, transfer)
     ch = read_channels(tmp_path / "e.exr")
     np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.error.relative)
     assert res.error_relmse == pytest.approx(want.error.relmse, rel=1e-9)
+
+
+
+class _Data:
+    """A scattered array's future: alive while someone holds it, as a Dask future."""
+
+    def release(self):
+        pass
+
+
+class _Task:
+    def __init__(self, fn, args, kwargs, deps):
+        self.fn, self.args, self.kwargs, self.deps = fn, args, kwargs, deps
+
+    def result(self):
+        # the scheduler forgets data whose futures were all dropped: the task then fails
+        assert all(d() is not None for d in self.deps), "scattered data dropped before its task ran"
+        return self.fn(*[a.value if isinstance(a, _Held) else a for a in self.args], **self.kwargs)
+
+    def release(self):
+        pass
+
+
+class _Held:
+    def __init__(self, value):
+        self.value = value
+
+
+class _FakeClient:
+    """Keeps only weak references to the futures it is given, as the scheduler keeps keys."""
+
+    def __init__(self):
+        self.values = {}
+
+    def scheduler_info(self, n_workers=-1):
+        return {"workers": {"w": {}}}
+
+    def scatter(self, arrays):
+        out = [_Data() for _ in arrays]
+        for f, a in zip(out, arrays):
+            self.values[id(f)] = a
+        return out
+
+    def submit(self, fn, *args, key=None, pure=False, retries=0, **kwargs):
+        import weakref
+
+        deps = [weakref.ref(a) for a in args if isinstance(a, _Data)]
+        plain = [_Held(self.values[id(a)]) if isinstance(a, _Data) else a for a in args]
+        return _Task(fn, plain, kwargs, deps)
+
+
+def test_sent_strips_are_held_until_their_task_is_done(tmp_path):
+    s = synthetic_stack(k=4, h=32 * 5, w=12, seed=5)
+    shiftstack.save_stack(s, tmp_path / "s")
+    want = shiftstack.denoise(s, mode="adaptive")
+    res = denoise_stack_dir(tmp_path / "s", out=tmp_path / "o.exr", tile_rows=32,
+                            mode="adaptive", runner=ClusterStrips(_FakeClient(), "send"))
+    assert res.strips == 5
+    ch = read_channels(tmp_path / "o.exr")
+    np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)

@@ -154,6 +154,9 @@ class ClusterStrips:
         window = max(2, len(client.scheduler_info(n_workers=-1).get("workers", {})) + 1)
         token = os.urandom(4).hex()
         futures: list[Any] = []
+        # the scattered strips, held until their task is done: a future dropped here lets the
+        # scheduler forget the data before the task has read it ("lost dependencies")
+        scattered: dict[int, list[Any]] = {}
 
         def submit(i: int) -> None:
             key = f"strip-{i}-{token}"
@@ -163,6 +166,7 @@ class ClusterStrips:
                                              key=key, pure=False, retries=1))
             else:
                 arrays = client.scatter(list(files.read(*strips[i].rows)))
+                scattered[i] = arrays
                 futures.append(client.submit(filter_strip, *arrays, files.offsets, strips[i],
                                              params, average, keep_frames=keep_frames,
                                              error=error, crops=files.crops, key=key,
@@ -174,6 +178,8 @@ class ClusterStrips:
             res = futures[i].result()
             futures[i].release()
             futures[i] = None
+            for f in scattered.pop(i, []):
+                f.release()
             if i + window < len(strips):
                 submit(i + window)
             yield res
