@@ -2,14 +2,20 @@
 counts the colour values that differ (docs/determinism.md).
 
     .venv/bin/python tools/checks/render_determinism.py [--threads N] [--variant V] [--runs R]
+        [--json FILE]
+
+With --json, the run's counts are added to FILE (one entry per variant and thread count, a
+rerun replacing its entry), with the day.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +38,7 @@ def main() -> int:
     a.add_argument("--threads", type=int, default=0, help="Mitsuba threads, 0 = all cores")
     a.add_argument("--variant", default="auto")
     a.add_argument("--runs", type=int, default=3)
+    a.add_argument("--json", type=Path, default=None)
     args = a.parse_args()
     with tempfile.TemporaryDirectory() as d:
         imgs = []
@@ -40,10 +47,20 @@ def main() -> int:
             subprocess.run([sys.executable, "-c", _ONE, str(out), args.variant, str(args.threads)],
                            check=True, capture_output=True)
             imgs.append(np.load(out))
+    runs = []
     for i, img in enumerate(imgs[1:], 1):
         diff = img != imgs[0]
-        print(f"run {i + 1} vs run 1: {int(diff.sum())} of {img.size} values differ, "
-              f"largest difference {float(np.abs(img - imgs[0]).max()):.3g}")
+        runs.append({"differ": int(diff.sum()), "values": int(img.size),
+                     "largest": float(np.abs(img - imgs[0]).max())})
+        print(f"run {i + 1} vs run 1: {runs[-1]['differ']} of {img.size} values differ, "
+              f"largest difference {runs[-1]['largest']:.3g}")
+    if args.json is not None:
+        data = json.loads(args.json.read_text()) if args.json.is_file() else {"entries": []}
+        entry = {"variant": args.variant, "threads": args.threads, "runs": runs}
+        data["entries"] = [e for e in data["entries"]
+                           if (e["variant"], e["threads"]) != (args.variant, args.threads)] + [entry]
+        data["date"] = time.strftime("%Y-%m-%d")
+        args.json.write_text(json.dumps(data, indent=1) + "\n")
     return 0
 
 

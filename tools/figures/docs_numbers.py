@@ -148,7 +148,19 @@ def readme_why() -> str:
             f"ahead of both OIDN and NFOR in {ahead}; it costs {_span(secs, '{:.0f}')} s per "
             f"{width} px image on two cores, where OIDN takes {_span(oidn)} s ("
             f"{min(e / o for e, o in zip(secs, oidn)):.0f} to {max(e / o for e, o in zip(secs, oidn)):.0f} "
-            f"times less), and NFOR alone is best in {flip['nfor']} cells ({', '.join(nfor_best)}).\n")
+            f"times less), and NFOR alone is best in {flip['nfor']} cells ({', '.join(nfor_best)}). "
+            + _heldout_line() + "\n")
+
+
+def _heldout_line() -> str:
+    held = load("heldout.json")
+    rows, cells = _rows(held), _cells(held)
+    ahead = sum(all(rows[(*c, "ensemble")][k] < rows[(*c, p)][k] for p in ("oidn", "nfor")
+                    for k in ("flip", "relmse"))
+                and all(rows[(*c, "ensemble")]["psnr"] > rows[(*c, p)]["psnr"] for p in ("oidn", "nfor"))
+                for c in cells)
+    return (f"On {len(cells)} scenes that no test or tuning uses (`tools/heldout`) it is ahead of "
+            f"both in FLIP, PSNR and relMSE on {ahead}.")
 
 
 def _bench_rows(bench: dict[str, Any]) -> list[dict[str, Any]]:
@@ -583,9 +595,140 @@ def ensemble_ablation() -> str:
     return ensemble_summary.ablation_tables(load("ensemble-ablation.json"))
 
 
+def ensemble_gap() -> str:
+    """docs/ensemble.md's bound: where the ensemble trails NFOR, blends whose weights are
+    fitted with the reference over the same window (and a smaller one)."""
+    data = load("ensemble-gap.json")
+    by: dict[tuple[str, str], dict[str, dict[str, Any]]] = {}
+    for r in data["rows"]:
+        by.setdefault((r["scene"], r["cell"]), {})[r["variant"]] = r
+    out = ["FLIP / relMSE (`tools/research/ensemble_gap.py`, the `full` study's cells, "
+           f"{data['date']}; results file `docs/results/ensemble-gap.json`):", "",
+           "| scene | cell | ensemble | weights from the reference, sigma 12 | the same, sigma 4 "
+           "| per pixel | NFOR | OIDN |", "|---|---|---|---|---|---|---|---|"]
+    cols = ("ensemble", "oracle sigma 12", "oracle sigma 4", "oracle sigma 0", "nfor", "oidn")
+    behind = 0
+    for (scene, cell), v in by.items():
+        out.append(f"| {scene} | {cell.replace('_', ' ')} | "
+                   + " | ".join(f"{v[c]['flip']:.4f} / {v[c]['relmse']:.5f}" for c in cols) + " |")
+        behind += v["oracle sigma 4"]["flip"] > min(v["nfor"]["flip"], v["oidn"]["flip"])
+    out += ["", f"In {behind} of these {len(by)} cells even weights fitted with the reference over "
+            "a 4 px window are behind the better of NFOR and OIDN in FLIP."]
+    return "\n".join(out) + "\n"
+
+
+def dask_timings() -> str:
+    """docs/dask.md's table: a render and a denoise locally and on one-machine clusters."""
+    data = load("dask.json")
+    t = {(r["work"], r["cluster"], r["transfer"]): r["seconds"] for r in data["rows"]}
+    render = [t[("render", c, None)] for c in (None, "local:1", "local:2")]
+    out = [f"Measured by `tools/perf/dask_timing.py OUT --json docs/results/dask.json` on {MACHINE}, "
+           f"{data['date']} (one machine, so the cluster cannot add cores; the numbers show the "
+           "overhead and the parallelism of worker processes):", "",
+           "| work | local | `local:1` | `local:2` |", "|---|---|---|---|",
+           f"| render `grille` 192x192, K = 16 x 64 spp, `--render-threads 1` | {render[0]:.1f} s | "
+           f"{render[1]:.1f} s | {render[2]:.1f} s ({render[1] / render[2]:.2f}x of `local:1`) |",
+           "| denoise 1024x1024, K = 16, r = 3 (filter on all cores either way) | "
+           f"{t[('denoise', None, None)]:.1f} s | {t[('denoise', 'local:1', 'send')]:.1f} s (send) | "
+           f"{t[('denoise', 'local:2', 'send')]:.1f} s (send), "
+           f"{t[('denoise', 'local:2', 'shared')]:.1f} s (shared) |"]
+    return "\n".join(out) + "\n"
+
+
+def render_determinism() -> str:
+    """docs/determinism.md's counts: repeated renders of the same frames, per variant and
+    Mitsuba thread count."""
+    data = load("render-determinism.json")
+    e = {(x["variant"], x["threads"]): x["runs"] for x in data["entries"]}
+
+    def said(runs: list[dict[str, Any]]) -> str:
+        if all(r["differ"] == 0 for r in runs):
+            return "in no value"
+        counts = " and ".join(f"{r['differ']:,}" for r in runs)
+        return (f"in {counts} of {runs[0]['values']:,} colour values (by at most "
+                f"{max(r['largest'] for r in runs):.2g})")
+
+    return (f"On {MACHINE} ({data['date']}; results file `docs/results/render-determinism.json`) "
+            f"`llvm_ad_rgb` differed {said(e[('llvm_ad_rgb', 0)])} and `scalar_rgb` "
+            f"{said(e[('scalar_rgb', 0)])}; with the tool's `--threads 1` (one Mitsuba thread, what "
+            f"`render --render-threads 1` sets) `llvm_ad_rgb` differed {said(e[('llvm_ad_rgb', 1)])} "
+            f"and `scalar_rgb` {said(e[('scalar_rgb', 1)])}.\n")
+
+
+def _marked(row: dict[str, Any], best: dict[str, str], method: str) -> str:
+    """FLIP / PSNR / relMSE of one method, each in bold where it is the best."""
+    parts = {"flip": f"{row['flip']:.4f}", "psnr": f"{row['psnr']:.2f}",
+             "relmse": f"{row['relmse']:.5f}"}
+    return " / ".join(f"**{v}**" if best[k] == method else v for k, v in parts.items())
+
+
+def ensemble_heldout() -> str:
+    """docs/ensemble.md's held-out scenes: the ensemble against OIDN and NFOR on scenes no
+    test or tuning uses (tools/heldout)."""
+    data = load("heldout.json")
+    rows, cells, cfg = _rows(data), _cells(data), data["config"]
+    half = cfg["reference_spp"] // 2
+    methods = ("ensemble", "oidn", "nfor", "adaptive", "average")
+    out = [f"{cfg['width']} px wide, K = {cfg['frames'][0]}, N = {cfg['budgets'][0]}, box pixel "
+           f"filters, references of two independent {half}-spp halves (PSNR and relMSE "
+           f"unbiased by them), {MACHINE}, {data['date']}; results file "
+           "`docs/results/heldout.json`. FLIP / PSNR (dB) / relMSE, in bold the best of each:", "",
+           "| scene | " + " | ".join(NAMES.get(m, m) for m in methods) + " |",
+           "|---" * (len(methods) + 1) + "|"]
+    ahead = 0
+    for c in cells:
+        r = {m: rows[(*c, m)] for m in methods}
+        best = {k: (min if k != "psnr" else max)(methods, key=lambda m: r[m][k])
+                for k in ("flip", "psnr", "relmse")}
+        out.append(f"| {c[0]} | " + " | ".join(_marked(r[m], best, m) for m in methods) + " |")
+        e, peers = r["ensemble"], (r["oidn"], r["nfor"])
+        ahead += all(e["flip"] < p["flip"] and e["psnr"] > p["psnr"] for p in peers)
+    out += ["", f"The ensemble is ahead of both OIDN and NFOR in FLIP and in PSNR on {ahead} of "
+            f"{len(cells)} scenes. The FLIP between each reference's two halves ("
+            + ", ".join(f"{r['scene']} {r['flip_halves']:.4f}" for r in data["references"])
+            + ") bounds how well FLIP is known there; PSNR and relMSE are not biased by the "
+            "reference's noise."]
+    return "\n".join(out) + "\n"
+
+
+def error_calibration() -> str:
+    """docs/error.md's calibration: mode adaptive's estimate over its true relMSE per cell
+    (references of two halves, so the truth is unbiased), and the per-tile correlation."""
+    data = load("error-calibration.json")
+    cfg, rows = data["config"], _rows(data)
+    half = cfg["reference_spp"] // 2
+    ks, ns = sorted(cfg["frames"], reverse=True), sorted(cfg["budgets"])
+    tile = next(r["error_tile"] for r in data["rows"] if "error_tile" in r)
+    ratio = lambda s, k, n: rows[(s, k, n, "adaptive")]["error_ratio"]  # noqa: E731
+    head = ("| scene | " + " | ".join(f"K = {k}: N = {' / '.join(map(str, ns))}" for k in ks)
+            + f" | tile correlation, K = {ks[0]} |")
+    out = [f"{cfg['width']} px wide, box pixel filters, references of two independent "
+           f"{half}-spp halves, {MACHINE}, {data['date']}; results file "
+           "`docs/results/error-calibration.json`. Estimated over true relMSE of mode adaptive, "
+           f"and the correlation of its {tile}-px tiles' estimates with their true errors:", "",
+           head, "|---" * (len(ks) + 2) + "|"]
+    for s in data["scenes"]:
+        cells = [" / ".join(f"{ratio(s, k, n):.2f}" for n in ns) for k in ks]
+        corr = " / ".join(f"{rows[(s, ks[0], n, 'adaptive')]['error_tile_corr']:.2f}" for n in ns)
+        out.append(f"| {s} | " + " | ".join(cells) + f" | {corr} |")
+    own = {(r["scene"], r["frames"]): r["relmse_halves"] / 4 for r in data.get("references", [])}
+    if own:
+        out += ["", "The references' own relMSE (a quarter of that between their halves), at K = "
+                f"{ks[0]}: " + ", ".join(f"{s} {own[(s, ks[0])]:.5f}" for s in data["scenes"])
+                + "; where it is not far below the error measured, the ratio is not conclusive."]
+    for k in ks:
+        vals = {s: [ratio(s, k, n) for n in ns] for s in data["scenes"]}
+        inside = [s for s, v in vals.items() if all(1 / 1.5 <= x <= 1.5 for x in v)]
+        flat = [x for v in vals.values() for x in v]
+        out += ["", f"At K = {k} the ratio spans {min(flat):.2f} to {max(flat):.2f}; within 1.5x of "
+                f"the truth in every budget on {len(inside)} of {len(vals)} scenes"
+                + (f" ({', '.join(inside)})." if inside else ".")]
+    return "\n".join(out) + "\n"
+
+
 #: Every block: its function and the results files it reads.
 BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
-    "readme-why": (readme_why, ("ensemble-full.json",)),
+    "readme-why": (readme_why, ("ensemble-full.json", "heldout.json")),
     "readme-results": (readme_results, ("ensemble-full.json", "baselines-full.json")),
     "readme-performance": (readme_performance, ("bench.json",)),
     "readme-demo": (readme_demo, ("demo.json",)),
@@ -606,6 +749,11 @@ BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "ensemble-small": (ensemble_small, ("ensemble-48px.json",)),
     "ensemble-cost": (ensemble_cost, ("ensemble-full.json",)),
     "ensemble-cube": (ensemble_cube, ("factory-cube.json",)),
+    "error-calibration": (error_calibration, ("error-calibration.json",)),
+    "ensemble-heldout": (ensemble_heldout, ("heldout.json",)),
+    "ensemble-gap": (ensemble_gap, ("ensemble-gap.json",)),
+    "dask-timings": (dask_timings, ("dask.json",)),
+    "render-determinism": (render_determinism, ("render-determinism.json",)),
 }
 
 

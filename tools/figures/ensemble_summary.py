@@ -38,15 +38,25 @@ def extract(results: dict[str, Any], methods: tuple[str, ...] = METHODS + EXTRA,
     kept = [r for r in results["rows"] if r.get("method") in methods and "flip" in r]
     rows = [{k: r[k] for k in KEEP if k in r} for r in kept]
     for r, src in zip(rows, kept):
-        if src["method"] == "ensemble" and "error_estimate" in src:
-            r["error_ratio"] = round(float(src["error_estimate"]["ratio"]), 4)
+        if "error_estimate" in src:
+            e = src["error_estimate"]
+            r["error_ratio"] = round(float(e["ratio"]), 4)
+            if src["method"] != "ensemble":  # the per-tile agreement of adaptive's estimate
+                r["error_tile_corr"] = round(float(e["tile_corr"]), 4)
+                r["error_tile"] = int(e["tile"])
     for r in rows:
         for k in ("flip", "psnr", "relmse", "mean_ratio", "seconds_denoise"):
             if k in r:
                 r[k] = round(float(r[k]), 6 if k != "psnr" else 3)
     cfg = {k: results["config"][k] for k in ("width", "budgets", "frames", "reference_spp",
-                                              "pixel_filter", "offsets") if k in results["config"]}
+                                              "pixel_filter", "offsets", "reference_halves")
+           if k in results["config"]}
     out: dict[str, Any] = {"config": cfg, "scenes": results["scenes"], "rows": rows}
+    refs = [{k: r[k] for k in ("scene", "frames", "spp", "relmse_halves", "flip_halves",
+                               "too_noisy") if k in r}
+            for r in results.get("references", []) if r.get("halves", 1) == 2]
+    if refs:  # a reference in two halves: how well the truth is known
+        out["references"] = refs
     if date is not None:
         out["date"] = date
     return out
