@@ -1,7 +1,7 @@
 """How well the frames' spread measures the noise of their mean (docs/adaptive.md, known
 weaknesses).
 
-    .venv/bin/python tools/checks/noise_calibration.py STACK_DIR[=REFERENCE.exr]...
+    .venv/bin/python tools/checks/noise_calibration.py STACK_DIR[=REFERENCE.exr]... [--json FILE]
 
 For each stack (its own reference.exr unless one is named): the true squared error of the
 plain average against the reference, summed over the image, and two estimates of it, as
@@ -10,12 +10,15 @@ mode adaptive uses; and the residual spread of a per-pixel linear fit of the fra
 colours on their offsets (intercept, ox, oy: K - 3 degrees of freedom), which removes what
 the sub-pixel offsets themselves make the frames differ by. Also PSNR (sRGB) and FLIP of
 the average and of mode adaptive. A cached evaluation's stacks are in
-DIR/cache/SCENE/wWIDTH/KK_NN_hammersley, their references beside them.
+DIR/cache/SCENE/wWIDTH/KK_NN_hammersley, their references beside them. With --json, the
+rows also go to FILE, with the day.
 """
 
 from __future__ import annotations
 
+import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -55,13 +58,25 @@ def calibration(stack: shiftstack.Stack, ref: np.ndarray) -> dict[str, float]:
     return out
 
 
+def _name(d: Path) -> str:
+    """The scene a stack is of: the folder after an evaluation's cache/, else its parent's."""
+    parts = d.resolve().parts
+    return parts[parts.index("cache") + 1] if "cache" in parts else d.resolve().parent.name
+
+
 def main() -> None:
-    if len(sys.argv) < 2:
+    args = sys.argv[1:]
+    target = None
+    if "--json" in args:
+        i = args.index("--json")
+        target, args = Path(args[i + 1]), args[:i] + args[i + 2:]
+    if not args:
         raise SystemExit(__doc__)
     print("| stack | K | spread / true | offset fit / true | PSNR average | PSNR adaptive "
           "| FLIP average | FLIP adaptive |")
     print("|---|---|---|---|---|---|---|---|")
-    for arg in sys.argv[1:]:
+    rows = []
+    for arg in args:
         d, _, named = arg.partition("=")
         stack = shiftstack.load_stack(d)
         ref = read_rgb(_reference(Path(d), named)).astype(np.float64)
@@ -69,9 +84,14 @@ def main() -> None:
         r = tonemap(ref.astype(np.float32))
         avg, ada = tonemap(stack.average()), shiftstack.denoise(stack).ldr
         fit = f"{cal['offset_fit']:.2f}" if "offset_fit" in cal else "-"
+        rows.append({"stack": d, "name": _name(Path(d)), "width": stack.width,
+                     "height": stack.height, "frames": stack.frames, **cal})
         print(f"| {d} | {stack.frames} | {cal['spread']:.2f} | {fit} | "
               f"{metrics.psnr(avg, r):.2f} | {metrics.psnr(ada, r):.2f} | "
               f"{metrics.flip(avg, r)[0]:.4f} | {metrics.flip(ada, r)[0]:.4f} |")
+    if target is not None:
+        target.write_text(json.dumps({"date": time.strftime("%Y-%m-%d"), "rows": rows},
+                                     indent=1) + "\n")
 
 
 if __name__ == "__main__":

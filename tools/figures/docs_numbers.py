@@ -655,6 +655,51 @@ def render_determinism() -> str:
             f"and `scalar_rgb` {said(e[('scalar_rgb', 1)])}.\n")
 
 
+def noise_calibration() -> str:
+    """docs/adaptive.md's table: the frames' spread and an offset fit against the average's
+    true squared error, per stack."""
+    data = load("noise-calibration.json")
+    names = [r["name"] for r in data["rows"]]
+    out = [f"({MACHINE}, {data['date']}; results file `docs/results/noise-calibration.json`)", "",
+           "| stack | K | frames' spread / true | offset fit / true |", "|---|---|---|---|"]
+    for r in data["rows"]:
+        label = r["name"] if names.count(r["name"]) == 1 else f"{r['name']}, {r['width']}x{r['height']}"
+        fit = f"{r['offset_fit']:.2f}" if "offset_fit" in r else "-"
+        out.append(f"| {label} | {r['frames']} | {r['spread']:.2f} | {fit} |")
+    return "\n".join(out) + "\n"
+
+
+def keep_frames_memory() -> str:
+    """docs/python-api.md's sentence: mode shift's peak memory with and without the frames."""
+    data = load("keep-frames-memory.json")
+    above = {r["keep_frames"]: r["peak_mb"] - r["stack_mb"] for r in data["rows"]}
+    mp = data["size"] * data["size"] / 1e6
+    return (f"With a K = {data['frames']} stack at {mp:.0f} MP, mode {data['mode']}'s peak memory "
+            f"above the stack's own was {above[True]:.0f} MB with them and {above[False]:.0f} MB "
+            f"without (`tools/perf/peak_memory.py --json docs/results/keep-frames-memory.json`, "
+            f"{MACHINE}, {data['date']}).\n")
+
+
+def evaluation_halves() -> str:
+    """docs/evaluation.md's production-size example of references in two halves."""
+    data = load("halves-640.json")
+    ref = data["references"][0]
+    rows, cfg = _rows(data), data["config"]
+    scene, k = ref["scene"], ref["frames"]
+    n = max(cfg["budgets"])
+    r = {m: rows[(scene, k, n, m)] for m in ("adaptive", "shift", "oidn", "nfor", "average")}
+    best = min(x["flip"] for x in r.values())
+    verdict = ("the reference is marked too noisy, and FLIP differences of a few thousandths "
+               "there say nothing" if ref["too_noisy"] else "the reference is not marked too noisy")
+    return (f"The two {cfg['reference_spp'] // 2}-spp halves of {scene} at {cfg['width']} px differ "
+            f"by {ref['flip_halves']:.3f} in FLIP (relMSE {ref['relmse_halves']:.5f}), against the "
+            f"best method's {best:.3f} at N = {n}: {verdict}. The unbiased relMSE at N = {n}: "
+            f"adaptive {r['adaptive']['relmse']:.5f}, the paper's shift {r['shift']['relmse']:.5f}, "
+            f"OIDN {r['oidn']['relmse']:.5f}, NFOR {r['nfor']['relmse']:.5f}, the average "
+            f"{r['average']['relmse']:.5f} ({MACHINE}, {data['date']}; results file "
+            "`docs/results/halves-640.json`).\n")
+
+
 def _marked(row: dict[str, Any], best: dict[str, str], method: str) -> str:
     """FLIP / PSNR / relMSE of one method, each in bold where it is the best."""
     parts = {"flip": f"{row['flip']:.4f}", "psnr": f"{row['psnr']:.2f}",
@@ -754,6 +799,9 @@ BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "ensemble-gap": (ensemble_gap, ("ensemble-gap.json",)),
     "dask-timings": (dask_timings, ("dask.json",)),
     "render-determinism": (render_determinism, ("render-determinism.json",)),
+    "noise-calibration": (noise_calibration, ("noise-calibration.json",)),
+    "keep-frames-memory": (keep_frames_memory, ("keep-frames-memory.json",)),
+    "evaluation-halves": (evaluation_halves, ("halves-640.json",)),
 }
 
 

@@ -2,13 +2,17 @@
 filtered frames (docs/python-api.md: `keep_frames`), each in its own process:
 
     .venv/bin/python tools/perf/peak_memory.py [--frames 16] [--size 1024] [--threads 2] [--mode shift]
+        [--json FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 _CHILD = """
 import resource, sys
@@ -30,7 +34,9 @@ def main() -> int:
     ap.add_argument("--size", type=int, default=1024)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--mode", default="shift")
+    ap.add_argument("--json", type=Path, default=None, help="also write the numbers to FILE")
     args = ap.parse_args()
+    rows = []
     for keep in (True, False):
         cmd = [sys.executable, "-c", _CHILD, str(args.frames), str(args.size), str(args.threads),
                args.mode, "1" if keep else "0"]
@@ -39,6 +45,11 @@ def main() -> int:
         print(f"mode {args.mode} K={args.frames} {args.size}x{args.size} threads={args.threads} "
               f"keep_frames={keep}: stack {stack_mb:.0f} MB, peak {peak_mb:.0f} MB, "
               f"{peak_mb - stack_mb:.0f} MB above the stack")
+        rows.append({"keep_frames": keep, "stack_mb": stack_mb, "peak_mb": peak_mb})
+    if args.json is not None:
+        data = {"date": time.strftime("%Y-%m-%d"), "mode": args.mode, "frames": args.frames,
+                "size": args.size, "threads": args.threads, "rows": rows}
+        args.json.write_text(json.dumps(data, indent=1) + "\n")
     return 0
 
 
