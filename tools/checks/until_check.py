@@ -1,14 +1,17 @@
 """Does `render --until relmse=X` stop where the true error is near X?
 
     python tools/checks/until_check.py OUT SCENE [SCENE...] [--target X] [--width W]
-        [--spp N] [--max-frames M] [--reference-spp R] [--tiles PX]
+        [--spp N] [--max-frames M] [--reference-spp R] [--tiles PX] [--json FILE]
 
 Per scene: renders with `--until relmse=X` (box pixel filter, progressive offsets; with
 `--tiles PX` the later frames only where the estimate is above X) into OUT/NAME, then a
 reference of two independent halves of R / 2 spp over the offsets it used, and prints the
 frames, the samples per pixel, the estimated relMSE of the denoised result and its true
 relMSE (the unbiased mean((D - R1)(D - R2) w) of the evaluation) against X. The stacks and
-references stay in OUT, so a second run only measures.
+references stay in OUT, so a second run only measures. A uniform run also gives the bound
+of any allocation of samples to 32-px tiles for its tiles' true errors e_t, (mean of
+sqrt(e_t))^2 / mean of e_t. With --json the rows are added to FILE (a rerun of a scene,
+target and tiles setting replaces its row), with the day.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import argparse
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +42,7 @@ def main() -> int:
     ap.add_argument("--max-frames", type=int, default=64)
     ap.add_argument("--reference-spp", type=int, default=4096)
     ap.add_argument("--tiles", type=int, default=None)
+    ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args()
     rows = []
     for scene in a.scenes:
@@ -65,13 +70,40 @@ def main() -> int:
         rows.append({"scene": scene_id(scene), "frames": stack.frames, "spp": spp,
                      "tiles": a.tiles,
                      "estimated": r.error.relmse, "true": true, "target": a.target,
-                     "stopped": bool(stopped)})
+                     "stopped": bool(stopped and stopped.get("reached", True)),
+                     "reference_relmse": _own(halves, weight)})
+        if not a.tiles:
+            rows[-1]["bound_32"] = _bound(r.hdr, halves, weight, 32)
         print(f"{scene_id(scene):12s} {stack.frames:3d} frames ({spp:.1f} spp): estimated relMSE "
               f"{r.error.relmse:.5f}, true {true:.5f}, target {a.target:g}, true / target "
-              f"{true / a.target:.2f}{'' if stopped else ' (not reached)'}", flush=True)
+              f"{true / a.target:.2f}{'' if rows[-1]['stopped'] else ' (not reached)'}", flush=True)
     name = "until_check_tiles.json" if a.tiles else "until_check.json"
     (Path(a.out) / name).write_text(json.dumps(rows, indent=2) + "\n")
+    if a.json is not None:
+        data = json.loads(a.json.read_text()) if a.json.is_file() else {"rows": []}
+        key = lambda r: (r["scene"], r["target"], r["tiles"])  # noqa: E731
+        new = {key(r) for r in rows}
+        data["rows"] = [r for r in data["rows"] if key(r) not in new] + rows
+        data["date"], data["width"], data["spp_per_frame"] = time.strftime("%Y-%m-%d"), a.width, a.spp
+        data["reference_spp"] = a.reference_spp
+        a.json.write_text(json.dumps(data, indent=1) + "\n")
     return 0
+
+
+def _own(halves: list[np.ndarray], weight: np.ndarray) -> float:
+    """The reference's own relMSE: a quarter of that between its halves."""
+    return float(np.mean((halves[0] - halves[1]) ** 2 * weight) / 4)
+
+
+def _bound(hdr: np.ndarray, halves: list[np.ndarray], weight: np.ndarray, tile: int) -> float:
+    """(mean of sqrt(e_t))^2 / mean of e_t over the tiles' true errors: the share of a
+    uniform stack's samples the best allocation to the tiles would need."""
+    e = ((hdr - halves[0]) * (hdr - halves[1]) * weight).mean(-1)
+    h, w = e.shape
+    tiles = [max(float(e[y:y + tile, x:x + tile].mean()), 0.0)
+             for y in range(0, h, tile) for x in range(0, w, tile)]
+    mean = float(np.mean(tiles))
+    return float(np.mean(np.sqrt(tiles)) ** 2 / mean) if mean > 0 else 1.0
 
 
 if __name__ == "__main__":

@@ -700,6 +700,46 @@ def evaluation_halves() -> str:
             "`docs/results/halves-640.json`).\n")
 
 
+def _until(data: dict[str, Any]) -> dict[tuple[str, float, Any], dict[str, Any]]:
+    return {(r["scene"], r["target"], r["tiles"]): r for r in data["rows"]}
+
+
+def until_stops() -> str:
+    """docs/error.md's table of where `render --until` stops, uniform frames."""
+    data = load("until.json")
+    half = data["reference_spp"] // 2
+    out = [f"{data['spp_per_frame']} spp a frame, {data['width']} px wide, box pixel filter, then "
+           f"references of two independent {half}-spp halves over the offsets of the frames "
+           f"rendered; {MACHINE}, {data['date']}; results file `docs/results/until.json`:", "",
+           "| scene, target | frames (spp) | estimated relMSE | true relMSE | true / target | "
+           "the reference's own relMSE |", "|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        if r["tiles"]:
+            continue
+        note = "" if r["stopped"] else ", target not reached"
+        out.append(f"| {r['scene']}, {r['target']:g} | {r['frames']} ({r['spp']:.4g}){note} | "
+                   f"{r['estimated']:.5f} | {r['true']:.5f} | {r['true'] / r['target']:.2f} | "
+                   f"{r['reference_relmse']:.5f} |")
+    return "\n".join(out) + "\n"
+
+
+def until_tiles() -> str:
+    """docs/error.md's table of `--tiles` against uniform frames at the same target."""
+    data = load("until.json")
+    rows = _until(data)
+    out = [f"({MACHINE}, {data['date']}; results file `docs/results/until.json`)", "",
+           "| scene, target | uniform: spp, true relMSE | tiles: spp, true relMSE | bound, 32-px tiles |",
+           "|---|---|---|---|"]
+    for (scene, target, tiles), t in rows.items():
+        u = rows.get((scene, target, None))
+        if not tiles or u is None:
+            continue
+        note = "" if t["stopped"] else f" (not reached in {t['frames']} frames)"
+        out.append(f"| {scene}, {target:g} | {u['spp']:.4g}, {u['true']:.5f} | {t['spp']:.4g}{note}, "
+                   f"{t['true']:.5f} | {u['bound_32']:.2f} |")
+    return "\n".join(out) + "\n"
+
+
 def _marked(row: dict[str, Any], best: dict[str, str], method: str) -> str:
     """FLIP / PSNR / relMSE of one method, each in bold where it is the best."""
     parts = {"flip": f"{row['flip']:.4f}", "psnr": f"{row['psnr']:.2f}",
@@ -802,6 +842,8 @@ BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "noise-calibration": (noise_calibration, ("noise-calibration.json",)),
     "keep-frames-memory": (keep_frames_memory, ("keep-frames-memory.json",)),
     "evaluation-halves": (evaluation_halves, ("halves-640.json",)),
+    "until-stops": (until_stops, ("until.json",)),
+    "until-tiles": (until_tiles, ("until.json",)),
 }
 
 
