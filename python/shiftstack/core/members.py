@@ -4,6 +4,7 @@ whose dependency is missing says so (`MemberUnavailable`) instead of running."""
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -95,9 +96,8 @@ def oidn_denoise(color: np.ndarray, albedo: np.ndarray | None = None,
     if input_scale is None:
         return np.asarray(pyoidn.denoise(color, hdr=True, quality="high", **aux), np.float32)
     out = np.empty_like(color)
-    device = pyoidn.Device()
-    try:
-        device.commit()
+    with _OIDN_LOCK:
+        device = _oidn_device()
         flt = pyoidn.Filter(device, pyoidn.OIDN_FILTER_TYPE_RT)
         try:
             flt.set_image(pyoidn.OIDN_IMAGE_COLOR, color, pyoidn.OIDN_FORMAT_FLOAT3)
@@ -112,9 +112,24 @@ def oidn_denoise(color: np.ndarray, albedo: np.ndarray | None = None,
             _oidn_check(device)
         finally:
             flt.release()
-    finally:
-        device.release()
     return out
+
+
+_OIDN_LOCK = threading.Lock()
+_OIDN: list[Any] = []
+
+
+def _oidn_device() -> Any:
+    """One committed CPU device for the process (creating one costs more than a small
+    image's denoise), kept until the process exits."""
+    import pyoidn
+
+    if not _OIDN:
+        device = pyoidn.Device()
+        device.commit()
+        _oidn_check(device)
+        _OIDN.append(device)
+    return _OIDN[0]
 
 
 def _oidn_check(device: Any) -> None:

@@ -74,9 +74,9 @@ class EnsembleStrips:
         whole = self._first_pass(split, rows_per_read)
         names = self.ran
         wm = weight_margin(self.solve["ensemble_sigma"])
+        halo = max(member_halo(n, self.settings.params) for n in names)
         for o0, o1 in plan:
             m0, m1 = max(0, o0 - wm), min(files.height, o1 + wm)
-            halo = max(member_halo(n, self.settings.params) for n in names)
             r0, r1 = max(0, m0 - halo), min(files.height, m1 + halo)
             color, albedo, normal, depth = files.read(r0, r1)
             st = Stack(color, albedo, normal, depth, files.offsets)
