@@ -87,10 +87,10 @@ def test_the_exposure_is_oidns_own():
     s = synthetic_stack(k=4, h=40, w=48, seed=2)
     color = s.average()
     auto = oidn_denoise(color)
-    given = oidn_denoise(color, input_scale=Exposure(40, 48).add(color, 0).value())
+    given = oidn_denoise(color, input_scale=Exposure.of(color))
     np.testing.assert_allclose(given, auto, rtol=1e-4, atol=1e-6)
     # and it matters: another exposure gives another image
-    other = oidn_denoise(color, input_scale=20.0 * Exposure(40, 48).add(color, 0).value())
+    other = oidn_denoise(color, input_scale=20.0 * Exposure.of(color))
     assert np.abs(other - auto).max() > 1e-3
 
 

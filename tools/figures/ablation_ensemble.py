@@ -78,19 +78,21 @@ def _simplex(hm: np.ndarray, f: np.ndarray, ridge: float = 1e-3) -> np.ndarray:
     return w_best / w_best.sum(1, keepdims=True)
 
 
+def residual_scale(whole: np.ndarray) -> np.ndarray:
+    """As the core: a residual's weight 1 / (L^2 + 0.01), L the members' median luminance
+    (whole: (H, W, 3, M)) smoothed by a normalised 2 px Gaussian."""
+    lum = np.median(whole, -1).mean(-1)
+    lum = (gaussian_filter(lum, 2.0, mode="constant", truncate=2.5)
+           / gaussian_filter(np.ones_like(lum), 2.0, mode="constant", truncate=2.5))
+    return 1.0 / (lum ** 2 + 1e-2)
+
+
 def _pieces(d, names, relative=True):
     a = np.stack([d[m + "A"] for m in names], -1).astype(np.float64).clip(0)
     b = np.stack([d[m + "B"] for m in names], -1).astype(np.float64).clip(0)
     whole = np.stack([d[m] for m in names], -1).astype(np.float64).clip(0)
     ya, yb = d["averageA"].astype(np.float64), d["averageB"].astype(np.float64)
-    if relative:  # as the core: the members' median luminance, a normalised 2 px Gaussian
-        lum = np.median(whole, -1).mean(-1)
-        ones = np.ones_like(lum)
-        lum = (gaussian_filter(lum, 2.0, mode="constant", truncate=2.5)
-               / gaussian_filter(ones, 2.0, mode="constant", truncate=2.5))
-        s = 1.0 / (lum ** 2 + 1e-2)
-    else:
-        s = np.ones(ya.shape[:2])
+    s = residual_scale(whole) if relative else np.ones(ya.shape[:2])
     hm = (np.einsum("hwci,hwcj->hwij", a, a) + np.einsum("hwci,hwcj->hwij", b, b)) * s[..., None, None]
     f = (np.einsum("hwci,hwc->hwi", a, yb) + np.einsum("hwci,hwc->hwi", b, ya)) * s[..., None]
     return hm, f, whole

@@ -24,26 +24,16 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "figures"))
-from ablation_ensemble import _gauss, _simplex, core, members, score  # noqa: E402
-from scipy.ndimage import gaussian_filter  # noqa: E402
+from ablation_ensemble import _gauss, _simplex, core, members, residual_scale, score  # noqa: E402
 
 from shiftstack.core.members import DEFAULT_MEMBERS  # noqa: E402
 from shiftstack.io.exr import read_rgb  # noqa: E402
 
 
-def _scale(whole: np.ndarray) -> np.ndarray:
-    """The core's per-pixel weight of a residual: 1 / (L^2 + 0.01), L the members' median
-    luminance smoothed by a normalised 2 px Gaussian."""
-    lum = np.median(whole, -1).mean(-1)
-    norm = gaussian_filter(np.ones_like(lum), 2.0, mode="constant", truncate=2.5)
-    lum = gaussian_filter(lum, 2.0, mode="constant", truncate=2.5) / norm
-    return 1.0 / (lum ** 2 + 1e-2)
-
-
 def oracle_blend(whole: np.ndarray, ref: np.ndarray, sigma: float) -> np.ndarray:
     """Weights on the simplex minimising the members' relative squared error against the
     reference over a Gaussian window of `sigma` (0: each pixel alone); whole (H, W, 3, M)."""
-    s = _scale(whole)
+    s = residual_scale(whole)
     h, w, _, n = whole.shape
     hm = np.einsum("hwci,hwcj->hwij", whole, whole) * s[..., None, None]
     f = np.einsum("hwci,hwc->hwi", whole, ref) * s[..., None]

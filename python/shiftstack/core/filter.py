@@ -60,6 +60,21 @@ class Result:
     skipped: tuple[str, ...] = ()
 
 
+def run_placed(where: Any, run: Any) -> tuple[Any, bool | None]:
+    """`run(gpu)` where `where` (`device.place`) says, and the gpu argument it ran with: a
+    card that fails gives one line and the CPU's result where `where` allows a fallback,
+    else a DeviceError."""
+    try:
+        return run(where.gpu), where.gpu
+    except RuntimeError as e:
+        if where.gpu is None:
+            raise
+        if not where.fallback:
+            raise DeviceError(str(e)) from None
+        notice(f"{e}; denoising on the CPU")
+        return run(None), None
+
+
 def filter_stack(
     stack: Stack,
     *,
@@ -102,17 +117,7 @@ def filter_stack(
             return _with_progress_bar(args, gpu=gpu, **kw)
         return _core.denoise(*args, gpu=gpu, **kw)
 
-    gpu = where.gpu
-    try:
-        out = run(gpu)
-    except RuntimeError as e:
-        if gpu is None:
-            raise
-        if not where.fallback:
-            raise DeviceError(str(e)) from None
-        notice(f"{e}; denoising on the CPU")
-        gpu = None
-        out = run(None)
+    out, gpu = run_placed(where, run)
     estimate = None
     if split is not None:
         estimate = _estimate(stack, out, split, gpu, kw)

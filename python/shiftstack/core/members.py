@@ -13,8 +13,8 @@ import numpy as np
 
 from .. import _core
 from .device import place
-from .filter import filter_stack
-from .nfor import nfor
+from .filter import filter_stack, run_placed
+from .nfor import miss_depth_for, nfor
 from .params import validate_params
 from .stack import Stack, core_offsets
 
@@ -167,6 +167,11 @@ class Exposure:
         np.add.at(self._sums, bins, per_col)
         return self
 
+    @classmethod
+    def of(cls, rgb: np.ndarray) -> float:
+        """The exposure of a whole (H, W, 3) image."""
+        return cls(rgb.shape[0], rgb.shape[1]).add(rgb, 0).value()
+
     def value(self) -> float:
         area = np.outer(np.diff(self._rows), np.diff(self._cols))
         mean = self._sums / area
@@ -187,12 +192,12 @@ def _oidn_inputs(stack: Stack, aux: bool
 
 def _oidn(stack: Stack, s: Settings) -> np.ndarray:
     images = _oidn_inputs(stack, True)
-    return oidn_denoise(*images, input_scale=Exposure(stack.height, stack.width).add(images[0], 0).value())
+    return oidn_denoise(*images, input_scale=Exposure.of(images[0]))
 
 
 def _oidn_color(stack: Stack, s: Settings) -> np.ndarray:
     color, _, _ = _oidn_inputs(stack, False)
-    return oidn_denoise(color, input_scale=Exposure(stack.height, stack.width).add(color, 0).value())
+    return oidn_denoise(color, input_scale=Exposure.of(color))
 
 
 #: Every member by name, in the order the ensemble lists them. OIDN runs twice: with the
@@ -220,14 +225,21 @@ class Rows:
     """Rows `first .. first + stack.height` of a stack of `image_height` rows, with what a
     part of the image cannot know of the whole: the depth normalisation (`depth_scale`, the
     largest finite depth; mode adaptive's), the depth NFOR gives a miss (`miss_depth`), and
-    OIDN's exposure of the whole image (`exposure`)."""
+    OIDN's exposure of the whole image (`exposure`). `of_whole` makes them from the whole
+    image's largest finite depth and exposure."""
 
     stack: Stack
     first: int
     image_height: int
     depth_scale: float
     miss_depth: float
-    exposure: float = 1.0
+    exposure: float
+
+    @classmethod
+    def of_whole(cls, stack: Stack, first: int, image_height: int, deepest: float,
+                 exposure: float) -> Rows:
+        return cls(stack, first, image_height, depth_scale=deepest if deepest > 0 else 1.0,
+                   miss_depth=miss_depth_for(deepest), exposure=exposure)
 
 
 def member_halo(name: str, params: dict[str, Any]) -> int:
@@ -280,7 +292,6 @@ def _adaptive_rows(rows: Rows, out: tuple[int, int], s: Settings) -> np.ndarray:
     params = validate_params(**{**s.params, "mode": "adaptive"})
     offsets, sobol = core_offsets(st.offsets)
     strip = (rows.first, rows.image_height, out[0], out[1], float(rows.depth_scale))
-    where = place(s.device, "adaptive")
 
     def run(gpu: bool | None) -> np.ndarray:
         res = _core.denoise(st.color, st.albedo, st.normal, st.depth, offsets, threads=s.threads,
@@ -289,11 +300,4 @@ def _adaptive_rows(rows: Rows, out: tuple[int, int], s: Settings) -> np.ndarray:
         s.ran_on["adaptive"] = str(res.get("device", "cpu"))
         return np.asarray(res["hdr"])
 
-    if where.gpu is None:
-        return run(None)
-    try:
-        return run(where.gpu)
-    except RuntimeError:
-        if not where.fallback:
-            raise
-        return run(None)
+    return run_placed(place(s.device, "adaptive"), run)[0]

@@ -16,7 +16,7 @@ from .. import _core
 from .error import halves
 from .stack import Stack
 
-__all__ = ["NforHalves", "miss_depth", "nfor", "nfor_halves"]
+__all__ = ["NforHalves", "miss_depth_for", "nfor", "nfor_halves"]
 
 
 @dataclass
@@ -32,20 +32,20 @@ class NforHalves:
     feature_var: np.ndarray
 
 
-def miss_depth(stack: Stack) -> float:
-    """The depth NFOR gives a miss (depth 0 or not finite): twice the farthest hit, so that
-    it differs from every surface; 1 where nothing is hit."""
-    depth = np.asarray(stack.depth)
-    hit = np.isfinite(depth) & (depth > 0)
-    return 2.0 * float(depth[hit].max()) if hit.any() else 1.0
+def miss_depth_for(deepest: float) -> float:
+    """The depth NFOR gives a miss (depth 0 or not finite) in an image whose farthest hit is
+    `deepest` (0: nothing is hit): twice that, so that it differs from every surface; 1
+    where nothing is hit."""
+    return 2.0 * deepest if deepest > 0 else 1.0
 
 
 def _features(stack: Stack, far: float | None = None) -> np.ndarray:
-    """(K, H, W, 7): normal, albedo and depth, a miss at `far` (None: `miss_depth` of the
-    stack); non-finite values count as 0."""
+    """(K, H, W, 7): normal, albedo and depth, a miss at `far` (None: `miss_depth_for` the
+    stack's farthest hit); non-finite values count as 0."""
     depth = np.asarray(stack.depth, np.float64)
     hit = np.isfinite(depth) & (depth > 0)
-    far = miss_depth(stack) if far is None else far
+    if far is None:
+        far = miss_depth_for(float(depth[hit].max()) if hit.any() else 0.0)
     depth = np.where(hit, depth, far)[..., None]
     feats = np.concatenate([stack.normal, stack.albedo, depth], axis=-1)
     return np.nan_to_num(feats, nan=0.0, posinf=0.0, neginf=0.0)
@@ -78,7 +78,7 @@ def nfor_halves(stack: Stack, miss_depth: float | None = None) -> NforHalves:
 
 def nfor(stack: Stack, *, threads: int = 0, miss_depth: float | None = None) -> np.ndarray:
     """The NFOR-denoised HDR image, (H, W, 3) float32. `miss_depth`: the depth of a miss
-    (None: the stack's own, `miss_depth`; a part of an image needs the whole one's)."""
+    (None: the stack's own, `miss_depth_for`; a part of an image needs the whole one's)."""
     h = nfor_halves(stack, miss_depth)
     color, _ = _core.nfor(h.color_a, h.color_b, h.color_var, h.feature_a, h.feature_b,
                           h.feature_var, threads=threads)

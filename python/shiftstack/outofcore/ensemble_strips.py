@@ -49,8 +49,9 @@ class EnsembleStrips:
     names: Sequence[str]
     settings: Settings
     solve: dict[str, Any]
-    tonemap: str = "srgb"
-    exposure: float = 1.0
+    #: The result's tone mapping (operator and exposure), as the other modes'.
+    tonemap_operator: str = "srgb"
+    tonemap_exposure: float = 1.0
     ran: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     member_seconds: dict[str, float] = field(default_factory=dict)
@@ -103,17 +104,15 @@ class EnsembleStrips:
             error = relative_error(hdr, (blended[0][keep], blended[1][keep]),
                                    (averages[0][keep], averages[1][keep]))
             rows = slice(o0 - r0, o1 - r0)
-            yield {"hdr": hdr, "ldr": tonemap(hdr, self.tonemap, self.exposure),
+            yield {"hdr": hdr, "ldr": tonemap(hdr, self.tonemap_operator, self.tonemap_exposure),
                    "nonfinite": int(np.count_nonzero(~np.isfinite(color[:, rows]).all(-1))),
                    "nonfinite_aux": 0, "kernel": "",
                    "device": self.settings.ran_on.get("adaptive", "cpu"),
-                   "average": _rows_average(st, rows), "error": error, "weights": weights}
+                   "average": st.average()[rows], "error": error, "weights": weights}
             del color, albedo, normal, depth, st, parts, results
 
     def _rows(self, part: Stack, first: int, whole: _Whole, i: int) -> Rows:
-        deepest = whole.depth[i]
-        return Rows(part, first, self.files.height, depth_scale=deepest if deepest > 0 else 1.0,
-                    miss_depth=2.0 * deepest if deepest > 0 else 1.0, exposure=whole.exposure[i])
+        return Rows.of_whole(part, first, self.files.height, whole.depth[i], whole.exposure[i])
 
     def _first_pass(self, split: tuple[tuple[int, ...], tuple[int, ...]], rows: int) -> _Whole:
         """The stack-wide numbers, from the frames read `rows` rows at a time."""
@@ -125,13 +124,9 @@ class EnsembleStrips:
         parts = (list(range(files.frames)), list(split[0]), list(split[1]))
         for y0 in range(0, h, rows):
             y1 = min(h, y0 + rows)
-            color, _, _, depth = files.read(y0, y1)
+            color, depth = files.read_color_depth(y0, y1)
             for i, frames in enumerate(parts):
                 deepest[i] = max(deepest[i], _core.depth_max(np.ascontiguousarray(depth[frames])))
                 if oidn:
                     exposures[i].add(_core.average(np.ascontiguousarray(color[frames]))[0], y0)
         return _Whole(depth=tuple(deepest), exposure=tuple(e.value() for e in exposures))
-
-
-def _rows_average(stack: Stack, rows: slice) -> np.ndarray:
-    return np.asarray(_core.average(np.ascontiguousarray(stack.color[:, rows]))[0])

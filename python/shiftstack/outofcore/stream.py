@@ -227,7 +227,7 @@ def _ensemble_strips(files: StackFiles, tile_rows: int, reference: Any, p: dict[
                         params={k: v for k, v in filter_params.items() if k != "mode"})
     strips = EnsembleStrips(files, check_members(members), settings,
                             validate_ensemble_params(**(ensemble_params or {})),
-                            tonemap=p["tonemap"], exposure=p["exposure"])
+                            tonemap_operator=p["tonemap"], tonemap_exposure=p["exposure"])
     band = int(_core.BAND_ROWS)
     rows = -(-tile_rows // band) * band
     plan = [(o0, min(h, o0 + rows)) for o0 in range(0, h, rows)]

@@ -61,17 +61,28 @@ class StackFiles:
 
     def read(self, y0: int, y1: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Rows y0..y1 of every frame: color, albedo, normal (K, n, W, 3), depth (K, n, W)."""
+        b = self._buffers(y0, y1, ("color", "albedo", "normal", "depth"))
+        return b["color"], b["albedo"], b["normal"], b["depth"]
+
+    def read_color_depth(self, y0: int, y1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows y0..y1 of every frame's colour (K, n, W, 3) and depth (K, n, W) only."""
+        b = self._buffers(y0, y1, ("color", "depth"))
+        return b["color"], b["depth"]
+
+    def _buffers(self, y0: int, y1: int, buffers: tuple[str, ...]) -> dict[str, np.ndarray]:
+        """The named buffers (`FRAME_CHANNELS`' keys) of rows y0..y1 of every frame, each
+        decoding only its channels."""
         k, n, w = self.frames, y1 - y0, self.width
-        color, albedo, normal = (np.empty((k, n, w, 3), np.float32) for _ in range(3))
-        depth = np.empty((k, n, w), np.float32)
-        rgb = {"color": color, "albedo": albedo, "normal": normal}
+        out = {b: np.empty((k, n, w, len(FRAME_CHANNELS[b])), np.float32) for b in buffers}
+        names = [c for b in buffers for c in FRAME_CHANNELS[b]]
         for j, reader in enumerate(self._readers):
-            ch = reader.read(y0, y1)
-            for buf, dst in rgb.items():
-                for c, name in enumerate(FRAME_CHANNELS[buf]):
-                    dst[j, :, :, c] = ch[name]
-            depth[j] = ch[FRAME_CHANNELS["depth"][0]]
-        return color, albedo, normal, depth
+            ch = reader.read(y0, y1, names)
+            for b in buffers:
+                for c, name in enumerate(FRAME_CHANNELS[b]):
+                    out[b][j, :, :, c] = ch[name]
+        if "depth" in out:
+            out["depth"] = out["depth"][..., 0]
+        return out
 
     def depth_scale(self, rows: int) -> float:
         """The stack-wide depth normalisation (the largest finite, positive depth; 1 where
