@@ -7,6 +7,8 @@ import importlib.util
 import json
 import math
 
+import numpy as np
+import OpenEXR
 import pytest
 
 from shiftstack.bench.filter import BenchConfig, run_bench, write_json
@@ -154,3 +156,21 @@ def test_size_costs_are_compared_within_each_round():
     # Size 200 costs 1.5x per pixel in every round: 0.8 and 1.2 of the mean.
     rounds = [{100: 1.0, 200: 6.0}, {100: 3.0, 200: 18.0}, {100: 1.0, 200: 6.0}]
     assert _relative_costs(rounds) == pytest.approx({100: 0.8, 200: 1.2})
+
+
+def test_exr_layout_tells_a_lossy_compression_from_the_lossless_ones(tmp_path):
+    """tools/perf/exr_layout.py compares every file read back, whole and in strips, with what
+    it wrote: PXR24 rounds float32 to 24 bits and must not pass as lossless."""
+    path = REPO / "tools" / "perf" / "exr_layout.py"
+    spec = importlib.util.spec_from_file_location("exr_layout", path)
+    layout = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(layout)
+    rng = np.random.default_rng(3)
+    frame = {c: rng.random((70, 33), dtype=np.float32) * 7 for c in layout.CHANNELS}
+    compressions = dict(layout.COMPRESSIONS, pxr24=OpenEXR.PXR24_COMPRESSION)
+    rows = {r["compression"]: r for r in layout.measure(frame, tmp_path, 1, lambda _: None,
+                                                           compressions)}
+    assert rows.pop("pxr24")["lossless"] is False
+    assert all(r["lossless"] for r in rows.values()) and set(rows) == set(layout.COMPRESSIONS)
+    assert rows["none"]["bytes"] >= 70 * 33 * 4 * len(layout.CHANNELS)
+    assert list(tmp_path.iterdir()) == []

@@ -811,6 +811,31 @@ def error_calibration() -> str:
     return "\n".join(out) + "\n"
 
 
+def exr_layout() -> str:
+    """docs/out-of-core.md's layout table: a frame's size and read times per compression."""
+    data = load("exr-layout.json")
+    real, synth = data["frames"]["rendered"], data["frames"]["synthetic"]
+    plain = {f: next(r["bytes"] for r in data["frames"][f]["rows"] if r["compression"] == "none")
+             for f in ("rendered", "synthetic")}
+    out = [f"`tools/perf/exr_layout.py --json docs/results/exr-layout.json` ({MACHINE}, "
+           f"{data['date']}, OpenEXR {data['openexr']}, best of {data['rounds']}): a frame's ten "
+           f"channels as float32: {real['what']}, {real['width']}x{real['height']}, for the size "
+           f"on rendered content, and {synth['what']} for the times; strips of "
+           f"{data['strip_rows']} rows through the scanline interface, whole files through the "
+           "`File` API.", "",
+           f"| compression | rendered frame, of uncompressed | {synth['width']}x{synth['height']} "
+           "frame, MB | write, s | read whole, s | read in strips, s | lossless |",
+           "|---|---|---|---|---|---|---|"]
+    sizes = {r["compression"]: r for r in real["rows"]}
+    for r in synth["rows"]:
+        c = r["compression"]
+        out.append(f"| {c.upper() if c != 'none' else 'none'} | "
+                   f"{sizes[c]['bytes'] / plain['rendered']:.2f} | {r['bytes'] / 1e6:.0f} | "
+                   f"{r['write_s']:.2f} | {r['read_whole_s']:.2f} | {r['read_strips_s']:.2f} | "
+                   f"{'yes' if r['lossless'] and sizes[c]['lossless'] else 'no'} |")
+    return "\n".join(out) + "\n"
+
+
 #: Every block: its function and the results files it reads.
 BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "readme-why": (readme_why, ("ensemble-full.json", "heldout.json")),
@@ -844,6 +869,7 @@ BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "evaluation-halves": (evaluation_halves, ("halves-640.json",)),
     "until-stops": (until_stops, ("until.json",)),
     "until-tiles": (until_tiles, ("until.json",)),
+    "exr-layout": (exr_layout, ("exr-layout.json",)),
 }
 
 

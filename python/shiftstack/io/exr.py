@@ -252,8 +252,8 @@ class RowReader:
     returns rows y0..y1 (0-based, top first) of each channel as float32 (rows, W) arrays,
     half channels widened. Errors are `StackFormatError`s naming the file.
 
-    The file is open only while a read runs: an open file keeps decoded chunks in memory
-    (about 5 MB for a 4K frame), which adds up over the K frames of a stack.
+    The file is open only while a read runs: an open file keeps decoded chunks in memory,
+    which adds up over the K frames of a stack.
     """
 
     def __init__(self, path: str | os.PathLike[str], channels: tuple[str, ...] | list[str],
