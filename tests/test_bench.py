@@ -174,3 +174,41 @@ def test_exr_layout_tells_a_lossy_compression_from_the_lossless_ones(tmp_path):
     assert all(r["lossless"] for r in rows.values()) and set(rows) == set(layout.COMPRESSIONS)
     assert rows["none"]["bytes"] >= 70 * 33 * 4 * len(layout.CHANNELS)
     assert list(tmp_path.iterdir()) == []
+
+
+def _kernel_record():
+    spec = importlib.util.spec_from_file_location(
+        "kernel_record", REPO / "tools" / "perf" / "kernel_record.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_kernel_record_reads_what_its_tools_print():
+    """The record parses the C loop's and the examples' lines (formats as their sources print
+    them) and refuses output it cannot read instead of recording nothing."""
+    rec = _kernel_record()
+    loop = rec.parse_weight_loop("ticks of the time-stamp counter per 16 weights, best of 60 rounds\n"
+                                 "  K = 16 pipelined 2 (the kernel's)              13.62\n"
+                                 "  K = 4  a 32-row band, 1024 wide                28.32\n")
+    assert loop["rows"] == [{"frames": 16, "variant": "pipelined 2 (the kernel's)", "ticks_per_16": 13.62},
+                            {"frames": 4, "variant": "a 32-row band, 1024 wide", "ticks_per_16": 28.32}]
+    ports = rec.parse_port_timings(
+        "time-stamp counter 2.60 GHz, core clock 3.87 GHz (measured_clock_hz)\n"
+        "zmm fma, latency (1 chain): 2.68 ticks per instruction, 3.99 core cycles\n"
+        "zmm fma, throughput (12 chains): 0.33 ticks per instruction, 0.50 core cycles\n"
+        "zmm sqrt, latency (1 chain): 3.28 ticks per instruction, 4.89 core cycles\n"
+        "zmm sqrt, throughput (8 chains): 3.27 ticks per instruction, 4.87 core cycles\n")
+    assert ports["tsc_ghz"] == 2.6 and ports["rows"]["zmm sqrt, latency (1 chain)"]["cycles"] == 4.89
+    assert rec.parse_port_timings("no AVX-512F on this CPU: nothing to time\n") is None
+    prep = rec.parse_adaptive_prepare("1920x1080, K = 16: seconds, best of 3\n"
+                                      "threads   1: no crops 0.309, crops 0.216\n"
+                                      "threads   2: no crops 0.155, crops 0.126\n")
+    assert prep["width"] == 1920 and prep["rows"][1] == {"threads": 2, "whole_s": 0.155, "crops_s": 0.126}
+    for parse in (rec.parse_weight_loop, rec.parse_port_timings, rec.parse_adaptive_prepare):
+        with pytest.raises(RuntimeError, match="cannot read"):
+            parse("error: something else\n")
+    examples = REPO / "crates" / "shiftstack-core" / "examples"
+    assert "ticks per instruction{cycles}" in (examples / "port_timings.rs").read_text()
+    assert "no crops {whole:.3}, crops {part:.3}" in (examples / "adaptive_prepare.rs").read_text()
+    assert '"  K = %-2d %-30s %6.2f\\n"' in (REPO / "tools" / "perf" / "weight_loop.c").read_text()

@@ -836,6 +836,109 @@ def exr_layout() -> str:
     return "\n".join(out) + "\n"
 
 
+def _kernel_intro(rec: dict[str, Any]) -> str:
+    return (f"`tools/perf/kernel_record.py --json docs/results/kernel.json` on {MACHINE}, "
+            f"{rec['date']}")
+
+
+def shift_bounds() -> str:
+    """docs/performance.md's bullets on what bounds mode shift, from the kernel record and the
+    bench's OIDN time."""
+    rec, bench = load("kernel.json"), load("bench.json")
+    ports, loop = rec["port_timings"], rec["weight_loop"]
+    if ports is None or loop is None:
+        return f"{_kernel_intro(rec)} ran on a CPU without AVX-512: nothing to report.\n"
+    per_tick = ports["core_ghz"] / ports["tsc_ghz"]
+    c = {(r["frames"], r["variant"]): r["ticks_per_16"] * per_tick for r in loop["rows"]}
+    t = ports["rows"]
+    fit, shapes = rec["per_partner"], rec["shape_cost"]
+    k = {r["frames"]: r["ticks_per_pair_vector"] for r in fit["per_k"]}
+    sc = {(r["height"], r["width"], r["threads"]): r for r in shapes["rows"]}
+    cyc = ports["core_ghz"] / shapes["tick_ghz"]
+    row = next(r for r in bench["rows"] if (r["mode"], r["frames"], r["radius"]) == ("shift", 16, 3))
+    hz, cores = bench["machine"]["measured_mhz"] * 1e6, bench["machine"]["cores"]
+    weights = 16 * 16 * 49 * bench["config"]["size"] ** 2
+
+    def per_weight(seconds: float) -> float:
+        return seconds * hz * cores / weights
+
+    lines = [
+        f"Measured by {_kernel_intro(rec)}, in core cycles at the {ports['core_ghz']:.2f} GHz the "
+        f"record's port timings measured (its time-stamp counter runs at {ports['tsc_ghz']:.2f} GHz):",
+        "",
+        f"- **The weight alone** (`tools/perf/weight_loop.c`, the kernel's operations in C with "
+        f"AVX-512 intrinsics, features in L1), cycles per 16 weights: two at a time and pipelined "
+        f"as the kernel does {c[(16, 'pipelined 2 (the kernel' + chr(39) + 's)')]:.1f}, one at a "
+        f"time {c[(16, 'one at a time')]:.1f}, four per pipeline stage {c[(16, 'pipelined 4')]:.1f}; "
+        f"without the two roots {c[(16, 'without the roots (wrong)')]:.1f}, the roots from "
+        f"`vrsqrt14ps` and a Newton step {c[(16, 'roots from rsqrt14 + Newton')]:.1f}. With the "
+        f"kernel's two-pass sums {c[(16, 'visit: weights and sums')]:.1f} at K = 16 and "
+        f"{c[(4, 'visit: weights and sums')]:.1f} at K = 4; over a real 32-row band 1024 wide, "
+        f"K = 4, {c[(4, 'a 32-row band, 1024 wide')]:.1f}.",
+        f"- **Instruction timings** (`cargo run --release -p shiftstack-core --example "
+        f"port_timings`): a 16-lane fused multiply-add has "
+        f"{t['zmm fma, latency (1 chain)']['cycles']:.1f} cycles of latency and issues every "
+        f"{t['zmm fma, throughput (12 chains)']['cycles']:.2f}; a 16-lane square root "
+        f"{t['zmm sqrt, latency (1 chain)']['cycles']:.1f} cycles of latency, one every "
+        f"{t['zmm sqrt, throughput (8 chains)']['cycles']:.1f}.",
+        f"- **Per-partner cost** (`tools/perf/fit_per_partner.py`, {fit['size']}^2, one thread): "
+        f"the least-squares fit over K = 2, 4, 8, 16 gives "
+        f"{fit['ticks_per_pair_vector'] * ports['core_ghz'] / fit['tsc_ghz']:.1f} cycles per "
+        f"pair-vector and {fit['ticks_per_partner_visit'] * ports['core_ghz'] / fit['tsc_ghz']:.1f} "
+        f"per partner chunk met (its load, its band sums, the prefetches: "
+        f"{fit['ticks_per_partner_visit'] / fit['ticks_per_pair_vector']:.1f} pair-vectors' "
+        f"worth), paid over K pairs: why K = 4 costs {k[4] / k[16]:.2f}x more per pair than "
+        f"K = 16.",
+        f"- **Threads** (`tools/perf/shape_cost.py --shapes 512x512,1024x1024,4096x128 --threads "
+        f"1,2`, K = {shapes['frames']}): cycles per 16 computed weights, summed over the threads, "
+        + ", ".join(f"{h}x{w} {sc[(h, w, 1)]['ticks_per_16_weights'] * cyc:.1f} on 1 thread and "
+                    f"{sc[(h, w, 2)]['ticks_per_16_weights'] * cyc:.1f} on 2"
+                    for (h, w) in [(512, 512), (1024, 1024), (4096, 128)]) + ".",
+        f"- **The bound**: at OIDN's time next to it in the bench ({row['oidn_seconds']:.2f} s, "
+        f"1 MP, {cores} cores at {hz / 1e9:.2f} GHz) mode shift at K = 16, r = 3 would have "
+        f"{per_weight(row['oidn_seconds']):.2f} cycles per weight of the definition "
+        f"(12,544 per pixel); it takes {per_weight(row['seconds']):.2f}, "
+        f"{row['seconds'] / row['oidn_seconds']:.2f}x.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def shift_exactness() -> str:
+    """docs/performance.md's worst deviations of the fast kernels on a real stack."""
+    rec = load("kernel.json")
+    p = rec["paths"]
+    fast = {k: v for k, v in p["paths"].items()}
+    vec = [k for k in ("avx2", "avx512") if k in fast]
+    worst = max(fast[k]["max"] for k in vec) if vec else None
+    names = {"avx2": "AVX2", "avx512": "AVX-512"}
+    out = (f"On a real stack the worst values are larger: {p['stack']}, relative to "
+           f"max(|reference|, {p['floor']:g}), ")
+    if vec:
+        above = max(fast[k]["above_1e-5"] for k in vec)
+        out += (f"{' and '.join(names[k] for k in vec)} at most {worst:.2e} ({above} values of "
+                f"{fast[vec[0]]['values']:,} above 1e-5"
+                + ("; the two bitwise equal" if p["avx2_equals_avx512"] else "") + ")")
+    if "baseline" in fast:
+        out += f", baseline {fast['baseline']['max']:.1e}"
+    return out + (f" ({_kernel_intro(rec)}): dark pixels whose sums come from a neighbour near "
+                  "a depth or normal cut-off, where sqrt(1 - d / d_max) magnifies a rounding "
+                  "difference of d (`tools/checks/compare_paths.py STACK_DIR...` prints these "
+                  "for any stack).\n")
+
+
+def adaptive_prepare() -> str:
+    """docs/performance.md's times of mode adaptive's preparation."""
+    rec = load("kernel.json")
+    a = rec["adaptive_prepare"]
+    rows = {r["threads"]: r for r in a["rows"]}
+    return (f"A {a['width']}x{a['height']}, {a['frames']}-frame stack: "
+            f"{rows[1]['whole_s']:.2f} s on one thread and {rows[2]['whole_s']:.2f} s on two; "
+            f"with crops (half the frames again in the image's central quarter) "
+            f"{rows[1]['crops_s']:.2f} s and {rows[2]['crops_s']:.2f} s, best of three (`cargo "
+            f"run --release -p shiftstack-core --example adaptive_prepare -- "
+            f"{a['width']}x{a['height']}x{a['frames']} 1 2`, part of {_kernel_intro(rec)}).\n")
+
+
 #: Every block: its function and the results files it reads.
 BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "readme-why": (readme_why, ("ensemble-full.json", "heldout.json")),
@@ -870,6 +973,9 @@ BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "until-stops": (until_stops, ("until.json",)),
     "until-tiles": (until_tiles, ("until.json",)),
     "exr-layout": (exr_layout, ("exr-layout.json",)),
+    "shift-bounds": (shift_bounds, ("kernel.json", "bench.json")),
+    "shift-exactness": (shift_exactness, ("kernel.json",)),
+    "adaptive-prepare": (adaptive_prepare, ("kernel.json",)),
 }
 
 
