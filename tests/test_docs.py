@@ -107,3 +107,34 @@ def test_the_block_check_can_fail(tmp_path, monkeypatch):
     assert tool.stale() == ["docs/ensemble.md: ensemble-tables"]
     (tmp_path / "docs" / "ensemble.md").write_text(page, encoding="utf-8")
     assert tool.stale() == []
+
+
+DATE = re.compile(r"\b20\d\d-\d\d-\d\d\b")
+
+
+def _dated_lines_outside_blocks(text: str) -> list[str]:
+    """Lines that carry a measurement's date but are not in a numbers block or code."""
+    out, block, code = [], False, False
+    for line in text.splitlines():
+        if line.startswith("```"):
+            code = not code
+        elif line.startswith("<!-- numbers:"):
+            block = True
+        elif line.startswith("<!-- /numbers"):
+            block = False
+        elif not block and not code and DATE.search(line):
+            out.append(line)
+    return out
+
+
+@pytest.mark.parametrize("page", [p for p in PAGES if p.name != "CHANGELOG.md"], ids=lambda p: p.name)
+def test_dated_numbers_come_from_results_files(page):
+    """A number measured on a day is written from a results file (a numbers block), not
+    typed into the prose, where no test would see it drift."""
+    assert _dated_lines_outside_blocks(page.read_text(encoding="utf-8")) == []
+
+
+def test_the_date_check_can_fail():
+    text = ("Typed: 0.33 s (2026-12-23).\n<!-- numbers: x -->\nHeld, 2026-12-24.\n"
+            "<!-- /numbers -->\n```\nshiftstack info  # 2026-12-24\n```\n")
+    assert _dated_lines_outside_blocks(text) == ["Typed: 0.33 s (2026-12-23)."]

@@ -939,6 +939,22 @@ def adaptive_prepare() -> str:
             f"{a['width']}x{a['height']}x{a['frames']} 1 2`, part of {_kernel_intro(rec)}).\n")
 
 
+def gpu_lavapipe() -> str:
+    """docs/gpu.md's line on Mesa's software Vulkan device: for correctness, not speed."""
+    data = load("gpu-lavapipe.json")
+    rows = data["rows"]
+    largest = max(r["width"] * r["height"] for r in rows)
+    big = {r["mode"]: r for r in rows if r["width"] * r["height"] == largest}
+    w, h, k = big["adaptive"]["width"], big["adaptive"]["height"], big["adaptive"]["frames"]
+    return (f"On Mesa's lavapipe (`shiftstack bench --device gpu --gpu-sizes 96x64,128x72 "
+            f"--gpu-frames 4 --quick --with-cpu --json docs/results/gpu-lavapipe.json`, {MACHINE}, "
+            f"{data['date']}; the device: {data['device'].removeprefix('gpu: ')}), at {w}x{h}, "
+            f"K = {k}, the whole denoise against the CPU core's: "
+            + ", ".join(f"mode {m} {r['seconds'] * 1e3:.1f} ms against {r['cpu_seconds'] * 1e3:.1f} ms"
+                        for m, r in big.items())
+            + ". Lavapipe is for correctness, not speed.\n")
+
+
 #: Every block: its function and the results files it reads.
 BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "readme-why": (readme_why, ("ensemble-full.json", "heldout.json")),
@@ -976,6 +992,7 @@ BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "shift-bounds": (shift_bounds, ("kernel.json", "bench.json")),
     "shift-exactness": (shift_exactness, ("kernel.json",)),
     "adaptive-prepare": (adaptive_prepare, ("kernel.json",)),
+    "gpu-lavapipe": (gpu_lavapipe, ("gpu-lavapipe.json",)),
 }
 
 

@@ -74,7 +74,8 @@ def _cells(data: dict[str, Any]) -> list[tuple[str, int, int, dict[str, dict[str
 def tables(data: dict[str, Any]) -> str:
     cells = [c for c in _cells(data) if all(m in c[3] for m in METHODS)]
     cfg = data["config"]
-    out = [f"{cfg['width']} px wide, K = {cfg['frames']}, N = {cfg['budgets']}, "
+    measured = f"Measured {data['date']}. " if "date" in data else ""
+    out = [f"{measured}{cfg['width']} px wide, K = {cfg['frames']}, N = {cfg['budgets']}, "
            f"{cfg['reference_spp']}-spp references, pixel filter {cfg.get('pixel_filter', 'box')}. "
            "FLIP and relMSE of each method; in bold the lowest of the five; ratio: the "
            "ensemble's over the better of OIDN and NFOR (below 1: the ensemble is ahead).", "",

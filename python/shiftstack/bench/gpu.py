@@ -49,6 +49,7 @@ class GpuBenchResult:
     machine: dict[str, Any]
     rows: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
+    date: str = field(default_factory=lambda: time.strftime("%Y-%m-%d"))
 
 
 def oidn_timed(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
