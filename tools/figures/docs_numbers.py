@@ -14,6 +14,7 @@ docs/results/README.md.
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 import textwrap
@@ -557,6 +558,13 @@ def adaptive_ablation() -> str:
         change = (f"{sc} {by[(sc, ks[0], shipped)]['flip']:.4f} -> {by[(sc, ks[0], v)]['flip']:.4f}"
                   if sc else "-")
         out.append(f"| {v} | " + " | ".join(cells) + f" | {change} |")
+    asym = next(v for v in variants if v.startswith("asymmetric"))
+    if ("classroom", ks[0], asym) in by:
+        c = {v: by[("classroom", ks[0], v)] for v in (shipped, asym)}
+        out += ["", f"The energy the variance cancellation keeps: classroom's mean radiance at "
+                f"K = {ks[0]} is {c[shipped]['reference_mean']:.3f} in the reference, "
+                f"{c[asym]['mean']:.3f} with the asymmetric form and {c[shipped]['mean']:.3f} "
+                "as shipped."]
     return "\n".join(out) + "\n"
 
 
@@ -955,6 +963,180 @@ def gpu_lavapipe() -> str:
             + ". Lavapipe is for correctness, not speed.\n")
 
 
+PAPER = "paper's scheme"
+
+
+def ensemble_choices() -> str:
+    """docs/ensemble.md's reading of the ablation table, each number from its results file."""
+    rows = load("ensemble-ablation.json")["rows"]
+    by = {(r["scene"], r["variant"]): r for r in rows}
+    scenes = list(dict.fromkeys(r["scene"] for r in rows))
+
+    def per(v: str, key: str) -> dict[str, float]:
+        return {s: by[(s, v)][key] / by[(s, "ensemble")][key] for s in scenes if (s, v) in by}
+
+    def mean(v: str, key: str) -> float:
+        xs = list(per(v, key).values())
+        return math.exp(sum(math.log(x) for x in xs) / len(xs))
+
+    def pct(x: float) -> str:
+        return f"{abs(x - 1) * 100:.1f}%"
+
+    def worst(v: str, key: str, among: list[str] | None = None) -> tuple[str, float]:
+        got = {s: x for s, x in per(v, key).items() if among is None or s in among}
+        s = max(got, key=got.get)
+        return s, got[s]
+
+    own = max(abs(x - 1) for k in ("flip", "relmse") for x in per("own residuals kept", k).values())
+    boxes = [s for s in scenes if s.startswith("cornell")]
+    rel_s, rel_x = worst("not relative", "relmse", boxes)
+    an_s, an_x = worst("albedo/normal window", "relmse")
+    oc_s, oc_x = worst("without oidn-color", "relmse")
+    oc_f = per("without oidn-color", "flip")
+    oc_best = min(oc_f, key=oc_f.get)
+    ad_s, ad_x = worst("without adaptive", "flip")
+    paper = mean(PAPER, "relmse")
+    lines = [
+        f"- **The window's size.** A pixel's own dual-buffer error is far too noisy to choose "
+        f"weights by; the larger the window, the better, up to the whole image: sigma 4 is "
+        f"{pct(mean('sigma 4', 'flip'))} worse in FLIP and {pct(mean('sigma 4', 'relmse'))} in "
+        f"relMSE than the default 12, sigma 16 within "
+        f"{max(abs(mean('sigma 16', k) - 1) for k in ('flip', 'relmse')) * 100:.1f}%. The weights "
+        "are local only over tens of pixels.",
+        f"- **Leaving a pixel's own residuals out** changes FLIP and relMSE by at most "
+        f"{own * 100:.1f}% on any scene; it is there for the error estimate, which with them kept "
+        "measures the weights' fit to the pixel's own noise instead of its error.",
+        f"- **Relative residuals** (over the smoothed radiance): without them, "
+        f"{pct(mean('not relative', 'relmse'))} worse in relMSE, {pct(rel_x)} on {rel_s}, "
+        "whose bright light would decide its dim neighbours' weights.",
+        f"- **Albedo and normal in the window** (the paper's guide, 0.1 and 0.3): "
+        f"{pct(mean('albedo/normal window', 'relmse'))} worse in relMSE, {pct(an_x)} on {an_s}; "
+        "the window is best over the whole neighbourhood.",
+        f"- **The paper's scheme** (each pixel and channel solved alone, the weight maps smoothed "
+        f"by its code's cross-bilateral filter, radius 7): {pct(mean(PAPER, 'flip'))} "
+        f"worse in FLIP and {paper:.1f}x in relMSE than solving once per pixel over the window.",
+        f"- **Members.** Without NFOR the blend is {pct(mean('without nfor', 'flip'))} worse in "
+        f"FLIP and {pct(mean('without nfor', 'relmse'))} in relMSE, without OIDN "
+        f"{pct(mean('without oidn', 'flip'))} and {pct(mean('without oidn', 'relmse'))}, without "
+        f"OIDN on colour alone {pct(mean('without oidn-color', 'flip'))} and "
+        f"{pct(mean('without oidn-color', 'relmse'))} (up to {pct(oc_x)} in relMSE on {oc_s}"
+        + (f"; on {oc_best} {pct(oc_f[oc_best])} better in FLIP without it" if oc_f[oc_best] < 1 else "")
+        + f"); adaptive matters on {ad_s} ({pct(ad_x)} in FLIP) and little elsewhere; without "
+        f"the plain average the blend is {pct(mean('without average', 'relmse'))} "
+        f"{'better' if mean('without average', 'relmse') < 1 else 'worse'} in relMSE at these "
+        "cells. It stays a member for the easy images, where it can be the best of them.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def adaptive_small() -> str:
+    """docs/adaptive.md's tiny-image weakness: adaptive against the average at 48 px."""
+    data = load("ensemble-48px.json")
+    rows, cfg = _rows(data), data["config"]
+    n = max(cfg["budgets"])
+    cells = [c for c in _cells(data) if c[0] == "grille" and c[2] == n]
+    parts = []
+    for scene, k, n in cells:
+        a, m = rows[(scene, k, n, "average")], rows[(scene, k, n, "adaptive")]
+        parts.append(f"{scene}, K = {k}, N = {n}: adaptive {m['flip']:.4f} FLIP / {m['psnr']:.2f} "
+                     f"dB against the average's {a['flip']:.4f} / {a['psnr']:.2f} dB")
+    return (f"At {cfg['width']} px ({cfg['reference_spp']}-spp references, pixel filter "
+            f"{cfg['pixel_filter']}; the stacks of `docs/results/ensemble-48px.json`, "
+            f"{MACHINE}, {data['date']}): " + "; ".join(parts) + ".\n")
+
+
+def ensemble_weaknesses() -> str:
+    """docs/ensemble.md's measured weaknesses: where the ensemble trails the better of OIDN and
+    NFOR, how its error estimate is calibrated, where it loses energy."""
+    data = load("ensemble-full.json")
+    rows, cells = _rows(data), _cells(data)
+    peers = ("oidn", "nfor")
+    names = {"oidn": "OIDN", "nfor": "NFOR"}
+
+    def behind(key: str) -> dict[str, list[tuple[float, str, float]]]:
+        out: dict[str, list[tuple[float, str, float]]] = {}
+        for c in cells:
+            e = rows[(*c, "ensemble")]
+            peer = min(peers, key=lambda m: rows[(*c, m)][key])
+            r = e[key] / rows[(*c, peer)][key]
+            if r > 1:
+                w = e["mean_weights"]
+                out.setdefault(c[0], []).append((r, peer, w.get("oidn", 0) + w.get("oidn-color", 0)))
+        return out
+
+    def listed(found: dict[str, list[tuple[float, str, float]]]) -> str:
+        parts = []
+        for scene, got in found.items():
+            lo, hi = (min(g[0] for g in got) - 1) * 100, (max(g[0] for g in got) - 1) * 100
+            span = ("under 0.1%" if hi < 0.05 else f"{hi:.1f}%" if len(got) == 1
+                    else f"{lo:.1f}-{hi:.1f}%")
+            who = " and ".join(names[p] for p in dict.fromkeys(g[1] for g in got))
+            parts.append(f"{scene} in {len(got)} (by {span}; {who} ahead)")
+        return ", ".join(parts) if parts else "none"
+
+    flip, rel = behind("flip"), behind("relmse")
+    total = len(cells)
+    nfor_cells = [g for got in flip.values() for g in got if g[1] == "nfor"]
+    lines = [f"- **Behind the better of OIDN and NFOR** in FLIP in {sum(map(len, flip.values()))} "
+             f"of {total} cells: {listed(flip)}; in relMSE in {sum(map(len, rel.values()))}: "
+             f"{listed(rel)}."
+             + (f" Where NFOR is the best member the blend still gives the two OIDN members "
+                f"{_span([g[2] for g in nfor_cells])} of the weight." if nfor_cells else "")]
+    ratios: dict[int, list[float]] = {}
+    for c in cells:
+        x = rows[(*c, "ensemble")].get("error_ratio")
+        if x is not None:
+            ratios.setdefault(c[1], []).append(x)
+    if ratios:
+        lines.append("- **The error estimate is poorly calibrated**: its ratio to the true relMSE "
+                     "spans " + " and ".join(f"{min(v):.2f} to {max(v):.2f} at K = {k}"
+                                            for k, v in ratios.items())
+                     + " (the weights are fitted to the same halves that the estimate uses). Mode "
+                     "adaptive's own estimate ([error.md](error.md)) is the one to stop a render by.")
+    low = []
+    for scene in data["scenes"]:
+        lowest = {m: min(r["mean_ratio"] for k, r in rows.items() if k[0] == scene and k[3] == m)
+                  for m in ("ensemble", "oidn", "oidn-color")}
+        if lowest["ensemble"] < 0.99:
+            low.append((scene, lowest))
+    if low:
+        lines.append("- **Energy follows the members.** A blend of members that clip fireflies "
+                     "loses their energy: the lowest mean radiance over the reference's, "
+                     + "; ".join(f"on {s} the ensemble {m['ensemble']:.3f}, OIDN {m['oidn']:.3f}, "
+                                 f"OIDN on colour alone {m['oidn-color']:.3f}" for s, m in low)
+                     + ". The plain average carries the energy but gets little weight where it "
+                     "is noisy.")
+    return "\n".join(lines) + "\n"
+
+
+def dask_cost() -> str:
+    """docs/dask.md's cost of a denoise strip on a cluster: its bytes against its filtering,
+    from the bench's speed and the frames' measured compression."""
+    bench, layout = load("bench.json"), load("exr-layout.json")
+    k, r, rows, w = 16, 3, 64, 3840
+    raw = k * (rows + 2 * r) * w * 40
+    real = layout["frames"]["rendered"]["rows"]
+    size = {x["compression"]: x["bytes"] for x in real}
+    zipped = raw * size["zip"] / size["none"]
+    link = 125e6  # a gigabit link's bytes per second
+    mp = bench["config"]["size"] ** 2
+    speed = {(x["mode"], x["frames"], x["radius"]): x["seconds"] / mp for x in _bench_rows(bench)}
+    shift = speed[("shift", k, r)] * rows * w
+    adaptive = speed[("adaptive", k, 7)] * rows * w
+    verdict = ("longer than filtering it, so on such links a cluster denoise is bound by moving "
+               "the data: a cluster pays for rendering (above), and for denoising only over "
+               "faster links"
+               if raw / link > shift else
+               "less than filtering it takes, so denoising scales with machines until the "
+               "client's link saturates")
+    return (f"A 4K, {k}-frame, {rows}-row strip (r = {r}) is {raw / 1e6:.0f} MB sent (`send`), or "
+            f"about {zipped / 1e6:.0f} MB of ZIP-compressed frame rows read from the shared folder "
+            f"(`shared`; the rendered frame's ratio in out-of-core.md). At the bench's speed "
+            f"({MACHINE}, {bench['date']}, `docs/results/bench.json`) 2 cores filter it in "
+            f"{shift:.2f} s in mode shift and {adaptive:.2f} s in mode adaptive; a gigabit link "
+            f"moves it in {raw / link:.2f} s ({zipped / link:.2f} s compressed): {verdict}.\n")
+
+
 #: Every block: its function and the results files it reads.
 BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "readme-why": (readme_why, ("ensemble-full.json", "heldout.json")),
@@ -993,6 +1175,10 @@ BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "shift-exactness": (shift_exactness, ("kernel.json",)),
     "adaptive-prepare": (adaptive_prepare, ("kernel.json",)),
     "gpu-lavapipe": (gpu_lavapipe, ("gpu-lavapipe.json",)),
+    "ensemble-choices": (ensemble_choices, ("ensemble-ablation.json",)),
+    "adaptive-small": (adaptive_small, ("ensemble-48px.json",)),
+    "ensemble-weaknesses": (ensemble_weaknesses, ("ensemble-full.json",)),
+    "dask-cost": (dask_cost, ("bench.json", "exr-layout.json")),
 }
 
 
