@@ -18,6 +18,7 @@ from conftest import synthetic_stack
 pytest.importorskip("dask.distributed")
 
 import shiftstack  # noqa: E402
+from shiftstack.core.members import oidn_available  # noqa: E402
 from shiftstack.distributed import ClusterStrips, connect, render_on_cluster  # noqa: E402
 from shiftstack.io.exr import read_all_channels, read_channels  # noqa: E402
 from shiftstack.io.stackdir import header_offset  # noqa: E402
@@ -212,6 +213,71 @@ def test_cluster_error_estimate_equals_local_bitwise(tmp_path, client, transfer)
     np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.error.relative)
     assert res.error_relmse == pytest.approx(want.error.relmse, rel=1e-9)
 
+
+
+def _ensemble_stack(h=200, w=9, k=8, seed=4):
+    """Taller than a few strips with their halos, with what varies along the rows."""
+    s = synthetic_stack(k=k, h=h, w=w, seed=seed)
+    yy = np.arange(h)[:, None]
+    s.color *= (1.0 + 0.5 * np.sin(yy / 7.0))[None, :, :, None].astype(np.float32)
+    s.color[1, h // 3, w // 2] = [400.0, 300.0, 200.0]
+    s.depth[3, 2 * h // 3, 1] = 50.0
+    return s
+
+
+def _ensemble_outputs(d, name, **kw):
+    out, w, e = d / f"{name}.exr", d / f"{name}-w.exr", d / f"{name}-e.exr"
+    res = denoise_stack_dir(d / "s", out=out, weights_out=w, error_out=e, mode="ensemble",
+                            members=ENSEMBLE_MEMBERS, threads=1, **kw)
+    return res, [read_channels(p) for p in (out, w, e)]
+
+
+ENSEMBLE_MEMBERS = ["average", "adaptive", "nfor"] + (["oidn"] if oidn_available()[0] else [])
+
+
+@pytest.mark.parametrize("transfer", ["send", "shared"])
+def test_cluster_ensemble_equals_local_strips_bitwise(tmp_path, client, transfer):
+    """Mode ensemble's strips as tasks: the workers get each strip's rows with its members'
+    halos and the stack-wide first pass, and give the local strips' bits."""
+    shiftstack.save_stack(_ensemble_stack(), tmp_path / "s")
+    local, want = _ensemble_outputs(tmp_path, "local", tile_rows=64)
+    res, got = _ensemble_outputs(tmp_path, "cluster", tile_rows=64,
+                                 runner=ClusterStrips(client, transfer))
+    assert res.strips == local.strips == 4 and res.members == tuple(ENSEMBLE_MEMBERS)
+    assert set(res.member_seconds) == {*ENSEMBLE_MEMBERS, "weights"}
+    for a, b in zip(want, got):
+        assert a.keys() == b.keys()
+        for ch in a:
+            np.testing.assert_array_equal(a[ch], b[ch], err_msg=ch)
+
+
+def test_cluster_ensemble_strips_default_to_tall_ones(tmp_path, client):
+    from shiftstack.outofcore.stream import ENSEMBLE_CLUSTER_ROWS
+
+    s = synthetic_stack(k=4, h=40, w=7, seed=2)
+    shiftstack.save_stack(s, tmp_path / "s")
+    res = denoise_stack_dir(tmp_path / "s", out=tmp_path / "o.exr", mode="ensemble",
+                            members=["average", "adaptive"], runner=ClusterStrips(client, "send"))
+    assert (res.strips, res.tile_rows) == (1, ENSEMBLE_CLUSTER_ROWS)
+    want = shiftstack.denoise(shiftstack.load_stack(tmp_path / "s"), mode="ensemble",
+                              members=["average", "adaptive"])
+    ch = read_channels(tmp_path / "o.exr")
+    np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)
+
+
+def test_cli_ensemble_on_a_local_cluster(tmp_path):
+    s = synthetic_stack(k=4, h=40, w=7, seed=2)
+    shiftstack.save_stack(s, tmp_path / "s")
+    r = subprocess.run([sys.executable, "-m", "shiftstack", "denoise", str(tmp_path / "s"),
+                        "--mode", "ensemble", "--members", "average,adaptive", "--out",
+                        str(tmp_path / "o.exr"), "--cluster", "local:1", "--tile-rows", "32",
+                        "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "in 2 strips of 32 rows" in r.stdout
+    want = shiftstack.denoise(shiftstack.load_stack(tmp_path / "s"), mode="ensemble",
+                              members=["average", "adaptive"])
+    ch = read_channels(tmp_path / "o.exr")
+    np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)
 
 
 class _Data:

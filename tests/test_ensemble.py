@@ -183,7 +183,7 @@ def test_cli_writes_the_result_weights_and_error(tmp_path):
     (["--members", "average,bm3d"], "unknown ensemble member"),
     (["--ensemble-sigma", "0"], "expected a finite number > 0"),
     (["--ensemble-sigma", "30"], "ensemble_sigma must be"),
-    (["--cluster", "local:1"], "one process"),
+    (["--cluster", "local:1", "--device", "gpu"], "workers' CPUs"),
 ])
 def test_cli_bad_ensemble_input_exits_2_and_keeps_outputs(tmp_path, args, message):
     s = synthetic_stack(k=4, h=6, w=7, seed=1)

@@ -640,6 +640,12 @@ def dask_timings() -> str:
            f"{t[('denoise', None, None)]:.1f} s | {t[('denoise', 'local:1', 'send')]:.1f} s (send) | "
            f"{t[('denoise', 'local:2', 'send')]:.1f} s (send), "
            f"{t[('denoise', 'local:2', 'shared')]:.1f} s (shared) |"]
+    if ("ensemble", None, None) in t:
+        e = data["ensemble"]
+        out.append(f"| mode ensemble {e['width']}x{e['height']}, K = 16, strips of {e['tile_rows']} "
+                   f"rows | {t[('ensemble', None, None)]:.1f} s | - | "
+                   f"{t[('ensemble', 'local:2', 'send')]:.1f} s (send), "
+                   f"{t[('ensemble', 'local:2', 'shared')]:.1f} s (shared) |")
     return "\n".join(out) + "\n"
 
 
@@ -1129,12 +1135,27 @@ def dask_cost() -> str:
                if raw / link > shift else
                "less than filtering it takes, so denoising scales with machines until the "
                "client's link saturates")
+    dask = load("dask.json")
+    ensemble = ""
+    t = {(x["work"], x["cluster"], x["transfer"]): x["seconds"] for x in dask["rows"]}
+    if ("ensemble", None, None) in t:
+        e = dask["ensemble"]
+        per_pixel = t[("ensemble", None, None)] / (e["width"] * e["height"])
+        tall = 512
+        read = k * (tall + 2 * (64 + 128)) * w * 40  # the weights' 64 rows and OIDN's 128 each side
+        ensemble = (f" Mode ensemble is the other way round: its local run in the table above "
+                    f"took {per_pixel * 1e6:.0f} us per output pixel on 2 cores, so a {tall}-row 4K "
+                    f"strip is minutes of work ({per_pixel * tall * w:.0f} s at that rate) against "
+                    f"{read / link:.0f} s to move its {read / 1e9:.1f} GB of frame rows: there the "
+                    "work bounds a cluster denoise, not the network, and machines help up to one "
+                    "per strip (`--tile-rows` sets how many strips there are).")
     return (f"A 4K, {k}-frame, {rows}-row strip (r = {r}) is {raw / 1e6:.0f} MB sent (`send`), or "
             f"about {zipped / 1e6:.0f} MB of ZIP-compressed frame rows read from the shared folder "
             f"(`shared`; the rendered frame's ratio in out-of-core.md). At the bench's speed "
             f"({MACHINE}, {bench['date']}, `docs/results/bench.json`) 2 cores filter it in "
             f"{shift:.2f} s in mode shift and {adaptive:.2f} s in mode adaptive; a gigabit link "
-            f"moves it in {raw / link:.2f} s ({zipped / link:.2f} s compressed): {verdict}.\n")
+            f"moves it in {raw / link:.2f} s ({zipped / link:.2f} s compressed): {verdict}."
+            f"{ensemble}\n")
 
 
 #: Every block: its function and the results files it reads.
@@ -1178,7 +1199,7 @@ BLOCKS: dict[str, tuple[Callable[[], str], tuple[str, ...]]] = {
     "ensemble-choices": (ensemble_choices, ("ensemble-ablation.json",)),
     "adaptive-small": (adaptive_small, ("ensemble-48px.json",)),
     "ensemble-weaknesses": (ensemble_weaknesses, ("ensemble-full.json",)),
-    "dask-cost": (dask_cost, ("bench.json", "exr-layout.json")),
+    "dask-cost": (dask_cost, ("bench.json", "exr-layout.json", "dask.json")),
 }
 
 

@@ -3,9 +3,10 @@ and of an out-of-core denoise, locally and on `local:1` and `local:2` clusters.
 
     .venv/bin/python tools/perf/dask_timing.py OUT --json docs/results/dask.json
 
-Renders `grille` (192 x 192, K = 16 x 64 spp, `--render-threads 1`) into OUT/render-*, and
+Renders `grille` (192 x 192, K = 16 x 64 spp, `--render-threads 1`) into OUT/render-*,
 denoises a synthetic 1024 x 1024, K = 16 stack (`bench.out_of_core.write_synthetic_stack`)
-with mode shift, r = 3, each a separate `shiftstack` process timed from start to exit.
+with mode shift, r = 3, and a synthetic 160 x 768, K = 16 one with mode ensemble in strips of
+256 rows, each a separate `shiftstack` process timed from start to exit.
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ from pathlib import Path
 
 from shiftstack.bench.out_of_core import write_synthetic_stack
 
+#: Mode ensemble's stack (width, height) and strip height: tall, so that a strip with its
+#: members' halos is not the whole image.
+ENSEMBLE = (160, 768, 256)
 RENDER = ["render", "grille", "--frames", "16", "--spp", "64", "--width", "192",
           "--render-threads", "1", "--no-progress"]
 
@@ -57,9 +61,20 @@ def main(argv: list[str]) -> int:
         rows.append({"work": "denoise", "cluster": cluster, "transfer": transfer,
                      "seconds": _timed([*denoise, *extra])})
         print(json.dumps(rows[-1]), flush=True)
+    stack = a.out / "stack-ens"
+    if not (stack / "stack.json").is_file():
+        write_synthetic_stack(stack, ENSEMBLE[0], ENSEMBLE[1], 16, log=lambda *_: None)
+    denoise = ["denoise", str(stack), "--mode", "ensemble", "--tile-rows", str(ENSEMBLE[2]),
+               "--out", str(a.out / "e.exr"), "--no-progress"]
+    for cluster, transfer in ((None, None), ("local:2", "send"), ("local:2", "shared")):
+        extra = ["--cluster", cluster, "--transfer", transfer] if cluster else []
+        rows.append({"work": "ensemble", "cluster": cluster, "transfer": transfer,
+                     "seconds": _timed([*denoise, *extra])})
+        print(json.dumps(rows[-1]), flush=True)
     if a.json:
         machine = platform.processor() or platform.machine()
-        data = {"date": time.strftime("%Y-%m-%d"), "machine": machine, "rows": rows}
+        data = {"date": time.strftime("%Y-%m-%d"), "machine": machine, "rows": rows,
+                "ensemble": {"width": ENSEMBLE[0], "height": ENSEMBLE[1], "tile_rows": ENSEMBLE[2]}}
         a.json.write_text(json.dumps(data, indent=1) + "\n")
     return 0
 

@@ -60,7 +60,7 @@ def add_parser(sub: Any) -> None:
     d.add_argument("--tile-rows", type=positive_int, default=None,
                    help="rows per strip read and filtered at a time (rounded up to a multiple "
                         "of 32); memory grows with it (default: 32 per worker thread; mode "
-                        "ensemble: the whole image, unless given)")
+                        "ensemble: the whole image, or 512 rows with --cluster)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     d.add_argument("--ref", default="auto",
                    help="reference EXR to report PSNR and relMSE against; 'auto' uses "
@@ -77,9 +77,6 @@ def _ensemble_args(a: argparse.Namespace) -> dict[str, Any]:
         if given:
             raise UsageError(f"{' and '.join(given)}: mode ensemble's (add --mode ensemble)")
         return {}
-    if a.cluster:
-        raise UsageError("--cluster: mode ensemble runs in one process (its members filter "
-                         "whole frames)")
     try:
         members = check_members(a.members)
     except ValueError as e:
@@ -125,7 +122,7 @@ def run(a: argparse.Namespace) -> int:
         window = (f"search radius {a.search_radius}" if a.mode == "adaptive" else f"r={a.radius}")
     msg = (f"{a.out}: {res.width}x{res.height}, K={res.frames}, mode {a.mode}, {window}: "
            + (f"{res.seconds:.2f} s in memory on {res.device}"
-              if a.mode == "ensemble" and a.tile_rows is None else
+              if a.mode == "ensemble" and a.tile_rows is None and not a.cluster else
               f"{res.seconds:.2f} s in {res.strips} strip{'s' if res.strips > 1 else ''} of "
               f"{res.tile_rows} rows on {res.device}"))
     if res.nonfinite or res.nonfinite_aux:

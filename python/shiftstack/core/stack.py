@@ -159,7 +159,7 @@ def _float32(name: str, a: Any, ndim: int, last: int | None) -> np.ndarray:
     want = "(K, H, W, 3)" if last else "(K, H, W)"
     if arr.ndim != ndim or (last is not None and arr.shape[-1] != last):
         raise ValueError(f"{name} must have shape {want}, got {arr.shape}")
-    return np.ascontiguousarray(arr)
+    return np.require(arr, requirements=["C", "A"])  # the core reads aligned, contiguous memory
 
 
 def _reference(a: Any, height: int, width: int) -> np.ndarray:

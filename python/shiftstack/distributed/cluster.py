@@ -25,7 +25,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,6 +37,7 @@ from ..errors import RenderError, ShiftstackError, StackFormatError, missing_ext
 from ..io.atomic import remove_stale_temporaries
 from ..io.stackdir import frame_file_name, write_frame
 from ..outofcore import StackFiles, Strip, denoise_stack_dir, filter_strip, filter_strip_from_files
+from ..outofcore.ensemble_strips import StripWork, ensemble_strip, ensemble_strip_from_files
 from ..render import RenderJob, make_renderer
 from ..render.base import FrameOffset
 
@@ -142,7 +143,7 @@ class ClusterStrips:
     """A `StripRunner` whose strips are tasks on the cluster of `client`, a bounded number in
     flight (this process never holds more than that many strips): read here and sent
     (`transfer="send"`), or read by the workers from the same path (`"shared"`). The result
-    is bitwise the local one."""
+    is bitwise the local one. `ensemble` does the same for mode ensemble's strips."""
 
     def __init__(self, client: Any, transfer: str = "send") -> None:
         self.client, self.transfer = client, _check_transfer(transfer)
@@ -150,6 +151,34 @@ class ClusterStrips:
     def __call__(self, files: StackFiles, strips: list[Strip], params: dict[str, Any],
                  average: bool, keep_frames: bool,
                  error: bool = False) -> Iterator[dict[str, Any]]:
+        def submit(i: int, key: str) -> tuple[Any, list[Any]]:
+            if self.transfer == "shared":
+                return self.client.submit(filter_strip_from_files, str(files.dir.resolve()),
+                                          strips[i], params, average, keep_frames, error,
+                                          key=key, pure=False, retries=1), []
+            arrays = self.client.scatter(list(files.read(*strips[i].rows)))
+            return self.client.submit(filter_strip, *arrays, files.offsets, strips[i], params,
+                                      average, keep_frames=keep_frames, error=error,
+                                      crops=files.crops, key=key, pure=False, retries=1), arrays
+
+        return self._ordered(len(strips), "strip", submit)
+
+    def ensemble(self, files: StackFiles, work: StripWork,
+                 plan: list[tuple[int, int]]) -> Iterator[dict[str, Any]]:
+        """Mode ensemble's strips as tasks (`outofcore.ensemble_strips`), in order."""
+        def submit(i: int, key: str) -> tuple[Any, list[Any]]:
+            if self.transfer == "shared":
+                return self.client.submit(ensemble_strip_from_files, str(files.dir.resolve()),
+                                          work, plan[i], key=key, pure=False, retries=1), []
+            arrays = self.client.scatter(list(files.read(*work.rows(plan[i])[1])))
+            return self.client.submit(ensemble_strip, *arrays, work, plan[i], key=key,
+                                      pure=False, retries=1), arrays
+
+        return self._ordered(len(plan), "ensemble-strip", submit)
+
+    def _ordered(self, count: int, name: str,
+                 submit: Callable[[int, str], tuple[Any, list[Any]]]) -> Iterator[dict[str, Any]]:
+        """The results of tasks 0..count-1 in order, a window of them in flight."""
         client = self.client
         window = max(2, len(client.scheduler_info(n_workers=-1).get("workers", {})) + 1)
         token = os.urandom(4).hex()
@@ -158,30 +187,21 @@ class ClusterStrips:
         # scheduler forget the data before the task has read it ("lost dependencies")
         scattered: dict[int, list[Any]] = {}
 
-        def submit(i: int) -> None:
-            key = f"strip-{i}-{token}"
-            if self.transfer == "shared":
-                futures.append(client.submit(filter_strip_from_files, str(files.dir.resolve()),
-                                             strips[i], params, average, keep_frames, error,
-                                             key=key, pure=False, retries=1))
-            else:
-                arrays = client.scatter(list(files.read(*strips[i].rows)))
-                scattered[i] = arrays
-                futures.append(client.submit(filter_strip, *arrays, files.offsets, strips[i],
-                                             params, average, keep_frames=keep_frames,
-                                             error=error, crops=files.crops, key=key,
-                                             pure=False, retries=1))
+        def start(i: int) -> None:
+            future, arrays = submit(i, f"{name}-{i}-{token}")
+            futures.append(future)
+            scattered[i] = arrays
 
-        for i in range(min(window, len(strips))):
-            submit(i)
-        for i in range(len(strips)):
+        for i in range(min(window, count)):
+            start(i)
+        for i in range(count):
             res = futures[i].result()
             futures[i].release()
             futures[i] = None
             for f in scattered.pop(i, []):
                 f.release()
-            if i + window < len(strips):
-                submit(i + window)
+            if i + window < count:
+                start(i + window)
             yield res
 
 

@@ -38,7 +38,7 @@ from ..io.atomic import remove_stale_temporaries
 from ..io.exr import RowReader, RowWriter
 from ..io.png import PngRowWriter
 from ..io.stackdir import frame_file_name, load_stack
-from .ensemble_strips import EnsembleStrips
+from .ensemble_strips import EnsembleRunner, EnsembleStrips
 from .strips import StackFiles, Strip, filter_strip
 
 #: The channels of every image written.
@@ -52,6 +52,11 @@ def _cores() -> int:
         return len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
         return os.cpu_count() or 1
+
+
+#: Mode ensemble's strip height on a cluster unless given: its members run on a strip's
+#: halos too (NFOR on about rows + 258), so strips are tall; smaller ones spread wider.
+ENSEMBLE_CLUSTER_ROWS = 512
 
 
 def default_tile_rows(threads: int = 0) -> int:
@@ -163,7 +168,9 @@ def denoise_stack_dir(
     weight) and `chosen` (the index of the member of largest weight); `members` and
     `ensemble_params` as for `denoise`. Without `tile_rows` it holds the whole stack; with
     it, strips of that many rows, each read with its members' halos (bitwise the whole
-    stack's result but for OIDN's members, whose network sees 128 rows either side).
+    stack's result but for OIDN's members, whose network sees 128 rows either side). A
+    `runner` with an `ensemble` method (`ClusterStrips`) runs those strips as its tasks,
+    `ENSEMBLE_CLUSTER_ROWS` rows each unless `tile_rows` says, with the same bits.
     """
     p = validate_params(**params)
     threads = nonneg_int("threads", threads)
@@ -176,16 +183,21 @@ def denoise_stack_dir(
     t0 = time.perf_counter()
     files = StackFiles(stack)
     if p["mode"] == "ensemble":
-        if runner is not None:
-            raise ValueError("mode ensemble runs in one process: its members filter whole "
-                             "frames (no --cluster)")
+        if runner is not None and not hasattr(runner, "ensemble"):
+            raise ValueError(f"mode ensemble: runner {type(runner).__name__} has no `ensemble` "
+                             "method (ClusterStrips has one)")
+        if runner is not None and device not in (None, "auto", "cpu"):
+            raise ValueError(f"device {device!r}: a cluster's strips run on its workers' CPUs")
         if frames_out is not None:
             raise ValueError("frames_out: mode ensemble has no filtered frames (mode shift has)")
         paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
                  "frames_out": None, "error_out": error_out, "weights_out": weights_out}
+        if given_rows is None and runner is not None:
+            given_rows = ENSEMBLE_CLUSTER_ROWS
         if given_rows is not None:
             return _ensemble_strips(files, int(given_rows), reference, p, progress, t0, paths,
-                                    threads, device, members, ensemble_params)
+                                    threads, "cpu" if runner is not None else device, members,
+                                    ensemble_params, runner)
         return _ensemble(files, stack, reference, p, progress, t0, paths, threads, device,
                          members, ensemble_params)
     if weights_out is not None or members is not None or ensemble_params:
@@ -218,8 +230,9 @@ def _ensemble_checks(files: StackFiles, reference: Any) -> RowReader | None:
 def _ensemble_strips(files: StackFiles, tile_rows: int, reference: Any, p: dict[str, Any],
                      progress: bool, t0: float, paths: dict[str, Any], threads: int,
                      device: str | None, members: Sequence[str] | None,
-                     ensemble_params: dict[str, Any] | None) -> StripResult:
-    """Mode ensemble strip by strip (`outofcore.ensemble_strips`)."""
+                     ensemble_params: dict[str, Any] | None,
+                     cluster: EnsembleRunner | None = None) -> StripResult:
+    """Mode ensemble strip by strip (`outofcore.ensemble_strips`), here or by `cluster`."""
     h = files.height
     ref = _ensemble_checks(files, reference)
     filter_params = validate_params(**{**p, "mode": "adaptive"})
@@ -231,7 +244,7 @@ def _ensemble_strips(files: StackFiles, tile_rows: int, reference: Any, p: dict[
     band = int(_core.BAND_ROWS)
     rows = -(-tile_rows // band) * band
     plan = [(o0, min(h, o0 + rows)) for o0 in range(0, h, rows)]
-    results = strips(plan, rows)
+    results = strips(plan, rows, cluster)
 
     def runner(*_: Any, **__: Any) -> Iterator[dict[str, Any]]:
         return results
