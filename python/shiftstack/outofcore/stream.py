@@ -21,7 +21,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 from tqdm import tqdm
@@ -197,7 +197,7 @@ def denoise_stack_dir(
         if given_rows is not None:
             return _ensemble_strips(files, int(given_rows), reference, p, progress, t0, paths,
                                     threads, "cpu" if runner is not None else device, members,
-                                    ensemble_params, runner)
+                                    ensemble_params, cast(EnsembleRunner | None, runner))
         return _ensemble(files, stack, reference, p, progress, t0, paths, threads, device,
                          members, ensemble_params)
     if weights_out is not None or members is not None or ensemble_params:
