@@ -100,6 +100,36 @@ def test_watch_once_from_the_command_line(tmp_path):
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "not a stack directory" in r.stderr
 
 
+def test_ensemble_previews_blend_once_the_frames_split_into_halves(tmp_path):
+    """Mode ensemble's previews: mode adaptive's image (with a note) while the frames cannot
+    be split into two halves of two, the ensemble's, with its own error estimate, after."""
+    s = synthetic_stack(k=4, h=14, w=12, seed=5)
+    d = tmp_path / "s"
+    shiftstack.save_stack(s.subset([0, 1, 2]), d)
+    rec = update_preview(d, mode="ensemble", members=["average", "adaptive"], error=True)
+    assert rec["params"]["mode"] == "adaptive" and "even number of frames" in rec["note"]
+    np.testing.assert_array_equal(rgb(d / "preview" / "filtered.exr"),
+                                  shiftstack.denoise(s.subset([0, 1, 2]), mode="adaptive").hdr)
+    shiftstack.save_stack(s, d)
+    rec = update_preview(d, mode="ensemble", members=["average", "adaptive"], error=True)
+    want = shiftstack.denoise(shiftstack.load_stack(d), mode="ensemble",
+                              members=["average", "adaptive"])
+    assert rec["params"]["mode"] == "ensemble" and "note" not in rec
+    np.testing.assert_array_equal(rgb(d / "preview" / "filtered.exr"), want.hdr)
+    assert rec["estimated_relmse"] == pytest.approx(want.error.relmse, rel=1e-6)
+
+
+def test_watch_takes_mode_ensemble_and_its_members(tmp_path):
+    s = synthetic_stack(k=4, h=8, w=8, seed=2)
+    shiftstack.save_stack(s, tmp_path / "s")
+    cmd = [sys.executable, "-m", "shiftstack", "watch", str(tmp_path / "s"), "--once"]
+    r = subprocess.run([*cmd, "--mode", "ensemble", "--members", "average,adaptive"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert read_progress(tmp_path / "s")["params"]["mode"] == "ensemble"
+    r = subprocess.run([*cmd, "--members", "average"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "mode ensemble's" in r.stderr
+
 @pytest.mark.render
 def test_render_preview_measures_every_frame_count(tmp_path):
     d = tmp_path / "r"

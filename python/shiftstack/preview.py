@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from .core.ensemble import check_frames
 from .core.error import MIN_FRAMES, error_heat_map, upper_bound
 from .core.images import srgb_decode
 from .core.images import tonemap as tm
@@ -48,6 +49,8 @@ FORMAT = "shiftstack-preview"
 ERROR_FILES = ("error.exr", "error.png", "error_map.exr")
 #: FLIP of larger previews is skipped (it needs whole images and takes seconds per MP).
 FLIP_MAX_PIXELS = 4 << 20
+#: Keywords only mode ensemble takes, dropped where its preview falls back to mode adaptive.
+ENSEMBLE_ONLY = ("members", "ensemble_params", "weights_out")
 
 
 def read_progress(path: str | os.PathLike[str]) -> dict[str, Any] | None:
@@ -105,14 +108,24 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
     files = {"average": pv / "average.exr", "filtered": pv / "filtered.exr"}
     estimate = error and len(m.frames) >= MIN_FRAMES
     t0 = time.perf_counter()
-    note = None
+    notes: list[str] = []
     if ref_ok:
         # A reference that does not fit the stack must not stop the previews: its header is
         # checked here (no pixels read), and it is left out with a note.
         try:
             RowReader(ref, ["R", "G", "B"], m.width, m.height, what="reference")
         except StackFormatError as e:
-            note, ref_ok = f"reference not used: {e}", False
+            notes.append(f"reference not used: {e}")
+            ref_ok = False
+    if params.get("mode") == "ensemble":
+        try:
+            check_frames(len(m.frames), m.crops(str(d / MANIFEST)) is not None)
+        except ValueError as e:
+            # the first frames of a render cannot be split into halves: show mode adaptive's
+            # image until they can
+            notes.append(f"{e}: this preview is mode adaptive's")
+            params = {k: v for k, v in params.items() if k not in ENSEMBLE_ONLY}
+            params["mode"] = "adaptive"
     res = denoise_stack_dir(d, out=files["filtered"], png=pv / "filtered.png",
                             noisy_png=pv / "average.png", noisy_out=files["average"],
                             error_out=pv / "error.exr" if estimate else None,
@@ -137,11 +150,12 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
             try:
                 flips = _flip_pair(ref, files, res.params["tonemap"], res.params["exposure"])
             except DependencyError as e:  # FLIP is optional; PSNR and relMSE are kept
-                note, flips = f"FLIP skipped: {e}", {}
+                notes.append(f"FLIP skipped: {e}")
+                flips = {}
             for name, value in flips.items():
                 metrics[name]["flip"] = value
         else:
-            note = f"FLIP skipped above {FLIP_MAX_PIXELS} pixels"
+            notes.append(f"FLIP skipped above {FLIP_MAX_PIXELS} pixels")
     planned = m.extra.get("frames_planned", len(m.frames))
     spp = [f.extra.get("spp") for f in m.frames]
     render_seconds = [f.extra.get("seconds") for f in m.frames]
@@ -178,8 +192,8 @@ def update_preview(path: str | os.PathLike[str], *, threads: int = 0,
     if estimate:
         record["files"] = {**files_written, "error": "error.png", "error_exr": "error.exr",
                            "error_map_exr": "error_map.exr"}
-    if note:
-        record["note"] = note
+    if notes:
+        record["note"] = "; ".join(notes)
     write_text_atomic(pv / PROGRESS_FILE, json.dumps(record, indent=2) + "\n")
     return record
 

@@ -9,12 +9,14 @@ from pathlib import Path
 from typing import Any
 
 from ..core.device import DEVICE_ENV, DEVICES
+from ..core.ensemble import ENSEMBLE_DEFAULTS, check_members, validate_ensemble_params
+from ..core.members import MEMBERS
 from ..core.params import COLOR_SPACES, CORE_MODES, DEFAULTS, FILTER_PARAMS, MODES, TONEMAPS
 from ..distributed import TRANSFERS
 
-__all__ = ["CORE_MODES", "EXIT_OK", "EXIT_INTERNAL", "EXIT_USAGE", "UsageError", "positive_int", "nonneg_int",
-           "positive_float", "add_filter_args", "add_device_arg", "add_cluster_args", "filter_params",
-           "check_writable"]
+__all__ = ["CORE_MODES", "MODES", "EXIT_OK", "EXIT_INTERNAL", "EXIT_USAGE", "UsageError",
+           "positive_int", "nonneg_int", "positive_float", "add_filter_args", "add_ensemble_args",
+           "ensemble_args", "add_device_arg", "add_cluster_args", "filter_params", "check_writable"]
 
 EXIT_OK, EXIT_INTERNAL, EXIT_USAGE = 0, 1, 2
 
@@ -145,3 +147,44 @@ def check_writable(path: str | None) -> None:
         raise UsageError(f"{path}: cannot write into {parent}")
 
 
+
+
+def add_ensemble_args(p: argparse.ArgumentParser, weights_out: bool = True) -> None:
+    """Mode ensemble's options (docs/ensemble.md)."""
+    e = p.add_argument_group("mode ensemble (docs/ensemble.md)")
+    e.add_argument("--members", default=None, metavar="NAME,...",
+                   help=f"the denoisers blended, each run on the whole stack and on its two "
+                        f"halves (default: every one that can run here: {', '.join(MEMBERS)}; "
+                        f"oidn needs pip install 'shiftstack[oidn]')")
+    if weights_out:
+        e.add_argument("--weights-out", default=None,
+                       help="also write the per-pixel weights as an EXR: one channel per "
+                            "member and 'chosen', the index of the member of largest weight")
+    e.add_argument("--ensemble-sigma", dest="ensemble_sigma", type=positive_float, default=None,
+                   help="standard deviation in pixels of the Gaussian window whose "
+                        "dual-buffer errors a pixel's weights minimise (default: "
+                        f"{ENSEMBLE_DEFAULTS['ensemble_sigma']:g})")
+
+
+def ensemble_args(a: argparse.Namespace) -> dict[str, Any]:
+    """Mode ensemble's keywords of `denoise_stack_dir`; its options refused in other modes."""
+    weights_out = getattr(a, "weights_out", None)
+    given = [o for o, v in (("--members", a.members), ("--weights-out", weights_out),
+                            ("--ensemble-sigma", a.ensemble_sigma)) if v is not None]
+    if a.mode != "ensemble":
+        if given:
+            raise UsageError(f"{' and '.join(given)}: mode ensemble's (add --mode ensemble)")
+        return {}
+    try:
+        members = check_members(a.members)
+    except ValueError as e:
+        raise UsageError(f"--members: {e}") from None
+    try:
+        params = validate_ensemble_params(
+            **({} if a.ensemble_sigma is None else {"ensemble_sigma": a.ensemble_sigma}))
+    except ValueError as e:
+        raise UsageError(f"--ensemble-sigma: {e}") from None
+    out: dict[str, Any] = {"members": members, "ensemble_params": params}
+    if hasattr(a, "weights_out"):
+        out["weights_out"] = weights_out
+    return out

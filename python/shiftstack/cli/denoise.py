@@ -7,8 +7,6 @@ import contextlib
 from pathlib import Path
 from typing import Any
 
-from ..core.ensemble import ENSEMBLE_DEFAULTS, check_members, validate_ensemble_params
-from ..core.members import MEMBERS
 from ..distributed import ClusterStrips, connect
 from ..io.stackdir import stack_dir
 from ..outofcore import denoise_stack_dir
@@ -17,10 +15,11 @@ from .common import (
     EXIT_OK,
     UsageError,
     add_cluster_args,
+    add_ensemble_args,
     add_filter_args,
     check_writable,
+    ensemble_args,
     filter_params,
-    positive_float,
     positive_int,
 )
 
@@ -44,18 +43,7 @@ def add_parser(sub: Any) -> None:
                         "and channel the squared error over (radiance^2 + 0.01), whose mean is "
                         "the estimated relMSE, from two halves of the frames denoised alone "
                         "(three times the work; docs/error.md)")
-    e = d.add_argument_group("mode ensemble (docs/ensemble.md)")
-    e.add_argument("--members", default=None, metavar="NAME,...",
-                   help=f"the denoisers blended, each run on the whole stack and on its two "
-                        f"halves (default: every one that can run here: {', '.join(MEMBERS)}; "
-                        f"oidn needs pip install 'shiftstack[oidn]')")
-    e.add_argument("--weights-out", default=None,
-                   help="also write the per-pixel weights as an EXR: one channel per member "
-                        "and 'chosen', the index of the member of largest weight")
-    e.add_argument("--ensemble-sigma", dest="ensemble_sigma", type=positive_float, default=None,
-                   help="standard deviation in pixels of the Gaussian window whose "
-                        "dual-buffer errors a pixel's weights minimise (default: "
-                        f"{ENSEMBLE_DEFAULTS['ensemble_sigma']:g})")
+    add_ensemble_args(d)
     add_cluster_args(d, "strips")
     d.add_argument("--tile-rows", type=positive_int, default=None,
                    help="rows per strip read and filtered at a time (rounded up to a multiple "
@@ -69,30 +57,10 @@ def add_parser(sub: Any) -> None:
     add_filter_args(d)
 
 
-def _ensemble_args(a: argparse.Namespace) -> dict[str, Any]:
-    """Mode ensemble's keywords of `denoise_stack_dir`; the options refused in other modes."""
-    given = [o for o, v in (("--members", a.members), ("--weights-out", a.weights_out),
-                            ("--ensemble-sigma", a.ensemble_sigma)) if v is not None]
-    if a.mode != "ensemble":
-        if given:
-            raise UsageError(f"{' and '.join(given)}: mode ensemble's (add --mode ensemble)")
-        return {}
-    try:
-        members = check_members(a.members)
-    except ValueError as e:
-        raise UsageError(f"--members: {e}") from None
-    try:
-        params = validate_ensemble_params(
-            **({} if a.ensemble_sigma is None else {"ensemble_sigma": a.ensemble_sigma}))
-    except ValueError as e:
-        raise UsageError(f"--ensemble-sigma: {e}") from None
-    return {"members": members, "weights_out": a.weights_out, "ensemble_params": params}
-
-
 def run(a: argparse.Namespace) -> int:
     for p in (a.out, a.png, a.noisy_png, a.error_out, a.weights_out):
         check_writable(p)
-    extra = _ensemble_args(a)
+    extra = ensemble_args(a)
     if a.frames_out and a.mode != "shift":
         raise UsageError(f"--frames-out writes the filtered frames F_k of mode shift; mode "
                          f"{a.mode} has none (add --mode shift)")

@@ -6,7 +6,15 @@ import argparse
 from typing import Any
 
 from ..viewer import serve
-from .common import CORE_MODES, EXIT_OK, add_filter_args, filter_params, nonneg_int
+from .common import (
+    EXIT_OK,
+    MODES,
+    add_ensemble_args,
+    add_filter_args,
+    ensemble_args,
+    filter_params,
+    nonneg_int,
+)
 
 
 def add_parser(sub: Any) -> None:
@@ -20,11 +28,12 @@ def add_parser(sub: Any) -> None:
     v.add_argument("--no-update", action="store_true",
                    help="only show the previews; do not make them when another process "
                         "(render --preview, watch) does not")
-    add_filter_args(v, CORE_MODES)
+    add_filter_args(v, MODES)
+    add_ensemble_args(v, weights_out=False)
 
 
 def run(a: argparse.Namespace) -> int:
-    params = filter_params(a)
+    params = {**filter_params(a), **ensemble_args(a)}
     try:
         serve(a.stack, port=a.port, update=not a.no_update, threads=a.threads, **params)
     except KeyboardInterrupt:

@@ -6,7 +6,15 @@ import argparse
 from typing import Any
 
 from ..preview import watch
-from .common import CORE_MODES, EXIT_OK, add_filter_args, filter_params, positive_float
+from .common import (
+    EXIT_OK,
+    MODES,
+    add_ensemble_args,
+    add_filter_args,
+    ensemble_args,
+    filter_params,
+    positive_float,
+)
 
 
 def add_parser(sub: Any) -> None:
@@ -21,11 +29,12 @@ def add_parser(sub: Any) -> None:
     w.add_argument("--once", action="store_true", help="update once and exit")
     w.add_argument("--timeout", type=positive_float, default=None,
                    help="give up after this many seconds (default: wait for the render)")
-    add_filter_args(w, CORE_MODES)
+    add_filter_args(w, MODES)
+    add_ensemble_args(w, weights_out=False)
 
 
 def run(a: argparse.Namespace) -> int:
-    params = filter_params(a)
+    params = {**filter_params(a), **ensemble_args(a)}
     n = watch(a.stack, interval=a.interval, once=a.once, timeout=a.timeout, threads=a.threads,
               **params)
     print(f"{a.stack}: {n} preview update{'s' if n != 1 else ''}")

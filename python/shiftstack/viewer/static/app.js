@@ -76,6 +76,7 @@ function showState(s) {
   const rows = [[`size`, `${st.width} × ${st.height}`]];
   if (p) {
     rows.push([`previews over`, `${p.frames_done} frames`]);
+    if (p.params && p.params.mode) rows.push([`filter`, `mode ${p.params.mode}`]);
     rows.push([`render time`, `${fmt(p.render_seconds, 1)} s`]);
     rows.push([`last preview`, `${fmt(p.preview_seconds, 2)} s`]);
     if (p.estimated_relmse !== undefined && p.estimated_relmse !== null)
