@@ -232,7 +232,7 @@ def _ensemble_outputs(d, name, **kw):
     return res, [read_channels(p) for p in (out, w, e)]
 
 
-ENSEMBLE_MEMBERS = ["average", "adaptive", "nfor"] + (["oidn"] if oidn_available()[0] else [])
+ENSEMBLE_MEMBERS = ["average", "adaptive", "nfor"] + (["oidn", "oidn-color"] if oidn_available()[0] else [])
 
 
 @pytest.mark.parametrize("transfer", ["send", "shared"])

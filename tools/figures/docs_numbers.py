@@ -878,7 +878,10 @@ def shift_bounds() -> str:
 
     lines = [
         f"Measured by {_kernel_intro(rec)}, in core cycles at the {ports['core_ghz']:.2f} GHz the "
-        f"record's port timings measured (its time-stamp counter runs at {ports['tsc_ghz']:.2f} GHz):",
+        f"record's port timings measured (its time-stamp counter runs at {ports['tsc_ghz']:.2f} GHz); "
+        "the bound, last, from the bench's own run and clock. This machine's clock drifts "
+        "between the record's steps (each converts its own ticks at the one clock measured), "
+        "so compare numbers within a bullet, not across bullets:",
         "",
         f"- **The weight alone** (`tools/perf/weight_loop.c`, the kernel's operations in C with "
         f"AVX-512 intrinsics, features in L1), cycles per 16 weights: two at a time and pipelined "
@@ -901,8 +904,8 @@ def shift_bounds() -> str:
         f"pair-vector and {fit['ticks_per_partner_visit'] * ports['core_ghz'] / fit['tsc_ghz']:.1f} "
         f"per partner chunk met (its load, its band sums, the prefetches: "
         f"{fit['ticks_per_partner_visit'] / fit['ticks_per_pair_vector']:.1f} pair-vectors' "
-        f"worth), paid over K pairs: why K = 4 costs {k[4] / k[16]:.2f}x more per pair than "
-        f"K = 16.",
+        f"worth), paid over K pairs: why a pair costs {k[4] / k[16]:.2f}x as much at K = 4 as "
+        f"at K = 16.",
         f"- **Threads** (`tools/perf/shape_cost.py --shapes 512x512,1024x1024,4096x128 --threads "
         f"1,2`, K = {shapes['frames']}): cycles per 16 computed weights, summed over the threads, "
         + ", ".join(f"{h}x{w} {sc[(h, w, 1)]['ticks_per_16_weights'] * cyc:.1f} on 1 thread and "
@@ -1086,8 +1089,8 @@ def ensemble_weaknesses() -> str:
     lines = [f"- **Behind the better of OIDN and NFOR** in FLIP in {sum(map(len, flip.values()))} "
              f"of {total} cells: {listed(flip)}; in relMSE in {sum(map(len, rel.values()))}: "
              f"{listed(rel)}."
-             + (f" Where NFOR is the best member the blend still gives the two OIDN members "
-                f"{_span([g[2] for g in nfor_cells])} of the weight." if nfor_cells else "")]
+             + (f" In the cells where it trails NFOR in FLIP the blend still gives the two OIDN "
+                f"members {_span([g[2] for g in nfor_cells])} of the weight." if nfor_cells else "")]
     ratios: dict[int, list[float]] = {}
     for c in cells:
         x = rows[(*c, "ensemble")].get("error_ratio")
@@ -1141,14 +1144,17 @@ def dask_cost() -> str:
     if ("ensemble", None, None) in t:
         e = dask["ensemble"]
         per_pixel = t[("ensemble", None, None)] / (e["width"] * e["height"])
-        tall = 512
-        read = k * (tall + 2 * (64 + 128)) * w * 40  # the weights' 64 rows and OIDN's 128 each side
+        tall = e["cluster_rows"]
+        read = k * (tall + 2 * (e["margin"] + e["halo"])) * w * 40
         ensemble = (f" Mode ensemble is the other way round: its local run in the table above "
-                    f"took {per_pixel * 1e6:.0f} us per output pixel on 2 cores, so a {tall}-row 4K "
-                    f"strip is minutes of work ({per_pixel * tall * w:.0f} s at that rate) against "
-                    f"{read / link:.0f} s to move its {read / 1e9:.1f} GB of frame rows: there the "
-                    "work bounds a cluster denoise, not the network, and machines help up to one "
-                    "per strip (`--tile-rows` sets how many strips there are).")
+                    f"took {per_pixel * 1e6:.0f} us per output pixel on 2 cores, start-up and "
+                    f"the {e['tile_rows']}-row strips' halos included, so a {tall}-row 4K strip "
+                    f"(its default on a cluster) is minutes of work (up to "
+                    f"{per_pixel * tall * w:.0f} s at that rate) against {read / link:.0f} s to "
+                    f"move its {read / 1e9:.1f} GB of frame rows (its weights' {e['margin']} rows "
+                    f"and the members' {e['halo']} either side): there the work bounds a cluster "
+                    "denoise, not the network, and machines help up to one per strip "
+                    "(`--tile-rows` sets how many strips there are).")
     return (f"A 4K, {k}-frame, {rows}-row strip (r = {r}) is {raw / 1e6:.0f} MB sent (`send`), or "
             f"about {zipped / 1e6:.0f} MB of ZIP-compressed frame rows read from the shared folder "
             f"(`shared`; the rendered frame's ratio in out-of-core.md). At the bench's speed "

@@ -21,6 +21,10 @@ import time
 from pathlib import Path
 
 from shiftstack.bench.out_of_core import write_synthetic_stack
+from shiftstack.core.ensemble import ENSEMBLE_DEFAULTS
+from shiftstack.core.members import MEMBERS, member_halo
+from shiftstack.outofcore.ensemble_strips import weight_margin
+from shiftstack.outofcore.stream import ENSEMBLE_CLUSTER_ROWS
 
 #: Mode ensemble's stack (width, height) and strip height: tall, so that a strip with its
 #: members' halos is not the whole image.
@@ -74,7 +78,10 @@ def main(argv: list[str]) -> int:
     if a.json:
         machine = platform.processor() or platform.machine()
         data = {"date": time.strftime("%Y-%m-%d"), "machine": machine, "rows": rows,
-                "ensemble": {"width": ENSEMBLE[0], "height": ENSEMBLE[1], "tile_rows": ENSEMBLE[2]}}
+                "ensemble": {"width": ENSEMBLE[0], "height": ENSEMBLE[1], "tile_rows": ENSEMBLE[2],
+                             "cluster_rows": ENSEMBLE_CLUSTER_ROWS,
+                             "margin": weight_margin(ENSEMBLE_DEFAULTS["ensemble_sigma"]),
+                             "halo": max(member_halo(m, {}) for m in MEMBERS)}}
         a.json.write_text(json.dumps(data, indent=1) + "\n")
     return 0
 

@@ -114,7 +114,7 @@ def main() -> int:
     tsc_ghz = (rec["port_timings"] or {}).get("tsc_ghz") or shape_cost.nominal_hz() / 1e9
     rec["per_partner"] = _tool("tools/perf/fit_per_partner.py").measure(tsc_ghz=tsc_ghz)
     print("shape cost")
-    rec["shape_cost"] = shape_cost.measure()
+    rec["shape_cost"] = shape_cost.measure(tick_hz=tsc_ghz * 1e9)
     print("fast paths against the reference")
     stack = args.stack or classroom_stack(args.out)
     rec["paths"] = _tool("tools/checks/compare_paths.py").compare(str(stack))

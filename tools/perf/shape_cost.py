@@ -41,9 +41,11 @@ def nominal_hz() -> float:
 
 
 def measure(frames: int = 4, radius: int = 3, shapes: list[tuple[int, int]] | None = None,
-            threads: list[int] | None = None, rounds: int = 8) -> dict:
+            threads: list[int] | None = None, rounds: int = 8, tick_hz: float | None = None) -> dict:
     """Per configuration: best seconds, ns per pixel, ticks per 16 computed weights (summed
-    over the threads), and the median round's cost per pixel against the first's."""
+    over the threads), and the median round's cost per pixel against the first's. `tick_hz`:
+    the clock the ticks count (default: /proc/cpuinfo's "cpu MHz", the time-stamp counter's
+    on the development machine, the current core clock on many others)."""
     shapes = shapes or [(512, 512), (1024, 1024), (4096, 128)]
     threads = threads or [1, 2]
     stacks = {s: synthetic_stack(frames, s[0], s[1], seed=frames) for s in shapes}
@@ -58,7 +60,7 @@ def measure(frames: int = 4, radius: int = 3, shapes: list[tuple[int, int]] | No
             per_pixel[(shape, th)].append((time.perf_counter() - t) / (shape[0] * shape[1]))
     d = 2 * radius + 1
     vectors_per_pixel = frames ** 2 * d * d * COMPUTED / 16
-    hz = nominal_hz()
+    hz = tick_hz or nominal_hz()
     first = per_pixel[configs[0]]
     rows = []
     for (shape, th), v in per_pixel.items():
