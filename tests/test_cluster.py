@@ -163,7 +163,9 @@ def test_batch_renders_many_stacks_and_reports(tmp_path):
         {"scene": "cornell", "out": "a", "frames": 3, "spp": 2, "width": 32,
          "denoise": {"out": "denoised.exr", "png": "denoised.png", "radius": 2,
                      "mode": "shift"}},
-        {"scene": "grille", "out": "b", "frames": 2, "spp": 2, "width": 32},
+        {"scene": "grille", "out": "b", "frames": 4, "spp": 2, "width": 32,
+         "denoise": {"out": "denoised.exr", "mode": "ensemble", "members": ["average", "adaptive"],
+                     "weights_out": "weights.exr"}},
         {"scene": "missing.xml", "out": "c", "frames": 2},
     ]}
     (tmp_path / "jobs.json").write_text(json.dumps(jobs))
@@ -174,13 +176,19 @@ def test_batch_renders_many_stacks_and_reports(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     by = {j["name"]: j for j in summary["jobs"]}
     assert by["a"]["status"] == "done" and by["a"]["rendered"] == 3
-    assert by["b"]["status"] == "done" and by["b"]["rendered"] == 2
+    assert by["b"]["status"] == "done" and by["b"]["rendered"] == 4
     assert by["c"]["status"] == "refused" and "missing.xml" in by["c"]["error"]
     assert (tmp_path / "a" / "denoised.png").is_file()
     want = shiftstack.denoise(shiftstack.load_stack(tmp_path / "a"), radius=2, mode="shift")
     ch = read_channels(tmp_path / "a" / "denoised.exr")
     np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)
     assert "refused" in r.stdout and "3 jobs, 1 with failures" in r.stdout
+    # mode ensemble's strips on the cluster, its weights beside the stack
+    want = shiftstack.denoise(shiftstack.load_stack(tmp_path / "b"), mode="ensemble",
+                              members=["average", "adaptive"])
+    ch = read_channels(tmp_path / "b" / "denoised.exr")
+    np.testing.assert_array_equal(np.stack([ch[c] for c in "RGB"], -1), want.hdr)
+    assert set(read_channels(tmp_path / "b" / "weights.exr")) == {"average", "adaptive", "chosen"}
 
 
 def test_bad_cluster_specs_are_refused():

@@ -45,6 +45,8 @@ __all__ = ["TRANSFERS", "connect", "render_on_cluster", "BatchJob", "run_batch",
            "FrameFailure"]
 
 TRANSFERS = ("shared", "send")
+#: A batch job's denoise outputs: file names, relative to the job's stack directory.
+BATCH_OUTPUTS = ("out", "png", "noisy_png", "noisy_out", "error_out", "weights_out")
 #: Retries of a task that raised, before its frame is reported as failed.
 RETRIES = 2
 # Test hook: workers fail this frame, as a scene error would.
@@ -424,8 +426,7 @@ def run_batch(client: Any, jobs: list[BatchJob], *, transfer: str = "shared",
                 "status": "failed" if fails else "done"}
         if bj.denoise and not fails:
             d = dict(bj.denoise)
-            params: dict[str, Any] = {k: d.pop(k) for k in list(d)
-                                      if k not in ("out", "png", "noisy_png")}
+            params: dict[str, Any] = {k: d.pop(k) for k in list(d) if k not in BATCH_OUTPUTS}
             paths: dict[str, Any] = {k: str(Path(bj.out) / v) if not os.path.isabs(v) else v
                                      for k, v in d.items()}
             res = denoise_stack_dir(bj.out, runner=ClusterStrips(client, transfer), **paths,
