@@ -19,7 +19,7 @@ from ..core.error import halves, relative_error
 from ..core.images import tonemap
 from ..core.members import Exposure, Rows, Settings, member_halo, member_unavailable, run_member_rows
 from ..core.stack import Stack
-from .strips import StackFiles
+from .strips import StackFiles, aligned
 
 __all__ = ["EnsembleRunner", "EnsembleStrips", "LocalEnsemble", "StripWork", "Whole",
            "ensemble_strip", "ensemble_strip_from_files", "weight_margin"]
@@ -75,10 +75,7 @@ def ensemble_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, de
     (m0, m1), (r0, _) = work.rows(out)
     o0, o1 = out
     settings = replace(work.settings, ran_on={})
-    # Arrays that crossed the network may arrive unaligned in their message buffer, which
-    # the core refuses: copy those (and only those) into aligned, contiguous memory.
-    color, albedo, normal, depth = (np.require(a, np.float32, ["C", "A"])
-                                    for a in (color, albedo, normal, depth))
+    color, albedo, normal, depth = aligned(color, albedo, normal, depth)
     st = Stack(color, albedo, normal, depth, work.offsets)
     parts = (st, st.subset(list(work.split[0])), st.subset(list(work.split[1])))
     seconds: dict[str, float] = {}

@@ -16,7 +16,7 @@ from ..core.stack import Offsets, core_crops, core_offsets, depth_max_in_crops
 from ..io.exr import RowReader
 from ..io.stackdir import FRAME_CHANNELS, Manifest, frame_path, read_manifest, stack_dir
 
-__all__ = ["Strip", "StackFiles", "filter_strip", "filter_strip_from_files"]
+__all__ = ["Strip", "StackFiles", "aligned", "filter_strip", "filter_strip_from_files"]
 
 _CHANNELS = tuple(c for names in FRAME_CHANNELS.values() for c in names)
 
@@ -99,6 +99,13 @@ class StackFiles:
         return best if best > 0 else 1.0
 
 
+def aligned(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The arrays as float32 in aligned, contiguous memory. Arrays that crossed the network
+    to a cluster's worker may arrive unaligned in their message buffer, which the core
+    refuses: those (and only those) are copied."""
+    return tuple(np.require(a, np.float32, ["C", "A"]) for a in arrays)
+
+
 def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, depth: np.ndarray,
                  offsets: Offsets, strip: Strip,
                  params: dict[str, Any], average: bool, threads: int = 0,
@@ -112,10 +119,7 @@ def filter_strip(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, dept
     the estimated relative error of its output rows (`"error"`, docs/error.md), from its
     halves filtered with the same strip geometry: bitwise the in-memory estimate. `crops`:
     the frames' windows in image coordinates (`Stack.crops`)."""
-    # Arrays that crossed the network may arrive unaligned in their message buffer, which
-    # the core refuses: copy those (and only those) into aligned, contiguous memory.
-    color, albedo, normal, depth = (np.require(a, np.float32, ["C", "A"])
-                                    for a in (color, albedo, normal, depth))
+    color, albedo, normal, depth = aligned(color, albedo, normal, depth)
     shared, sobol = core_offsets(offsets)
     res = _core.denoise(color, albedo, normal, depth, shared, threads=threads, kernel=kernel,
                         strip=strip.core_args(), keep_frames=keep_frames, sobol=sobol,
