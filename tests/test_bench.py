@@ -96,13 +96,17 @@ def test_peak_uses_the_measured_clock():
     assert vector_peak({}, "avx2", 1) is None
 
 
-def _speed_targets():
-    """tools/perf/speed_targets.py, the developers' gate on a bench record."""
-    path = REPO / "tools" / "perf" / "speed_targets.py"
-    spec = importlib.util.spec_from_file_location("speed_targets", path)
+def _perf_tool(name):
+    """A script of tools/perf as a module."""
+    spec = importlib.util.spec_from_file_location(name, REPO / "tools" / "perf" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def _speed_targets():
+    """tools/perf/speed_targets.py, the developers' gate on a bench record."""
+    return _perf_tool("speed_targets")
 
 
 def test_speed_targets_say_what_was_met_and_what_could_not_be_told():
@@ -161,10 +165,7 @@ def test_size_costs_are_compared_within_each_round():
 def test_exr_layout_tells_a_lossy_compression_from_the_lossless_ones(tmp_path):
     """tools/perf/exr_layout.py compares every file read back, whole and in strips, with what
     it wrote: PXR24 rounds float32 to 24 bits and must not pass as lossless."""
-    path = REPO / "tools" / "perf" / "exr_layout.py"
-    spec = importlib.util.spec_from_file_location("exr_layout", path)
-    layout = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(layout)
+    layout = _perf_tool("exr_layout")
     rng = np.random.default_rng(3)
     frame = {c: rng.random((70, 33), dtype=np.float32) * 7 for c in layout.CHANNELS}
     compressions = dict(layout.COMPRESSIONS, pxr24=OpenEXR.PXR24_COMPRESSION)
@@ -176,18 +177,10 @@ def test_exr_layout_tells_a_lossy_compression_from_the_lossless_ones(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def _kernel_record():
-    spec = importlib.util.spec_from_file_location(
-        "kernel_record", REPO / "tools" / "perf" / "kernel_record.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_kernel_record_reads_what_its_tools_print():
     """The record parses the C loop's and the examples' lines (formats as their sources print
     them) and refuses output it cannot read instead of recording nothing."""
-    rec = _kernel_record()
+    rec = _perf_tool("kernel_record")
     loop = rec.parse_weight_loop("ticks of the time-stamp counter per 16 weights, best of 60 rounds\n"
                                  "  K = 16 pipelined 2 (the kernel's)              13.62\n"
                                  "  K = 4  a 32-row band, 1024 wide                28.32\n")

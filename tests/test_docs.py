@@ -114,15 +114,11 @@ DATE = re.compile(r"\b20\d\d-\d\d-\d\d\b")
 
 def _dated_lines_outside_blocks(text: str) -> list[str]:
     """Lines that carry a measurement's date but are not in a numbers block or code."""
-    out, block, code = [], False, False
-    for line in text.splitlines():
+    out, code = [], False
+    for line in _tool("docs_numbers").BLOCK.sub("", text).splitlines():
         if line.startswith("```"):
             code = not code
-        elif line.startswith("<!-- numbers:"):
-            block = True
-        elif line.startswith("<!-- /numbers"):
-            block = False
-        elif not block and not code and DATE.search(line):
+        elif not code and DATE.search(line):
             out.append(line)
     return out
 

@@ -152,3 +152,20 @@ def test_row_reader_and_writer_round_trip(tmp_path):
         w.commit()
     w.abort()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.exr"]
+
+
+@pytest.mark.parametrize("mode", ["adaptive", "ensemble"])
+def test_a_cluster_runner_refuses_the_gpu_in_every_mode(tmp_path, mode):
+    """A cluster's strips run on its workers' CPUs: asking for the card is refused before
+    anything is read or written, whatever the mode."""
+    class Runner:
+        def ensemble(self, *args):
+            raise AssertionError("nothing may run")
+
+        def __call__(self, *args):
+            raise AssertionError("nothing may run")
+
+    with pytest.raises(ValueError, match="workers' CPUs"):
+        denoise_stack_dir(tmp_path / "absent", out=tmp_path / "o.exr", mode=mode,
+                          device="gpu", runner=Runner())
+    assert not (tmp_path / "o.exr").exists()

@@ -625,10 +625,15 @@ def ensemble_gap() -> str:
     return "\n".join(out) + "\n"
 
 
+def _dask_times(data: dict[str, Any]) -> dict[tuple[str, Any, Any], float]:
+    """dask.json's seconds by (work, cluster, transfer)."""
+    return {(r["work"], r["cluster"], r["transfer"]): r["seconds"] for r in data["rows"]}
+
+
 def dask_timings() -> str:
     """docs/dask.md's table: a render and a denoise locally and on one-machine clusters."""
     data = load("dask.json")
-    t = {(r["work"], r["cluster"], r["transfer"]): r["seconds"] for r in data["rows"]}
+    t = _dask_times(data)
     render = [t[("render", c, None)] for c in (None, "local:1", "local:2")]
     out = [f"Measured by `tools/perf/dask_timing.py OUT --json docs/results/dask.json` on {MACHINE}, "
            f"{data['date']} (one machine, so the cluster cannot add cores; the numbers show the "
@@ -924,7 +929,7 @@ def shift_exactness() -> str:
     """docs/performance.md's worst deviations of the fast kernels on a real stack."""
     rec = load("kernel.json")
     p = rec["paths"]
-    fast = {k: v for k, v in p["paths"].items()}
+    fast = p["paths"]
     vec = [k for k in ("avx2", "avx512") if k in fast]
     worst = max(fast[k]["max"] for k in vec) if vec else None
     names = {"avx2": "AVX2", "avx512": "AVX-512"}
@@ -1140,7 +1145,7 @@ def dask_cost() -> str:
                "client's link saturates")
     dask = load("dask.json")
     ensemble = ""
-    t = {(x["work"], x["cluster"], x["transfer"]): x["seconds"] for x in dask["rows"]}
+    t = _dask_times(dask)
     if ("ensemble", None, None) in t:
         e = dask["ensemble"]
         per_pixel = t[("ensemble", None, None)] / (e["width"] * e["height"])

@@ -180,14 +180,14 @@ def denoise_stack_dir(
         tile_rows = default_tile_rows(threads)
     if isinstance(tile_rows, bool) or not isinstance(tile_rows, (int, np.integer)) or tile_rows < 1:
         raise ValueError(f"tile_rows must be an integer >= 1, got {tile_rows!r}")
+    if runner is not None and device not in (None, "auto", "cpu"):
+        raise ValueError(f"device {device!r}: a cluster's strips run on its workers' CPUs")
     t0 = time.perf_counter()
     files = StackFiles(stack)
     if p["mode"] == "ensemble":
         if runner is not None and not hasattr(runner, "ensemble"):
             raise ValueError(f"mode ensemble: runner {type(runner).__name__} has no `ensemble` "
                              "method (ClusterStrips has one)")
-        if runner is not None and device not in (None, "auto", "cpu"):
-            raise ValueError(f"device {device!r}: a cluster's strips run on its workers' CPUs")
         if frames_out is not None:
             raise ValueError("frames_out: mode ensemble has no filtered frames (mode shift has)")
         paths = {"out": out, "png": png, "noisy_png": noisy_png, "noisy_out": noisy_out,
@@ -213,8 +213,6 @@ def denoise_stack_dir(
         halves(files.offsets, files.crops)  # refuses a stack too small to split, up front
     if runner is None:
         runner = LocalStrips(threads, kernel, place(device, p["mode"]).gpu)
-    elif device not in (None, "auto", "cpu"):
-        raise ValueError(f"device {device!r}: a cluster's strips run on its workers' CPUs")
     return _run(files, plan, ref, p, progress, t0, paths, runner)
 
 
